@@ -1,0 +1,3 @@
+//! Transitions and their file formats.
+
+pub mod transitions;

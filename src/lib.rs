@@ -1,0 +1,28 @@
+//! Probabilistic Value Iteration (PVI): Gaussian-process models of the dynamics and of the value
+//! function, value iteration over support points, and continuous actions by gradient ascent.
+//!
+//! The layout follows the data flow:
+//! - [`gp`]: GP regression with an SE-ARD kernel (fit, predict, input gradients).
+//! - [`expectation`]: closed-form Gaussian expectations of SE sums (value and saturating reward).
+//! - [`dynamics`]: one GP per state dimension, predicting the next-state distribution.
+//! - [`support`]: the kernel independence test that admits support points.
+//! - [`value`]: the value function over support points.
+//! - [`policy`]: the action value `Q(s, a)`, its gradient, and the box-constrained action search.
+//! - [`vi`]: value iteration over the support points.
+//! - [`model`]: the learned model as a versioned, validated file.
+//! - [`data`]: transitions and their CSV format.
+//! - [`plant`]: the plant interface and its backends (simulators, hardware bridges).
+
+pub mod config;
+pub mod data;
+pub mod dynamics;
+pub mod expectation;
+pub mod gp;
+pub mod ipc;
+pub mod model;
+pub mod optim;
+pub mod plant;
+pub mod policy;
+pub mod support;
+pub mod value;
+pub mod vi;

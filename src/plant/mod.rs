@@ -1,0 +1,56 @@
+//! The plant interface, and its backends: simulators and hardware bridges behind one trait.
+//!
+//! A plant is driven tick by tick at its control rate. The runtime (in-process learner or the
+//! plant process) decides when to tick and when to ask for a new action; the backend only knows
+//! how to apply a command, advance one control period, and report its state.
+
+pub mod mountain_car;
+pub mod robotino;
+
+use thiserror::Error;
+
+/// Static facts about a plant: dimensions, action box and control period.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantSpec {
+    /// Length of the observation vector [`Plant::observe`] writes.
+    pub state_dim: usize,
+    /// Length of the action vector [`Plant::apply`] takes.
+    pub action_dim: usize,
+    /// Lower action bounds, one per action dimension.
+    pub action_lo: Vec<f64>,
+    /// Upper action bounds, one per action dimension.
+    pub action_hi: Vec<f64>,
+    /// Duration of one control tick in seconds.
+    pub tick_seconds: f64,
+    /// Names of the observation entries, for logs and CSV headers.
+    pub state_names: Vec<String>,
+}
+
+/// Why a plant could not do what it was asked.
+#[derive(Debug, Error)]
+pub enum PlantError {
+    /// The action had the wrong length or a non-finite entry.
+    #[error("invalid action: {0}")]
+    InvalidAction(String),
+    /// The backend (hardware link, remote simulator) failed.
+    #[error("plant backend failed: {0}")]
+    Backend(String),
+}
+
+/// A controllable system: simulator or hardware bridge.
+pub trait Plant: Send {
+    /// Dimensions, action box and control period.
+    fn spec(&self) -> &PlantSpec;
+    /// Starts an episode and returns with the plant at rest at its start state.
+    fn reset(&mut self) -> Result<(), PlantError>;
+    /// Sets the command applied from now on (held until the next call).
+    fn apply(&mut self, action: &[f64]) -> Result<(), PlantError>;
+    /// Advances one control period (a simulator integrates; a bridge keeps its command alive).
+    fn tick(&mut self) -> Result<(), PlantError>;
+    /// Writes the current observation into `out` (length `spec().state_dim`).
+    fn observe(&mut self, out: &mut [f64]) -> Result<(), PlantError>;
+    /// The action that brings the plant to a safe stop.
+    fn safe_action(&self, out: &mut [f64]) {
+        out.iter_mut().for_each(|a| *a = 0.0);
+    }
+}
