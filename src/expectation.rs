@@ -1,1 +1,294 @@
-//! (in progress)
+//! Closed-form expectation of a sum of squared-exponential bumps under a Gaussian.
+//!
+//! For `f(s) = σf² Σ_i β_i exp(−½ (s−c_i)ᵀ Λ⁻¹ (s−c_i))` and `s ~ N(m, S)`:
+//! `E[f] = σf² λ Σ_i β_i q_i` with `λ = |Λ⁻¹S + I|^(−½)`, `q_i = exp(−½ (m−c_i)ᵀ (Λ+S)⁻¹ (m−c_i))`.
+//! The value function and the saturating reward are both of this form. The dynamics GP
+//! predicts independent state dimensions, so `S` is diagonal here and every matrix above is too.
+
+use thiserror::Error;
+
+/// Most state dimensions an [`SeSum`] can depend on.
+pub const MAX_DIMS: usize = 16;
+
+/// Why an [`SeSum`] could not be built.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SeSumError {
+    /// Centres, weights, dimensions or lengthscales disagree in size.
+    #[error("dimension mismatch: {0}")]
+    Dimension(String),
+    /// A lengthscale, weight, centre or signal variance is not finite (or not positive).
+    #[error("invalid value: {0}")]
+    InvalidValue(String),
+}
+
+/// `f(s) = σf² Σ_i β_i exp(−½ Σ_{d∈dims} (s_d − c_id)² / ℓ_d²)` over some state dimensions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeSum {
+    state_dim: usize,
+    dims: Vec<usize>,
+    len2: Vec<f64>,
+    signal_var: f64,
+    centres: Vec<f64>,
+    weights: Vec<f64>,
+}
+
+impl SeSum {
+    /// A sum over `centres` (row-major, one row of `dims.len()` values per bump) with weights
+    /// `β`, on the state dimensions `dims` of a `state_dim`-dimensional state.
+    pub fn new(
+        state_dim: usize,
+        dims: Vec<usize>,
+        lengthscales: &[f64],
+        signal_var: f64,
+        centres: Vec<f64>,
+        weights: Vec<f64>,
+    ) -> Result<Self, SeSumError> {
+        let k = dims.len();
+        if k == 0 || k > MAX_DIMS || lengthscales.len() != k {
+            return Err(SeSumError::Dimension(format!(
+                "{k} dimensions (at most {MAX_DIMS}) with {} lengthscales",
+                lengthscales.len()
+            )));
+        }
+        if let Some(d) = dims.iter().find(|d| **d >= state_dim) {
+            return Err(SeSumError::Dimension(format!(
+                "dimension {d} of a {state_dim}-dimensional state"
+            )));
+        }
+        if centres.len() != weights.len() * k {
+            return Err(SeSumError::Dimension(format!(
+                "{} centre values for {} weights of {k} dimensions",
+                centres.len(),
+                weights.len()
+            )));
+        }
+        if let Some(l) = lengthscales.iter().find(|l| !(l.is_finite() && **l > 0.0)) {
+            return Err(SeSumError::InvalidValue(format!("lengthscale {l}")));
+        }
+        if !(signal_var.is_finite() && signal_var > 0.0) {
+            return Err(SeSumError::InvalidValue(format!(
+                "signal variance {signal_var}"
+            )));
+        }
+        if centres.iter().chain(&weights).any(|v| !v.is_finite()) {
+            return Err(SeSumError::InvalidValue(
+                "non-finite centre or weight".into(),
+            ));
+        }
+        Ok(Self {
+            state_dim,
+            dims,
+            len2: lengthscales.iter().map(|l| l * l).collect(),
+            signal_var,
+            centres,
+            weights,
+        })
+    }
+
+    /// The saturating reward `exp(−|W(s − z)|² / (2c²))` with weights `W` (zero drops a
+    /// dimension): a single bump at the goal `z` with `ℓ_d = c / w_d`.
+    pub fn saturating_reward(
+        goal: &[f64],
+        weights: &[f64],
+        cost_width: f64,
+    ) -> Result<Self, SeSumError> {
+        if goal.len() != weights.len() {
+            return Err(SeSumError::Dimension(format!(
+                "goal of {} values with {} weights",
+                goal.len(),
+                weights.len()
+            )));
+        }
+        if !(cost_width.is_finite() && cost_width > 0.0) {
+            return Err(SeSumError::InvalidValue(format!("cost width {cost_width}")));
+        }
+        let dims: Vec<usize> = (0..goal.len()).filter(|d| weights[*d] != 0.0).collect();
+        let lengthscales: Vec<f64> = dims
+            .iter()
+            .map(|d| cost_width / weights[*d].abs())
+            .collect();
+        let centre: Vec<f64> = dims.iter().map(|d| goal[*d]).collect();
+        Self::new(goal.len(), dims, &lengthscales, 1.0, centre, vec![1.0])
+    }
+
+    /// Dimension of the states this sum takes.
+    pub fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+
+    /// Number of bumps.
+    pub fn len(&self) -> usize {
+        self.weights.len()
+    }
+
+    /// Whether the sum has no bumps (it is then zero everywhere).
+    pub fn is_empty(&self) -> bool {
+        self.weights.is_empty()
+    }
+
+    /// Replaces the weights `β` (same number of bumps).
+    pub fn set_weights(&mut self, weights: &[f64]) {
+        self.weights.copy_from_slice(weights);
+    }
+
+    /// The weights `β`.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// `f(s)` at a deterministic state.
+    pub fn eval(&self, s: &[f64]) -> f64 {
+        let k = self.dims.len();
+        let mut total = 0.0;
+        for (c, b) in self.centres.chunks_exact(k).zip(&self.weights) {
+            let mut r = 0.0;
+            for (j, d) in self.dims.iter().enumerate() {
+                let diff = s[*d] - c[j];
+                r += diff * diff / self.len2[j];
+            }
+            total += b * (-0.5 * r).exp();
+        }
+        self.signal_var * total
+    }
+
+    /// `E[f(s)]` for `s ~ N(mean, diag(var))`; writes `∂E/∂mean` and `∂E/∂var` (length
+    /// `state_dim`, zero on the dimensions the sum does not depend on).
+    pub fn expect(&self, mean: &[f64], var: &[f64], d_mean: &mut [f64], d_var: &mut [f64]) -> f64 {
+        let k = self.dims.len();
+        let mut p = [0.0; MAX_DIMS];
+        let mut m = [0.0; MAX_DIMS];
+        let mut lambda = 1.0;
+        for (j, d) in self.dims.iter().enumerate() {
+            let s = var[*d].max(0.0);
+            p[j] = 1.0 / (self.len2[j] + s);
+            lambda *= (self.len2[j] * p[j]).sqrt();
+            m[j] = mean[*d];
+        }
+        let mut sum = 0.0;
+        let mut acc_m = [0.0; MAX_DIMS];
+        let mut acc_s = [0.0; MAX_DIMS];
+        for (c, b) in self.centres.chunks_exact(k).zip(&self.weights) {
+            let mut r = 0.0;
+            for j in 0..k {
+                let diff = c[j] - m[j];
+                r += diff * diff * p[j];
+            }
+            let wq = b * (-0.5 * r).exp();
+            sum += wq;
+            for j in 0..k {
+                let diff = c[j] - m[j];
+                acc_m[j] += wq * diff;
+                acc_s[j] += wq * diff * diff;
+            }
+        }
+        let scale = self.signal_var * lambda;
+        let value = scale * sum;
+        d_mean.iter_mut().for_each(|v| *v = 0.0);
+        d_var.iter_mut().for_each(|v| *v = 0.0);
+        for (j, d) in self.dims.iter().enumerate() {
+            d_mean[*d] = scale * p[j] * acc_m[j];
+            d_var[*d] = 0.5 * scale * p[j] * p[j] * acc_s[j] - 0.5 * value * p[j];
+        }
+        value
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    fn example() -> SeSum {
+        SeSum::new(
+            3,
+            vec![0, 2],
+            &[0.7, 0.4],
+            1.3,
+            vec![0.1, -0.2, 0.5, 0.3, -0.4, 0.0],
+            vec![0.8, -0.3, 1.1],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn expectation_matches_monte_carlo() {
+        let f = example();
+        let mean = [0.2, 5.0, -0.1];
+        let var: [f64; 3] = [0.09, 4.0, 0.04];
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let n = 400_000;
+        let (mut sum, mut sum_sq) = (0.0, 0.0);
+        let mut s = [0.0; 3];
+        for _ in 0..n {
+            for d in 0..3 {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                s[d] = mean[d] + var[d].sqrt() * z;
+            }
+            let v = f.eval(&s);
+            sum += v;
+            sum_sq += v * v;
+        }
+        let mc = sum / n as f64;
+        let se = ((sum_sq / n as f64 - mc * mc) / n as f64).sqrt();
+        let (mut dm, mut dv) = ([0.0; 3], [0.0; 3]);
+        let exact = f.expect(&mean, &var, &mut dm, &mut dv);
+        assert!(
+            (exact - mc).abs() < 4.0 * se,
+            "exact {exact} mc {mc} ± {se}"
+        );
+    }
+
+    #[test]
+    fn zero_variance_gives_the_point_value() {
+        let f = example();
+        let s = [0.3, 1.0, 0.2];
+        let (mut dm, mut dv) = ([0.0; 3], [0.0; 3]);
+        let e = f.expect(&s, &[0.0; 3], &mut dm, &mut dv);
+        assert!((e - f.eval(&s)).abs() < 1e-14);
+    }
+
+    #[test]
+    fn derivatives_match_finite_differences() {
+        let f = example();
+        let mean = [0.2, 0.0, -0.1];
+        let var = [0.09, 0.5, 0.04];
+        let (mut dm, mut dv) = ([0.0; 3], [0.0; 3]);
+        f.expect(&mean, &var, &mut dm, &mut dv);
+        let h = 1e-6;
+        let (mut a, mut b) = ([0.0; 3], [0.0; 3]);
+        for d in 0..3 {
+            let (mut mp, mut mm) = (mean, mean);
+            mp[d] += h;
+            mm[d] -= h;
+            let fd = (f.expect(&mp, &var, &mut a, &mut b) - f.expect(&mm, &var, &mut a, &mut b))
+                / (2.0 * h);
+            assert!((fd - dm[d]).abs() < 1e-8, "mean {d}: {fd} vs {}", dm[d]);
+            let (mut vp, mut vm) = (var, var);
+            vp[d] += h;
+            vm[d] -= h;
+            let fd = (f.expect(&mean, &vp, &mut a, &mut b) - f.expect(&mean, &vm, &mut a, &mut b))
+                / (2.0 * h);
+            assert!((fd - dv[d]).abs() < 1e-8, "var {d}: {fd} vs {}", dv[d]);
+        }
+        assert_eq!((dm[1], dv[1]), (0.0, 0.0));
+    }
+
+    #[test]
+    fn saturating_reward_is_the_spec_formula() {
+        // R(s) = exp(−|W(s − z)|² / (2c²)) with W = diag(1, 0, 2).
+        let r = SeSum::saturating_reward(&[1.0, 0.0, 0.0], &[1.0, 0.0, 2.0], 0.25).unwrap();
+        let s = [0.9, 3.0, 0.05];
+        let expected = (-((0.1f64).powi(2) + (2.0 * 0.05f64).powi(2)) / (2.0 * 0.0625)).exp();
+        assert!((r.eval(&s) - expected).abs() < 1e-14);
+    }
+
+    #[test]
+    fn rejects_bad_input() {
+        assert!(SeSum::new(2, vec![2], &[1.0], 1.0, vec![0.0], vec![1.0]).is_err());
+        assert!(SeSum::new(2, vec![0], &[f64::NAN], 1.0, vec![0.0], vec![1.0]).is_err());
+        assert!(SeSum::new(2, vec![0], &[1.0], 1.0, vec![0.0, 1.0], vec![1.0]).is_err());
+        assert!(SeSum::saturating_reward(&[0.0], &[1.0], 0.0).is_err());
+    }
+}

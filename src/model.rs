@@ -1,1 +1,395 @@
-//! (in progress)
+//! The learned model as data: dynamics GPs, and (after value iteration) the policy — reward,
+//! discount, action box and value function with its stored optimal actions.
+//!
+//! [`ModelFile`] is the versioned serde form (JSON on disk, bytes over IPC); [`LearnedModel`]
+//! is the ready-to-evaluate form. Converting a file into a model validates everything
+//! (format, dimensions, finiteness, likelihoods) and names the field that is wrong.
+
+use crate::dynamics::DynamicsModel;
+use crate::expectation::SeSum;
+use crate::gp::{Gp, GpHyperparameters};
+use crate::policy::{ActionBox, ActionValue};
+use crate::value::ValueFunction;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// The `format` tag of a model file.
+pub const MODEL_FORMAT: &str = "pvi-model";
+/// The newest model-file layout this build reads and writes.
+pub const MODEL_FORMAT_VERSION: u32 = 1;
+
+/// Why a model could not be read, written or accepted.
+#[derive(Debug, Error)]
+pub enum ModelError {
+    /// Reading or writing the file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The bytes are not a model file (JSON syntax, missing or unknown fields, wrong types).
+    #[error("{source_name}: not a valid model file: {message}")]
+    Parse {
+        /// Where the bytes came from (a path or a service name).
+        source_name: String,
+        /// What the parser said, with line and column.
+        message: String,
+    },
+    /// The file parsed, but a field's value is unacceptable.
+    #[error("{source_name}: invalid model: `{field}` {reason}")]
+    Invalid {
+        /// Where the model came from.
+        source_name: String,
+        /// The offending field, as a path (`dynamics[1].lengthscales`).
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
+
+/// Hyperparameters and fit quality of one dynamics GP (one state dimension).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GpRecord {
+    /// One lengthscale per GP input: the state dimensions first, then the actions.
+    pub lengthscales: Vec<f64>,
+    /// Signal standard deviation `σf`.
+    pub signal_std: f64,
+    /// Observation-noise standard deviation `σn`.
+    pub noise_std: f64,
+    /// Log marginal likelihood of the training data at these values (scikit-learn's convention).
+    pub log_marginal_likelihood: f64,
+}
+
+/// The dynamics training data: GP inputs `[s; a]` and one target column `s'_j − s_j` per state dimension.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingData {
+    /// One row `[s; a]` per transition.
+    pub inputs: Vec<Vec<f64>>,
+    /// `targets[j][i] = s'_j − s_j` of transition `i`.
+    pub targets: Vec<Vec<f64>>,
+}
+
+/// The saturating reward `exp(−|W(s' − z)|² / (2c²))`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RewardSpec {
+    /// Goal state `z`.
+    pub goal: Vec<f64>,
+    /// Weight `W` per state dimension (0 drops the dimension).
+    pub weights: Vec<f64>,
+    /// Cost width `c`.
+    pub cost_width: f64,
+}
+
+impl RewardSpec {
+    /// The reward as an SE sum.
+    pub fn to_se_sum(&self) -> Result<SeSum, crate::expectation::SeSumError> {
+        SeSum::saturating_reward(&self.goal, &self.weights, self.cost_width)
+    }
+}
+
+/// The value function: its GP hyperparameters, support points, values and stored optimal actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValueRecord {
+    /// Hyperparameters of the value GP over the state.
+    pub hyperparameters: GpHyperparameters,
+    /// Support points, one row per point.
+    pub support: Vec<Vec<f64>>,
+    /// `V(s_i)` per support point.
+    pub values: Vec<f64>,
+    /// Optimal action per support point.
+    pub actions: Vec<Vec<f64>>,
+}
+
+/// Everything the policy needs besides the dynamics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyRecord {
+    /// The reward on the next state.
+    pub reward: RewardSpec,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Action bounds.
+    pub action_box: ActionBox,
+    /// The value function.
+    pub value: ValueRecord,
+}
+
+/// The serialised model, as written to `model.json` and sent over IPC.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelFile {
+    /// Always [`MODEL_FORMAT`].
+    pub format: String,
+    /// Layout version, at most [`MODEL_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// Increases with every model the learner publishes.
+    pub model_version: u64,
+    /// State dimension.
+    pub state_dim: usize,
+    /// Action dimension.
+    pub action_dim: usize,
+    /// One record per state dimension.
+    pub dynamics: Vec<GpRecord>,
+    /// The data the dynamics GPs are conditioned on.
+    pub training: TrainingData,
+    /// The policy, once value iteration has run.
+    pub policy: Option<PolicyRecord>,
+}
+
+/// The policy part of a [`LearnedModel`], ready to evaluate.
+#[derive(Debug, Clone)]
+pub struct Policy {
+    /// The reward as written in the file.
+    pub reward_spec: RewardSpec,
+    /// The reward as an SE sum.
+    pub reward: SeSum,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Action bounds.
+    pub action_box: ActionBox,
+    /// The value function.
+    pub value: ValueFunction,
+}
+
+/// A learned model ready to evaluate: dynamics GPs and, if value iteration has run, the policy.
+#[derive(Debug, Clone)]
+pub struct LearnedModel {
+    /// Increases with every published model.
+    pub version: u64,
+    /// The dynamics GPs.
+    pub dynamics: DynamicsModel,
+    /// The policy, if any.
+    pub policy: Option<Policy>,
+}
+
+impl LearnedModel {
+    /// The action value of this model's policy, if it has one.
+    pub fn action_value(&self) -> Option<ActionValue<'_>> {
+        self.policy.as_ref().map(|p| ActionValue {
+            dynamics: &self.dynamics,
+            reward: &p.reward,
+            value: Some(p.value.as_se_sum()),
+            gamma: p.gamma,
+        })
+    }
+
+    /// The serialisable form of this model.
+    pub fn to_file(&self) -> ModelFile {
+        let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
+        let gps = self.dynamics.gps();
+        let inputs = gps[0].inputs().chunks(ds + da).map(<[f64]>::to_vec).collect();
+        ModelFile {
+            format: MODEL_FORMAT.to_string(),
+            format_version: MODEL_FORMAT_VERSION,
+            model_version: self.version,
+            state_dim: ds,
+            action_dim: da,
+            dynamics: gps
+                .iter()
+                .map(|gp| GpRecord {
+                    lengthscales: gp.hyperparameters().lengthscales.clone(),
+                    signal_std: gp.hyperparameters().signal_std,
+                    noise_std: gp.hyperparameters().noise_std,
+                    log_marginal_likelihood: gp.log_marginal_likelihood(),
+                })
+                .collect(),
+            training: TrainingData {
+                inputs,
+                targets: gps.iter().map(|gp| gp.targets().to_vec()).collect(),
+            },
+            policy: self.policy.as_ref().map(|p| PolicyRecord {
+                reward: p.reward_spec.clone(),
+                gamma: p.gamma,
+                action_box: p.action_box.clone(),
+                value: ValueRecord {
+                    hyperparameters: p.value.hyperparameters().clone(),
+                    support: p.value.support().chunks(ds).map(<[f64]>::to_vec).collect(),
+                    values: p.value.values().to_vec(),
+                    actions: p.value.actions().chunks(da).map(<[f64]>::to_vec).collect(),
+                },
+            }),
+        }
+    }
+
+    /// Saves the model as JSON, atomically (temporary file, fsync, rename).
+    pub fn save_json(&self, path: &Path) -> Result<(), ModelError> {
+        let bytes = self.to_json_bytes();
+        write_atomically(path, &bytes).map_err(|source| ModelError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+
+    /// The model as JSON bytes.
+    pub fn to_json_bytes(&self) -> Vec<u8> {
+        // Serialising plain numbers and strings cannot fail.
+        serde_json::to_vec_pretty(&self.to_file()).unwrap_or_default()
+    }
+
+    /// Loads and validates a model saved by [`Self::save_json`].
+    pub fn load_json(path: &Path) -> Result<Self, ModelError> {
+        let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_json_bytes(&bytes, &path.display().to_string())
+    }
+
+    /// Parses and validates model JSON; `source_name` names the origin in errors.
+    pub fn from_json_bytes(bytes: &[u8], source_name: &str) -> Result<Self, ModelError> {
+        let file: ModelFile = serde_json::from_slice(bytes).map_err(|e| ModelError::Parse {
+            source_name: source_name.to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_file(file, source_name)
+    }
+
+    /// Validates a parsed model file and builds the model.
+    pub fn from_file(file: ModelFile, source_name: &str) -> Result<Self, ModelError> {
+        let invalid = |field: &str, reason: String| ModelError::Invalid {
+            source_name: source_name.to_string(),
+            field: field.to_string(),
+            reason,
+        };
+        if file.format != MODEL_FORMAT {
+            return Err(invalid("format", format!("is {:?}, expected {MODEL_FORMAT:?}", file.format)));
+        }
+        if file.format_version == 0 || file.format_version > MODEL_FORMAT_VERSION {
+            return Err(invalid(
+                "format_version",
+                format!("is {}, this build reads 1..={MODEL_FORMAT_VERSION}", file.format_version),
+            ));
+        }
+        let (ds, da) = (file.state_dim, file.action_dim);
+        if ds == 0 || da == 0 {
+            return Err(invalid("state_dim", format!("{ds} states and {da} actions: both must be positive")));
+        }
+        let dim = ds + da;
+        if file.dynamics.len() != ds {
+            return Err(invalid("dynamics", format!("has {} entries for {ds} state dimensions", file.dynamics.len())));
+        }
+        let n = file.training.inputs.len();
+        if n == 0 {
+            return Err(invalid("training.inputs", "is empty".into()));
+        }
+        let inputs = flatten(&file.training.inputs, dim, "training.inputs").map_err(|r| invalid(&r.0, r.1))?;
+        if file.training.targets.len() != ds {
+            return Err(invalid(
+                "training.targets",
+                format!("has {} columns for {ds} state dimensions", file.training.targets.len()),
+            ));
+        }
+        let mut gps = Vec::with_capacity(ds);
+        for (j, (record, targets)) in file.dynamics.iter().zip(&file.training.targets).enumerate() {
+            let field = format!("training.targets[{j}]");
+            if targets.len() != n {
+                return Err(invalid(&field, format!("has {} values for {n} inputs", targets.len())));
+            }
+            if let Some(i) = targets.iter().position(|v| !v.is_finite()) {
+                return Err(invalid(&format!("{field}[{i}]"), format!("is {}", targets[i])));
+            }
+            let hyper = GpHyperparameters {
+                lengthscales: record.lengthscales.clone(),
+                signal_std: record.signal_std,
+                noise_std: record.noise_std,
+            };
+            let field = format!("dynamics[{j}]");
+            hyper.validate(dim).map_err(|e| invalid(&field, e.to_string()))?;
+            let gp = Gp::new(&inputs, dim, targets, hyper).map_err(|e| invalid(&field, e.to_string()))?;
+            let stored = record.log_marginal_likelihood;
+            let recomputed = gp.log_marginal_likelihood();
+            if !(stored.is_finite() && (stored - recomputed).abs() <= 1e-6 * recomputed.abs().max(1.0)) {
+                return Err(invalid(
+                    &format!("{field}.log_marginal_likelihood"),
+                    format!("is {stored} but the data and hyperparameters give {recomputed}: file corrupt or edited"),
+                ));
+            }
+            gps.push(gp);
+        }
+        let dynamics = DynamicsModel::from_gps(ds, da, gps).map_err(|e| invalid("dynamics", e.to_string()))?;
+        let policy = match file.policy {
+            None => None,
+            Some(p) => Some(Self::policy_from_record(p, ds, da).map_err(|r| invalid(&r.0, r.1))?),
+        };
+        Ok(Self {
+            version: file.model_version,
+            dynamics,
+            policy,
+        })
+    }
+
+    fn policy_from_record(p: PolicyRecord, ds: usize, da: usize) -> Result<Policy, (String, String)> {
+        let err = |f: &str, r: String| (f.to_string(), r);
+        if p.reward.goal.len() != ds || p.reward.weights.len() != ds {
+            return Err(err(
+                "policy.reward",
+                format!("goal has {} and weights {} values for {ds} state dimensions", p.reward.goal.len(), p.reward.weights.len()),
+            ));
+        }
+        let reward = p.reward.to_se_sum().map_err(|e| err("policy.reward", e.to_string()))?;
+        if !(p.gamma > 0.0 && p.gamma < 1.0) {
+            return Err(err("policy.gamma", format!("is {}, must be in (0, 1)", p.gamma)));
+        }
+        p.action_box.validate(da).map_err(|e| err("policy.action_box", e.to_string()))?;
+        let v = &p.value;
+        let support = flatten(&v.support, ds, "policy.value.support")?;
+        let actions = flatten(&v.actions, da, "policy.value.actions")?;
+        if v.values.len() != v.support.len() || v.actions.len() != v.support.len() {
+            return Err(err(
+                "policy.value",
+                format!("{} support points, {} values, {} actions", v.support.len(), v.values.len(), v.actions.len()),
+            ));
+        }
+        let mut value = ValueFunction::new(ds, da, support, v.hyperparameters.clone())
+            .map_err(|e| err("policy.value", e.to_string()))?;
+        value.set_values(&v.values).map_err(|e| err("policy.value.values", e.to_string()))?;
+        value.set_actions(&actions).map_err(|e| err("policy.value.actions", e.to_string()))?;
+        Ok(Policy {
+            reward_spec: p.reward,
+            reward,
+            gamma: p.gamma,
+            action_box: p.action_box,
+            value,
+        })
+    }
+}
+
+/// Rows of `width` finite values into one row-major vector, or the offending field and reason.
+fn flatten(rows: &[Vec<f64>], width: usize, field: &str) -> Result<Vec<f64>, (String, String)> {
+    let mut out = Vec::with_capacity(rows.len() * width);
+    for (i, row) in rows.iter().enumerate() {
+        if row.len() != width {
+            return Err((format!("{field}[{i}]"), format!("has {} values, expected {width}", row.len())));
+        }
+        if let Some(d) = row.iter().position(|v| !v.is_finite()) {
+            return Err((format!("{field}[{i}][{d}]"), format!("is {}", row[d])));
+        }
+        out.extend_from_slice(row);
+    }
+    Ok(out)
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder, fsynced and renamed.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}

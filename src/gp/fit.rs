@@ -1,0 +1,196 @@
+//! Hyperparameter fitting: maximise the log marginal likelihood in log space, from several
+//! starts, inside bounds, with a noise floor.
+
+use super::kernel::GpHyperparameters;
+use super::likelihood::LmlEvaluator;
+use super::regression::Gp;
+use super::GpError;
+use crate::optim::{BoundedLbfgs, LbfgsOptions};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Absolute box bounds on the hyperparameters (lengthscales and standard deviations).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HyperBounds {
+    /// `[lo, hi]` per input dimension for `ℓ_d`.
+    pub lengthscales: Vec<[f64; 2]>,
+    /// `[lo, hi]` for `σf`.
+    pub signal_std: [f64; 2],
+    /// `[lo, hi]` for `σn`; `lo` is the noise floor.
+    pub noise_std: [f64; 2],
+}
+
+/// Bounds relative to the data's spread, turned into [`HyperBounds`] for each data set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RelativeBounds {
+    /// `ℓ_d` within these multiples of the standard deviation of input column `d`.
+    pub lengthscale: [f64; 2],
+    /// `σf` within these multiples of the standard deviation of the targets.
+    pub signal_std: [f64; 2],
+    /// `σn` within these multiples of the standard deviation of the targets.
+    pub noise_std: [f64; 2],
+    /// Absolute lower bound on `σn` (the noise floor), whatever the data.
+    pub noise_floor: f64,
+}
+
+impl Default for RelativeBounds {
+    fn default() -> Self {
+        Self {
+            lengthscale: [0.05, 100.0],
+            signal_std: [0.01, 100.0],
+            noise_std: [1e-4, 1.0],
+            noise_floor: 1e-8,
+        }
+    }
+}
+
+impl RelativeBounds {
+    /// Absolute bounds for inputs (row-major, `dim` columns) and targets.
+    pub fn resolve(&self, inputs: &[f64], dim: usize, targets: &[f64]) -> HyperBounds {
+        let y_scale = spread(targets.iter().copied());
+        HyperBounds {
+            lengthscales: (0..dim)
+                .map(|d| {
+                    let s = spread(inputs.iter().skip(d).step_by(dim).copied());
+                    [self.lengthscale[0] * s, self.lengthscale[1] * s]
+                })
+                .collect(),
+            signal_std: [self.signal_std[0] * y_scale, self.signal_std[1] * y_scale],
+            noise_std: [
+                (self.noise_std[0] * y_scale).max(self.noise_floor),
+                (self.noise_std[1] * y_scale).max(self.noise_floor * 10.0),
+            ],
+        }
+    }
+}
+
+/// How to fit: bounds, number of starts, optimiser limits and the seed of the random starts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitOptions {
+    /// Box bounds on the hyperparameters.
+    pub bounds: HyperBounds,
+    /// Random starts in addition to the data-driven initial guess.
+    pub restarts: usize,
+    /// Iteration cap of each L-BFGS run.
+    pub max_iterations: usize,
+    /// Seed of the random starts.
+    pub seed: u64,
+}
+
+impl FitOptions {
+    /// Default options with bounds resolved from the data by [`RelativeBounds::default`].
+    pub fn for_data(inputs: &[f64], dim: usize, targets: &[f64]) -> Self {
+        Self {
+            bounds: RelativeBounds::default().resolve(inputs, dim, targets),
+            restarts: 4,
+            max_iterations: 200,
+            seed: 0,
+        }
+    }
+}
+
+/// Fits the hyperparameters of a GP on `inputs` (row-major, `dim` columns) and `targets`,
+/// and returns the GP conditioned at the best optimum found.
+pub fn fit(
+    inputs: &[f64],
+    dim: usize,
+    targets: &[f64],
+    options: &FitOptions,
+) -> Result<Gp, GpError> {
+    let evaluator = LmlEvaluator::new(inputs, dim, targets)?;
+    let b = &options.bounds;
+    if b.lengthscales.len() != dim {
+        return Err(GpError::Dimension(format!(
+            "{} lengthscale bounds for {dim} inputs",
+            b.lengthscales.len()
+        )));
+    }
+    let mut lo: Vec<f64> = b.lengthscales.iter().map(|r| r[0]).collect();
+    let mut hi: Vec<f64> = b.lengthscales.iter().map(|r| r[1]).collect();
+    lo.extend([b.signal_std[0], b.noise_std[0]]);
+    hi.extend([b.signal_std[1], b.noise_std[1]]);
+    for (i, (l, h)) in lo.iter().zip(&hi).enumerate() {
+        if !(l.is_finite() && h.is_finite() && *l > 0.0 && l <= h) {
+            return Err(GpError::InvalidValue(format!("bound {i} is [{l}, {h}]")));
+        }
+    }
+    let lo: Vec<f64> = lo.iter().map(|v| v.ln()).collect();
+    let hi: Vec<f64> = hi.iter().map(|v| v.ln()).collect();
+
+    let mut starts = vec![initial_guess(inputs, dim, targets)];
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    for _ in 0..options.restarts {
+        starts.push(
+            lo.iter()
+                .zip(&hi)
+                .map(|(l, h)| rng.random_range(*l..=*h))
+                .collect(),
+        );
+    }
+    let lbfgs_options = LbfgsOptions {
+        max_iterations: options.max_iterations,
+        gradient_tolerance: 1e-5,
+        value_tolerance: 1e-12,
+        initial_step: 1.0,
+        max_backtracks: 40,
+    };
+    let best = starts
+        .into_par_iter()
+        .map(|mut x| {
+            let mut optimiser = BoundedLbfgs::new(dim + 2, 10);
+            let report =
+                optimiser.minimize(&mut x, &lo, &hi, &lbfgs_options, |p, g| {
+                    match evaluator.eval(p, Some(g)) {
+                        Ok(lml) => {
+                            g.iter_mut().for_each(|v| *v = -*v);
+                            -lml
+                        }
+                        Err(_) => f64::INFINITY,
+                    }
+                });
+            (report.value, x)
+        })
+        .filter(|(v, _)| v.is_finite())
+        .min_by(|a, b| a.0.total_cmp(&b.0));
+    let (_, best) = best.ok_or(GpError::NotPositiveDefinite {
+        jitter: super::likelihood::JITTER_STEPS[super::likelihood::JITTER_STEPS.len() - 1],
+    })?;
+    Gp::new(
+        inputs,
+        dim,
+        targets,
+        GpHyperparameters::from_log_params(&best),
+    )
+}
+
+/// The SPEC's initial guess in log space: `ℓ = std(X)`, `σf = std(y)`, `σn = std(y)/10`.
+pub fn initial_guess(inputs: &[f64], dim: usize, targets: &[f64]) -> Vec<f64> {
+    let y_scale = spread(targets.iter().copied());
+    let mut p: Vec<f64> = (0..dim)
+        .map(|d| spread(inputs.iter().skip(d).step_by(dim).copied()).ln())
+        .collect();
+    p.push(y_scale.ln());
+    p.push((y_scale / 10.0).ln());
+    p
+}
+
+/// Standard deviation of the values, or 1 for constant (or empty) data.
+fn spread(values: impl Iterator<Item = f64> + Clone) -> f64 {
+    let (n, sum) = values
+        .clone()
+        .fold((0usize, 0.0), |(n, s), v| (n + 1, s + v));
+    if n == 0 {
+        return 1.0;
+    }
+    let mean = sum / n as f64;
+    let var = values.map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64;
+    let sd = var.sqrt();
+    if sd.is_finite() && sd > 1e-12 * mean.abs().max(1e-300) && sd > 0.0 {
+        sd
+    } else {
+        1.0
+    }
+}

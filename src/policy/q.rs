@@ -1,0 +1,108 @@
+//! `Q(s,a) = E[R(s')] + γ E[V(s')]` with `s' ~ N(m(s,a), diag(σ²(s,a)))` from the dynamics GPs,
+//! and `∂Q/∂a` by the chain rule through `m(a)` and `σ²(a)`.
+
+use crate::dynamics::{DynamicsModel, DynamicsWorkspace};
+use crate::expectation::SeSum;
+
+/// The pieces `Q` is made of, borrowed: dynamics, reward, value (absent before the first sweep)
+/// and discount.
+#[derive(Debug, Clone, Copy)]
+pub struct ActionValue<'a> {
+    /// The learned dynamics.
+    pub dynamics: &'a DynamicsModel,
+    /// The saturating reward on the next state.
+    pub reward: &'a SeSum,
+    /// The value function on the next state, if any.
+    pub value: Option<&'a SeSum>,
+    /// Discount factor `γ`.
+    pub gamma: f64,
+}
+
+/// Scratch buffers for allocation-free evaluations of one [`ActionValue`].
+#[derive(Debug, Clone)]
+pub struct QWorkspace {
+    dynamics: DynamicsWorkspace,
+    mean: Vec<f64>,
+    var: Vec<f64>,
+    d_mean: Vec<f64>,
+    d_var: Vec<f64>,
+    dq_dmean: Vec<f64>,
+    dq_dvar: Vec<f64>,
+    tmp_mean: Vec<f64>,
+    tmp_var: Vec<f64>,
+}
+
+impl QWorkspace {
+    /// Buffers sized for `dynamics`.
+    pub fn new(dynamics: &DynamicsModel) -> Self {
+        let (ds, da) = (dynamics.state_dim(), dynamics.action_dim());
+        Self {
+            dynamics: dynamics.workspace(),
+            mean: vec![0.0; ds],
+            var: vec![0.0; ds],
+            d_mean: vec![0.0; ds * da],
+            d_var: vec![0.0; ds * da],
+            dq_dmean: vec![0.0; ds],
+            dq_dvar: vec![0.0; ds],
+            tmp_mean: vec![0.0; ds],
+            tmp_var: vec![0.0; ds],
+        }
+    }
+
+    /// Mean of the next state predicted by the last evaluation.
+    pub fn next_mean(&self) -> &[f64] {
+        &self.mean
+    }
+
+    /// Variance of the next state predicted by the last evaluation.
+    pub fn next_var(&self) -> &[f64] {
+        &self.var
+    }
+}
+
+impl ActionValue<'_> {
+    /// `Q(s, a)`.
+    pub fn eval(&self, s: &[f64], a: &[f64], ws: &mut QWorkspace) -> f64 {
+        self.dynamics
+            .predict(s, a, &mut ws.dynamics, &mut ws.mean, &mut ws.var);
+        let mut q = self
+            .reward
+            .expect(&ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
+        if let Some(value) = self.value {
+            q += self.gamma * value.expect(&ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
+        }
+        q
+    }
+
+    /// `Q(s, a)`, with `∂Q/∂a` written into `grad` (length `action_dim`).
+    pub fn eval_with_gradient(&self, s: &[f64], a: &[f64], ws: &mut QWorkspace, grad: &mut [f64]) -> f64 {
+        let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
+        self.dynamics.predict_with_action_gradient(
+            s,
+            a,
+            &mut ws.dynamics,
+            &mut ws.mean,
+            &mut ws.var,
+            &mut ws.d_mean,
+            &mut ws.d_var,
+        );
+        let mut q = self
+            .reward
+            .expect(&ws.mean, &ws.var, &mut ws.dq_dmean, &mut ws.dq_dvar);
+        if let Some(value) = self.value {
+            q += self.gamma * value.expect(&ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
+            for j in 0..ds {
+                ws.dq_dmean[j] += self.gamma * ws.tmp_mean[j];
+                ws.dq_dvar[j] += self.gamma * ws.tmp_var[j];
+            }
+        }
+        for (c, g) in grad.iter_mut().enumerate().take(da) {
+            let mut acc = 0.0;
+            for j in 0..ds {
+                acc += ws.dq_dmean[j] * ws.d_mean[j * da + c] + ws.dq_dvar[j] * ws.d_var[j * da + c];
+            }
+            *g = acc;
+        }
+        q
+    }
+}

@@ -1,0 +1,295 @@
+//! The box-constrained action search `π(s) = argmax_{a_lo ≤ a ≤ a_hi} Q(s, a)`.
+//!
+//! The search works in normalised coordinates `u ∈ [−1, 1]^da` (`a = centre + half · u`) so one
+//! set of tolerances fits every action scale. [`ActionSearch::refine`] climbs from one start
+//! (the policy server's warm start); [`ActionSearch::search`] screens the warm starts plus a
+//! fixed set of spread starts (corners and Halton points) by value and refines the best few
+//! (value iteration's multi-start). Nothing allocates after construction.
+
+use super::q::{ActionValue, QWorkspace};
+use crate::dynamics::DynamicsModel;
+use crate::optim::{BoundedLbfgs, LbfgsOptions};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Why an action search could not be set up.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SearchError {
+    /// The box's bounds disagree with the model's action dimension or with each other.
+    #[error("invalid action box: {0}")]
+    InvalidBox(String),
+}
+
+/// Box bounds on the action.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionBox {
+    /// Lower bound per action dimension.
+    pub lo: Vec<f64>,
+    /// Upper bound per action dimension.
+    pub hi: Vec<f64>,
+}
+
+impl ActionBox {
+    /// Checks that there are `dim` finite bounds with `lo < hi`.
+    pub fn validate(&self, dim: usize) -> Result<(), SearchError> {
+        if self.lo.len() != dim || self.hi.len() != dim {
+            return Err(SearchError::InvalidBox(format!(
+                "{} lower and {} upper bounds for {dim} action dimensions",
+                self.lo.len(),
+                self.hi.len()
+            )));
+        }
+        for (i, (l, h)) in self.lo.iter().zip(&self.hi).enumerate() {
+            if !(l.is_finite() && h.is_finite() && l < h) {
+                return Err(SearchError::InvalidBox(format!("dimension {i} is [{l}, {h}]")));
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of action dimensions.
+    pub fn dim(&self) -> usize {
+        self.lo.len()
+    }
+
+    /// The safe action (zero) clamped into the box.
+    pub fn safe_action(&self, out: &mut [f64]) {
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = 0.0f64.clamp(self.lo[i], self.hi[i]);
+        }
+    }
+}
+
+/// Effort and start set of the action search.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SearchConfig {
+    /// L-BFGS iterations per refined start.
+    pub max_iterations: usize,
+    /// Stop when the projected gradient (in normalised action units) is below this.
+    pub gradient_tolerance: f64,
+    /// Include the box corners among the spread starts (only for up to 4 action dimensions).
+    pub corner_starts: bool,
+    /// Number of Halton points among the spread starts.
+    pub halton_starts: usize,
+    /// How many of the best screened starts [`ActionSearch::search`] refines.
+    pub refine_best: usize,
+}
+
+impl Default for SearchConfig {
+    fn default() -> Self {
+        Self {
+            max_iterations: 30,
+            gradient_tolerance: 1e-6,
+            corner_starts: true,
+            halton_starts: 8,
+            refine_best: 2,
+        }
+    }
+}
+
+/// The result of a search: the value reached, effort, and whether the safe action was used.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SearchOutcome {
+    /// `Q(s, a)` at the returned action (the safe action's value after a fallback, if finite).
+    pub value: f64,
+    /// Evaluations of `Q` (with or without gradient).
+    pub evaluations: usize,
+    /// Whether every start gave a non-finite value and the safe action was returned.
+    pub fell_back_to_safe: bool,
+}
+
+/// Reusable state of the action search for one model size and action box.
+#[derive(Debug, Clone)]
+pub struct ActionSearch {
+    action_box: ActionBox,
+    config: SearchConfig,
+    centre: Vec<f64>,
+    half: Vec<f64>,
+    lbfgs: BoundedLbfgs,
+    options: LbfgsOptions,
+    workspace: QWorkspace,
+    u: Vec<f64>,
+    u_lo: Vec<f64>,
+    u_hi: Vec<f64>,
+    a: Vec<f64>,
+    grad: Vec<f64>,
+    best_u: Vec<f64>,
+    /// Spread starts in normalised coordinates, row-major.
+    spread_starts: Vec<f64>,
+    /// Screening scratch: (value, start index) of every candidate.
+    screened: Vec<(f64, usize)>,
+    /// Candidate starts of one search in normalised coordinates (warm starts, then spread).
+    candidates: Vec<f64>,
+}
+
+/// Most warm starts [`ActionSearch::search`] takes.
+pub const MAX_WARM_STARTS: usize = 4;
+
+impl ActionSearch {
+    /// A search for models shaped like `dynamics` over `action_box`.
+    pub fn new(dynamics: &DynamicsModel, action_box: ActionBox, config: SearchConfig) -> Result<Self, SearchError> {
+        let da = dynamics.action_dim();
+        action_box.validate(da)?;
+        let centre: Vec<f64> = action_box.lo.iter().zip(&action_box.hi).map(|(l, h)| 0.5 * (l + h)).collect();
+        let half: Vec<f64> = action_box.lo.iter().zip(&action_box.hi).map(|(l, h)| 0.5 * (h - l)).collect();
+        let mut spread_starts = Vec::new();
+        // The safe action first: it is always a sensible candidate.
+        let mut safe = vec![0.0; da];
+        action_box.safe_action(&mut safe);
+        spread_starts.extend(safe.iter().enumerate().map(|(i, a)| (a - centre[i]) / half[i]));
+        if config.corner_starts && da <= 4 {
+            for corner in 0..(1usize << da) {
+                spread_starts.extend((0..da).map(|i| if corner >> i & 1 == 1 { 1.0 } else { -1.0 }));
+            }
+        }
+        for k in 1..=config.halton_starts {
+            spread_starts.extend((0..da).map(|i| 2.0 * radical_inverse(k, PRIMES[i % PRIMES.len()]) - 1.0));
+        }
+        let candidate_count = spread_starts.len() / da + MAX_WARM_STARTS;
+        Ok(Self {
+            options: LbfgsOptions {
+                max_iterations: config.max_iterations,
+                gradient_tolerance: config.gradient_tolerance,
+                value_tolerance: 1e-12,
+                initial_step: 0.5,
+                max_backtracks: 20,
+            },
+            config,
+            centre,
+            half,
+            lbfgs: BoundedLbfgs::new(da, 6),
+            workspace: QWorkspace::new(dynamics),
+            u: vec![0.0; da],
+            u_lo: vec![-1.0; da],
+            u_hi: vec![1.0; da],
+            a: vec![0.0; da],
+            grad: vec![0.0; da],
+            best_u: vec![0.0; da],
+            spread_starts,
+            screened: Vec::with_capacity(candidate_count),
+            candidates: vec![0.0; candidate_count * da],
+            action_box,
+        })
+    }
+
+    /// The action box searched over.
+    pub fn action_box(&self) -> &ActionBox {
+        &self.action_box
+    }
+
+    /// Climbs `Q(s, ·)` from `start` and writes the action reached into `out`.
+    pub fn refine(&mut self, q: &ActionValue, s: &[f64], start: &[f64], out: &mut [f64]) -> SearchOutcome {
+        let da = self.u.len();
+        for i in 0..da {
+            self.u[i] = (start[i] - self.centre[i]) / self.half[i];
+        }
+        let (value, evaluations) = self.climb(q, s);
+        self.finish(q, s, value, evaluations, out)
+    }
+
+    /// Screens the warm starts (at most [`MAX_WARM_STARTS`]) and the spread starts by `Q`,
+    /// refines the best `refine_best` of them, and writes the best action into `out`.
+    pub fn search(&mut self, q: &ActionValue, s: &[f64], warm_starts: &[&[f64]], out: &mut [f64]) -> SearchOutcome {
+        let da = self.u.len();
+        let warm = warm_starts.len().min(MAX_WARM_STARTS);
+        let count = warm + self.spread_starts.len() / da;
+        for (w, start) in warm_starts.iter().take(warm).enumerate() {
+            for i in 0..da {
+                self.candidates[w * da + i] = ((start[i] - self.centre[i]) / self.half[i]).clamp(-1.0, 1.0);
+            }
+        }
+        self.candidates[warm * da..count * da].copy_from_slice(&self.spread_starts);
+        let mut evaluations = 0;
+        self.screened.clear();
+        for c in 0..count {
+            for i in 0..da {
+                self.a[i] = self.centre[i] + self.half[i] * self.candidates[c * da + i];
+            }
+            let v = q.eval(s, &self.a, &mut self.workspace);
+            evaluations += 1;
+            self.screened.push((if v.is_finite() { v } else { f64::NEG_INFINITY }, c));
+        }
+        self.screened
+            .sort_unstable_by(|x, y| y.0.total_cmp(&x.0));
+        let mut best = f64::NEG_INFINITY;
+        for r in 0..self.config.refine_best.max(1).min(count) {
+            let c = self.screened[r].1;
+            self.u.copy_from_slice(&self.candidates[c * da..(c + 1) * da]);
+            let (value, evals) = self.climb(q, s);
+            evaluations += evals;
+            if value > best {
+                best = value;
+                self.best_u.copy_from_slice(&self.u);
+            }
+        }
+        self.u.copy_from_slice(&self.best_u);
+        self.finish(q, s, best, evaluations, out)
+    }
+
+    /// Runs L-BFGS from `self.u`; returns the value reached (−∞ if never finite) and the effort.
+    fn climb(&mut self, q: &ActionValue, s: &[f64]) -> (f64, usize) {
+        let Self {
+            lbfgs,
+            options,
+            workspace,
+            u,
+            u_lo,
+            u_hi,
+            a,
+            grad,
+            centre,
+            half,
+            ..
+        } = self;
+        let report = lbfgs.minimize(u, u_lo, u_hi, options, |u, g| {
+            for i in 0..u.len() {
+                a[i] = centre[i] + half[i] * u[i];
+            }
+            let v = q.eval_with_gradient(s, a, workspace, grad);
+            for i in 0..u.len() {
+                g[i] = -grad[i] * half[i];
+            }
+            -v
+        });
+        let value = if report.value.is_finite() { -report.value } else { f64::NEG_INFINITY };
+        (value, report.evaluations)
+    }
+
+    fn finish(&mut self, q: &ActionValue, s: &[f64], value: f64, evaluations: usize, out: &mut [f64]) -> SearchOutcome {
+        let finite = value.is_finite() && self.u.iter().all(|v| v.is_finite());
+        if finite {
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = (self.centre[i] + self.half[i] * self.u[i]).clamp(self.action_box.lo[i], self.action_box.hi[i]);
+            }
+            SearchOutcome {
+                value,
+                evaluations,
+                fell_back_to_safe: false,
+            }
+        } else {
+            self.action_box.safe_action(out);
+            let v = q.eval(s, out, &mut self.workspace);
+            SearchOutcome {
+                value: v,
+                evaluations: evaluations + 1,
+                fell_back_to_safe: true,
+            }
+        }
+    }
+}
+
+const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
+
+/// The van der Corput radical inverse of `k` in `base` (a Halton coordinate in `[0, 1)`).
+fn radical_inverse(mut k: usize, base: usize) -> f64 {
+    let mut result = 0.0;
+    let mut f = 1.0 / base as f64;
+    while k > 0 {
+        result += f * (k % base) as f64;
+        k /= base;
+        f /= base as f64;
+    }
+    result
+}
