@@ -154,7 +154,14 @@ impl DynamicsModel {
     }
 
     /// Mean and variance of the next state for state `s` and action `a`.
-    pub fn predict(&self, s: &[f64], a: &[f64], ws: &mut DynamicsWorkspace, mean: &mut [f64], var: &mut [f64]) {
+    pub fn predict(
+        &self,
+        s: &[f64],
+        a: &[f64],
+        ws: &mut DynamicsWorkspace,
+        mean: &mut [f64],
+        var: &mut [f64],
+    ) {
         ws.x[..self.state_dim].copy_from_slice(s);
         ws.x[self.state_dim..].copy_from_slice(a);
         for (j, gp) in self.gps.iter().enumerate() {

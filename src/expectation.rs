@@ -164,22 +164,42 @@ impl SeSum {
             lambda *= (self.len2[j] * p[j]).sqrt();
             m[j] = mean[*d];
         }
+        // Blocks of centres through stack buffers, so the distance and accumulation loops
+        // vectorise and only `exp` stays scalar.
+        const BLOCK: usize = 64;
         let mut sum = 0.0;
         let mut acc_m = [0.0; MAX_DIMS];
         let mut acc_s = [0.0; MAX_DIMS];
-        for (c, b) in self.centres.chunks_exact(k).zip(&self.weights) {
-            let mut r = 0.0;
-            for j in 0..k {
-                let diff = c[j] - m[j];
-                r += diff * diff * p[j];
+        let mut wq = [0.0; BLOCK];
+        let mut first = 0;
+        while first < self.weights.len() {
+            let len = BLOCK.min(self.weights.len() - first);
+            let centres = &self.centres[first * k..(first + len) * k];
+            let weights = &self.weights[first..first + len];
+            for (i, w) in wq[..len].iter_mut().enumerate() {
+                let c = &centres[i * k..(i + 1) * k];
+                let mut r = 0.0;
+                for j in 0..k {
+                    let diff = c[j] - m[j];
+                    r += diff * diff * p[j];
+                }
+                *w = r;
             }
-            let wq = b * (-0.5 * r).exp();
-            sum += wq;
-            for j in 0..k {
-                let diff = c[j] - m[j];
-                acc_m[j] += wq * diff;
-                acc_s[j] += wq * diff * diff;
+            for (w, b) in wq[..len].iter_mut().zip(weights) {
+                *w = b * (-0.5 * *w).exp();
+                sum += *w;
             }
+            for j in 0..k {
+                let (mut am, mut as_) = (0.0, 0.0);
+                for (i, w) in wq[..len].iter().enumerate() {
+                    let diff = centres[i * k + j] - m[j];
+                    am += w * diff;
+                    as_ += w * diff * diff;
+                }
+                acc_m[j] += am;
+                acc_s[j] += as_;
+            }
+            first += len;
         }
         let scale = self.signal_var * lambda;
         let value = scale * sum;

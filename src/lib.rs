@@ -12,6 +12,10 @@
 //! - [`model`]: the learned model as a versioned, validated file.
 //! - [`data`]: transitions and their CSV format.
 //! - [`plant`]: the plant interface and its backends (simulators, hardware bridges).
+//! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
+
+// Numerical kernels index several arrays in step; iterator chains would hide the algebra.
+#![allow(clippy::needless_range_loop)]
 
 pub mod config;
 pub mod data;
@@ -24,5 +28,6 @@ pub mod optim;
 pub mod plant;
 pub mod policy;
 pub mod support;
+pub mod synthetic;
 pub mod value;
 pub mod vi;

@@ -185,7 +185,11 @@ impl LearnedModel {
     pub fn to_file(&self) -> ModelFile {
         let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
         let gps = self.dynamics.gps();
-        let inputs = gps[0].inputs().chunks(ds + da).map(<[f64]>::to_vec).collect();
+        let inputs = gps[0]
+            .inputs()
+            .chunks(ds + da)
+            .map(<[f64]>::to_vec)
+            .collect();
         ModelFile {
             format: MODEL_FORMAT.to_string(),
             format_version: MODEL_FORMAT_VERSION,
@@ -260,41 +264,66 @@ impl LearnedModel {
             reason,
         };
         if file.format != MODEL_FORMAT {
-            return Err(invalid("format", format!("is {:?}, expected {MODEL_FORMAT:?}", file.format)));
+            return Err(invalid(
+                "format",
+                format!("is {:?}, expected {MODEL_FORMAT:?}", file.format),
+            ));
         }
         if file.format_version == 0 || file.format_version > MODEL_FORMAT_VERSION {
             return Err(invalid(
                 "format_version",
-                format!("is {}, this build reads 1..={MODEL_FORMAT_VERSION}", file.format_version),
+                format!(
+                    "is {}, this build reads 1..={MODEL_FORMAT_VERSION}",
+                    file.format_version
+                ),
             ));
         }
         let (ds, da) = (file.state_dim, file.action_dim);
         if ds == 0 || da == 0 {
-            return Err(invalid("state_dim", format!("{ds} states and {da} actions: both must be positive")));
+            return Err(invalid(
+                "state_dim",
+                format!("{ds} states and {da} actions: both must be positive"),
+            ));
         }
         let dim = ds + da;
         if file.dynamics.len() != ds {
-            return Err(invalid("dynamics", format!("has {} entries for {ds} state dimensions", file.dynamics.len())));
+            return Err(invalid(
+                "dynamics",
+                format!(
+                    "has {} entries for {ds} state dimensions",
+                    file.dynamics.len()
+                ),
+            ));
         }
         let n = file.training.inputs.len();
         if n == 0 {
             return Err(invalid("training.inputs", "is empty".into()));
         }
-        let inputs = flatten(&file.training.inputs, dim, "training.inputs").map_err(|r| invalid(&r.0, r.1))?;
+        let inputs = flatten(&file.training.inputs, dim, "training.inputs")
+            .map_err(|r| invalid(&r.0, r.1))?;
         if file.training.targets.len() != ds {
             return Err(invalid(
                 "training.targets",
-                format!("has {} columns for {ds} state dimensions", file.training.targets.len()),
+                format!(
+                    "has {} columns for {ds} state dimensions",
+                    file.training.targets.len()
+                ),
             ));
         }
         let mut gps = Vec::with_capacity(ds);
         for (j, (record, targets)) in file.dynamics.iter().zip(&file.training.targets).enumerate() {
             let field = format!("training.targets[{j}]");
             if targets.len() != n {
-                return Err(invalid(&field, format!("has {} values for {n} inputs", targets.len())));
+                return Err(invalid(
+                    &field,
+                    format!("has {} values for {n} inputs", targets.len()),
+                ));
             }
             if let Some(i) = targets.iter().position(|v| !v.is_finite()) {
-                return Err(invalid(&format!("{field}[{i}]"), format!("is {}", targets[i])));
+                return Err(invalid(
+                    &format!("{field}[{i}]"),
+                    format!("is {}", targets[i]),
+                ));
             }
             let hyper = GpHyperparameters {
                 lengthscales: record.lengthscales.clone(),
@@ -302,11 +331,16 @@ impl LearnedModel {
                 noise_std: record.noise_std,
             };
             let field = format!("dynamics[{j}]");
-            hyper.validate(dim).map_err(|e| invalid(&field, e.to_string()))?;
-            let gp = Gp::new(&inputs, dim, targets, hyper).map_err(|e| invalid(&field, e.to_string()))?;
+            hyper
+                .validate(dim)
+                .map_err(|e| invalid(&field, e.to_string()))?;
+            let gp = Gp::new(&inputs, dim, targets, hyper)
+                .map_err(|e| invalid(&field, e.to_string()))?;
             let stored = record.log_marginal_likelihood;
             let recomputed = gp.log_marginal_likelihood();
-            if !(stored.is_finite() && (stored - recomputed).abs() <= 1e-6 * recomputed.abs().max(1.0)) {
+            if !(stored.is_finite()
+                && (stored - recomputed).abs() <= 1e-6 * recomputed.abs().max(1.0))
+            {
                 return Err(invalid(
                     &format!("{field}.log_marginal_likelihood"),
                     format!("is {stored} but the data and hyperparameters give {recomputed}: file corrupt or edited"),
@@ -314,7 +348,8 @@ impl LearnedModel {
             }
             gps.push(gp);
         }
-        let dynamics = DynamicsModel::from_gps(ds, da, gps).map_err(|e| invalid("dynamics", e.to_string()))?;
+        let dynamics =
+            DynamicsModel::from_gps(ds, da, gps).map_err(|e| invalid("dynamics", e.to_string()))?;
         let policy = match file.policy {
             None => None,
             Some(p) => Some(Self::policy_from_record(p, ds, da).map_err(|r| invalid(&r.0, r.1))?),
@@ -326,32 +361,57 @@ impl LearnedModel {
         })
     }
 
-    fn policy_from_record(p: PolicyRecord, ds: usize, da: usize) -> Result<Policy, (String, String)> {
+    fn policy_from_record(
+        p: PolicyRecord,
+        ds: usize,
+        da: usize,
+    ) -> Result<Policy, (String, String)> {
         let err = |f: &str, r: String| (f.to_string(), r);
         if p.reward.goal.len() != ds || p.reward.weights.len() != ds {
             return Err(err(
                 "policy.reward",
-                format!("goal has {} and weights {} values for {ds} state dimensions", p.reward.goal.len(), p.reward.weights.len()),
+                format!(
+                    "goal has {} and weights {} values for {ds} state dimensions",
+                    p.reward.goal.len(),
+                    p.reward.weights.len()
+                ),
             ));
         }
-        let reward = p.reward.to_se_sum().map_err(|e| err("policy.reward", e.to_string()))?;
+        let reward = p
+            .reward
+            .to_se_sum()
+            .map_err(|e| err("policy.reward", e.to_string()))?;
         if !(p.gamma > 0.0 && p.gamma < 1.0) {
-            return Err(err("policy.gamma", format!("is {}, must be in (0, 1)", p.gamma)));
+            return Err(err(
+                "policy.gamma",
+                format!("is {}, must be in (0, 1)", p.gamma),
+            ));
         }
-        p.action_box.validate(da).map_err(|e| err("policy.action_box", e.to_string()))?;
+        p.action_box
+            .validate(da)
+            .map_err(|e| err("policy.action_box", e.to_string()))?;
         let v = &p.value;
         let support = flatten(&v.support, ds, "policy.value.support")?;
         let actions = flatten(&v.actions, da, "policy.value.actions")?;
         if v.values.len() != v.support.len() || v.actions.len() != v.support.len() {
             return Err(err(
                 "policy.value",
-                format!("{} support points, {} values, {} actions", v.support.len(), v.values.len(), v.actions.len()),
+                format!(
+                    "{} support points, {} values, {} actions",
+                    v.support.len(),
+                    v.values.len(),
+                    v.actions.len()
+                ),
             ));
         }
         let mut value = ValueFunction::new(ds, da, support, v.hyperparameters.clone())
             .map_err(|e| err("policy.value", e.to_string()))?;
-        value.set_values(&v.values).map_err(|e| err("policy.value.values", e.to_string()))?;
-        value.set_actions(&actions).map_err(|e| err("policy.value.actions", e.to_string()))?;
+        value
+            .set_values(&v.values)
+            .map_err(|e| err("policy.value.values", e.to_string()))?;
+        value
+            .set_actions(&actions)
+            .map_err(|e| err("policy.value.actions", e.to_string()))?;
         Ok(Policy {
             reward_spec: p.reward,
             reward,
@@ -367,7 +427,10 @@ fn flatten(rows: &[Vec<f64>], width: usize, field: &str) -> Result<Vec<f64>, (St
     let mut out = Vec::with_capacity(rows.len() * width);
     for (i, row) in rows.iter().enumerate() {
         if row.len() != width {
-            return Err((format!("{field}[{i}]"), format!("has {} values, expected {width}", row.len())));
+            return Err((
+                format!("{field}[{i}]"),
+                format!("has {} values, expected {width}", row.len()),
+            ));
         }
         if let Some(d) = row.iter().position(|v| !v.is_finite()) {
             return Err((format!("{field}[{i}][{d}]"), format!("is {}", row[d])));
@@ -379,8 +442,14 @@ fn flatten(rows: &[Vec<f64>], width: usize, field: &str) -> Result<Vec<f64>, (St
 
 /// Writes `bytes` to `path` through a temporary file in the same folder, fsynced and renamed.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     {
         let mut f = std::fs::File::create(&tmp)?;

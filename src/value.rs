@@ -32,7 +32,7 @@ impl ValueFunction {
         if support.is_empty() {
             return Err(GpError::NoData);
         }
-        if support.len() % state_dim != 0 {
+        if !support.len().is_multiple_of(state_dim) {
             return Err(GpError::Dimension(format!(
                 "{} support values are not rows of {state_dim}",
                 support.len()
@@ -45,7 +45,8 @@ impl ValueFunction {
         let kernel = SeArd::new(&hyper);
         let row = |i: usize| &support[i * state_dim..(i + 1) * state_dim];
         let k = DMatrix::from_fn(n, n, |i, j| kernel.eval(row(i), row(j)));
-        let chol = cholesky_with_jitter(&k, hyper.noise_std * hyper.noise_std, kernel.signal_var())?;
+        let chol =
+            cholesky_with_jitter(&k, hyper.noise_std * hyper.noise_std, kernel.signal_var())?;
         let sum = SeSum::new(
             state_dim,
             (0..state_dim).collect(),

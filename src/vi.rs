@@ -116,7 +116,11 @@ pub fn value_iteration(
                     let warm: [&[f64]; 1] = [current.action(i)];
                     debug_assert!(warm.len() <= MAX_WARM_STARTS);
                     let outcome = search.search(&q, s, &warm, a);
-                    let mut target = if outcome.value.is_finite() { outcome.value } else { 0.0 };
+                    let mut target = if outcome.value.is_finite() {
+                        outcome.value
+                    } else {
+                        0.0
+                    };
                     if config.clip_values {
                         target = target.clamp(0.0, upper);
                     }

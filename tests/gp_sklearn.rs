@@ -8,12 +8,19 @@ use serde_json::Value;
 const SETS: [&str; 3] = ["robot6", "mc2", "small3"];
 
 fn fixture(name: &str) -> Value {
-    let path = format!("{}/tests/fixtures/gp_{name}.json", env!("CARGO_MANIFEST_DIR"));
+    let path = format!(
+        "{}/tests/fixtures/gp_{name}.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
     serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
 }
 
 fn floats(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 fn rows(v: &Value) -> Vec<f64> {
@@ -44,11 +51,19 @@ fn log_marginal_likelihood_and_gradient_match_sklearn() {
             let mut grad = vec![0.0; dim + 2];
             let lml = evaluator.eval(&h.to_log_params(), Some(&mut grad)).unwrap();
             let expected = e["log_marginal_likelihood"].as_f64().unwrap();
-            assert!(close(lml, expected, 1e-8, 1e-8), "{name} {}: {lml} vs {expected}", e["label"]);
+            assert!(
+                close(lml, expected, 1e-8, 1e-8),
+                "{name} {}: {lml} vs {expected}",
+                e["label"]
+            );
             let expected_grad = floats(&e["gradient"]);
             let scale = expected_grad.iter().fold(1.0f64, |m, g| m.max(g.abs()));
             for (k, (g, eg)) in grad.iter().zip(&expected_grad).enumerate() {
-                assert!((g - eg).abs() <= 1e-7 * scale, "{name} {} grad[{k}]: {g} vs {eg}", e["label"]);
+                assert!(
+                    (g - eg).abs() <= 1e-7 * scale,
+                    "{name} {} grad[{k}]: {g} vs {eg}",
+                    e["label"]
+                );
             }
         }
     }
@@ -67,10 +82,22 @@ fn predictions_match_sklearn() {
             let mut ws = GpWorkspace::new(gp.len(), dim);
             let test_x = rows(&e["test_X"]);
             let y_scale = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            for (i, (m, v)) in floats(&e["pred_mean"]).iter().zip(floats(&e["pred_latent_var"])).enumerate() {
+            for (i, (m, v)) in floats(&e["pred_mean"])
+                .iter()
+                .zip(floats(&e["pred_latent_var"]))
+                .enumerate()
+            {
                 let (mean, var) = gp.predict(&test_x[i * dim..(i + 1) * dim], &mut ws);
-                assert!(close(mean, *m, 1e-6, 1e-9 * y_scale), "{name} {} mean {i}: {mean} vs {m}", e["label"]);
-                assert!(close(var, v, 1e-5, 1e-9 * signal_var), "{name} {} var {i}: {var} vs {v}", e["label"]);
+                assert!(
+                    close(mean, *m, 1e-6, 1e-9 * y_scale),
+                    "{name} {} mean {i}: {mean} vs {m}",
+                    e["label"]
+                );
+                assert!(
+                    close(var, v, 1e-5, 1e-9 * signal_var),
+                    "{name} {} var {i}: {var} vs {v}",
+                    e["label"]
+                );
             }
         }
     }
@@ -97,14 +124,19 @@ fn fit_reaches_at_least_the_sklearn_optimum() {
                 signal_std: b[dim],
                 noise_std: b[dim + 1],
             },
-            restarts: 8,
+            restarts: 4,
             max_iterations: 300,
             seed: 1,
         };
         let gp = fit(&x, dim, &y, &options).unwrap();
         let ours = gp.log_marginal_likelihood();
-        let theirs = f["sklearn_optimum"]["log_marginal_likelihood"].as_f64().unwrap();
-        assert!(ours >= theirs - 1e-6 * theirs.abs().max(1.0), "{name}: ours {ours} < sklearn {theirs}");
+        let theirs = f["sklearn_optimum"]["log_marginal_likelihood"]
+            .as_f64()
+            .unwrap();
+        assert!(
+            ours >= theirs - 1e-6 * theirs.abs().max(1.0),
+            "{name}: ours {ours} < sklearn {theirs}"
+        );
         eprintln!("{name}: LML ours {ours:.6} sklearn {theirs:.6}");
     }
 }
@@ -138,8 +170,17 @@ fn input_gradients_match_finite_differences() {
                     let (fd_m, fd_v) = ((mp - mm) / (2.0 * h), (vp - vm) / (2.0 * h));
                     let sm = (dm[c].abs() + fd_m.abs()) * 1e-5 + 1e-9 * (m0.abs() + 1.0) / h * 1e-6;
                     let sv = (dv[c].abs() + fd_v.abs()) * 1e-5 + 1e-12 * v0.abs().max(1e-12) / h;
-                    assert!((dm[c] - fd_m).abs() <= sm, "{name} dmean/dx{d}: {} vs {fd_m}", dm[c]);
-                    assert!((dv[c] - fd_v).abs() <= sv.max(1e-10 * e["signal_std"].as_f64().unwrap().powi(2) / h), "{name} dvar/dx{d}: {} vs {fd_v}", dv[c]);
+                    assert!(
+                        (dm[c] - fd_m).abs() <= sm,
+                        "{name} dmean/dx{d}: {} vs {fd_m}",
+                        dm[c]
+                    );
+                    assert!(
+                        (dv[c] - fd_v).abs()
+                            <= sv.max(1e-10 * e["signal_std"].as_f64().unwrap().powi(2) / h),
+                        "{name} dvar/dx{d}: {} vs {fd_v}",
+                        dv[c]
+                    );
                 }
             }
         }

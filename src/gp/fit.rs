@@ -39,8 +39,8 @@ pub struct RelativeBounds {
 impl Default for RelativeBounds {
     fn default() -> Self {
         Self {
-            lengthscale: [0.05, 100.0],
-            signal_std: [0.01, 100.0],
+            lengthscale: [0.05, 1e4],
+            signal_std: [1e-3, 1e3],
             noise_std: [1e-4, 1.0],
             noise_floor: 1e-8,
         }

@@ -13,8 +13,12 @@ pub struct Gp {
     dim: usize,
     inputs: Vec<f64>,
     targets: Vec<f64>,
-    /// Lower Cholesky factor of `K + σn² I` (+ jitter when needed).
-    chol_l: DMatrix<f64>,
+    /// Lower Cholesky factor `L` of `K + σn² I` (+ jitter when needed), packed by rows
+    /// (row `i` holds `i + 1` values): the triangular solves of a prediction then run over
+    /// contiguous memory, several times faster than a general solver at these sizes.
+    chol_rows: Vec<f64>,
+    /// `1 / L_ii`, so the substitutions multiply instead of dividing on their critical path.
+    chol_inv_diag: Vec<f64>,
     alpha: DVector<f64>,
     log_marginal_likelihood: f64,
 }
@@ -66,7 +70,8 @@ impl Gp {
             dim,
             inputs: inputs.to_vec(),
             targets: targets.to_vec(),
-            chol_l: chol.unpack(),
+            chol_inv_diag: (0..n).map(|i| 1.0 / chol.l_dirty()[(i, i)]).collect(),
+            chol_rows: pack_lower_rows(&chol.unpack()),
             alpha,
             log_marginal_likelihood,
         })
@@ -121,8 +126,7 @@ impl Gp {
     pub fn predict(&self, x: &[f64], ws: &mut GpWorkspace) -> (f64, f64) {
         self.fill_kernel_vector(x, ws);
         let mean = ws.k.dot(&self.alpha);
-        ws.v.copy_from(&ws.k);
-        self.chol_l.solve_lower_triangular_unchecked_mut(&mut ws.v);
+        self.solve_lower(&ws.k, &mut ws.v);
         let var = (self.kernel.signal_var() - ws.v.norm_squared()).max(0.0);
         (mean, var)
     }
@@ -145,28 +149,28 @@ impl Gp {
         self.fill_kernel_vector(x, ws);
         let n = self.len();
         let inv_len2 = self.kernel.inv_len2();
-        for i in 0..n {
-            let row = &self.inputs[i * self.dim..(i + 1) * self.dim];
-            let ki = ws.k[i];
-            for c in 0..g {
-                let d = first + c;
-                ws.dk[c * n + i] = -ki * (x[d] - row[d]) * inv_len2[d];
+        let k = ws.k.as_slice();
+        for c in 0..g {
+            let d = first + c;
+            let (xd, w) = (x[d], inv_len2[d]);
+            let dk = &mut ws.dk[c * n..(c + 1) * n];
+            for (i, out) in dk.iter_mut().enumerate() {
+                *out = -k[i] * (xd - self.inputs[i * self.dim + d]) * w;
             }
         }
         let mean = ws.k.dot(&self.alpha);
-        ws.v.copy_from(&ws.k);
-        self.chol_l.solve_lower_triangular_unchecked_mut(&mut ws.v);
+        self.solve_lower(&ws.k, &mut ws.v);
         let raw_var = self.kernel.signal_var() - ws.v.norm_squared();
-        // w = K_y⁻¹ k, reusing v.
-        self.chol_l
-            .tr_solve_lower_triangular_unchecked_mut(&mut ws.v);
+        // w = K_y⁻¹ k = L⁻ᵀ v, in place.
+        self.solve_lower_transposed_in_place(&mut ws.v);
+        let (alpha, w) = (self.alpha.as_slice(), ws.v.as_slice());
         for c in 0..g {
             let dk = &ws.dk[c * n..(c + 1) * n];
             let mut dm = 0.0;
             let mut dv = 0.0;
             for i in 0..n {
-                dm += dk[i] * self.alpha[i];
-                dv += dk[i] * ws.v[i];
+                dm += dk[i] * alpha[i];
+                dv += dk[i] * w[i];
             }
             d_mean[c] = dm;
             d_var[c] = if raw_var > 0.0 { -2.0 * dv } else { 0.0 };
@@ -174,12 +178,49 @@ impl Gp {
         (mean, raw_var.max(0.0))
     }
 
-    fn fill_kernel_vector(&self, x: &[f64], ws: &mut GpWorkspace) {
-        debug_assert!(x.len() == self.dim && ws.k.len() == self.len());
-        for i in 0..self.len() {
-            ws.k[i] = self
-                .kernel
-                .eval(x, &self.inputs[i * self.dim..(i + 1) * self.dim]);
+    /// `out = L⁻¹ b` by forward substitution.
+    fn solve_lower(&self, b: &DVector<f64>, out: &mut DVector<f64>) {
+        let out = out.as_mut_slice();
+        let b = b.as_slice();
+        for i in 0..b.len() {
+            let row = &self.chol_rows[i * (i + 1) / 2..i * (i + 1) / 2 + i + 1];
+            let mut acc = b[i];
+            for (l, v) in row[..i].iter().zip(&out[..i]) {
+                acc -= l * v;
+            }
+            out[i] = acc * self.chol_inv_diag[i];
         }
     }
+
+    /// `v ← L⁻ᵀ v` by back substitution, sweeping rows of `L` (column updates of `Lᵀ`).
+    fn solve_lower_transposed_in_place(&self, v: &mut DVector<f64>) {
+        let v = v.as_mut_slice();
+        for i in (0..v.len()).rev() {
+            let row = &self.chol_rows[i * (i + 1) / 2..i * (i + 1) / 2 + i + 1];
+            let w = v[i] * self.chol_inv_diag[i];
+            v[i] = w;
+            for (x, l) in v[..i].iter_mut().zip(&row[..i]) {
+                *x -= l * w;
+            }
+        }
+    }
+
+    fn fill_kernel_vector(&self, x: &[f64], ws: &mut GpWorkspace) {
+        debug_assert!(x.len() == self.dim && ws.k.len() == self.len());
+        for (k, row) in ws.k.iter_mut().zip(self.inputs.chunks_exact(self.dim)) {
+            *k = self.kernel.eval(x, row);
+        }
+    }
+}
+
+/// The lower triangle of a square matrix, packed by rows.
+fn pack_lower_rows(l: &DMatrix<f64>) -> Vec<f64> {
+    let n = l.nrows();
+    let mut rows = Vec::with_capacity(n * (n + 1) / 2);
+    for i in 0..n {
+        for j in 0..=i {
+            rows.push(l[(i, j)]);
+        }
+    }
+    rows
 }

@@ -75,7 +75,13 @@ impl ActionValue<'_> {
     }
 
     /// `Q(s, a)`, with `∂Q/∂a` written into `grad` (length `action_dim`).
-    pub fn eval_with_gradient(&self, s: &[f64], a: &[f64], ws: &mut QWorkspace, grad: &mut [f64]) -> f64 {
+    pub fn eval_with_gradient(
+        &self,
+        s: &[f64],
+        a: &[f64],
+        ws: &mut QWorkspace,
+        grad: &mut [f64],
+    ) -> f64 {
         let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
         self.dynamics.predict_with_action_gradient(
             s,
@@ -99,7 +105,8 @@ impl ActionValue<'_> {
         for (c, g) in grad.iter_mut().enumerate().take(da) {
             let mut acc = 0.0;
             for j in 0..ds {
-                acc += ws.dq_dmean[j] * ws.d_mean[j * da + c] + ws.dq_dvar[j] * ws.d_var[j * da + c];
+                acc +=
+                    ws.dq_dmean[j] * ws.d_mean[j * da + c] + ws.dq_dvar[j] * ws.d_var[j * da + c];
             }
             *g = acc;
         }

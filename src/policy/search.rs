@@ -42,7 +42,9 @@ impl ActionBox {
         }
         for (i, (l, h)) in self.lo.iter().zip(&self.hi).enumerate() {
             if !(l.is_finite() && h.is_finite() && l < h) {
-                return Err(SearchError::InvalidBox(format!("dimension {i} is [{l}, {h}]")));
+                return Err(SearchError::InvalidBox(format!(
+                    "dimension {i} is [{l}, {h}]"
+                )));
             }
         }
         Ok(())
@@ -129,23 +131,43 @@ pub const MAX_WARM_STARTS: usize = 4;
 
 impl ActionSearch {
     /// A search for models shaped like `dynamics` over `action_box`.
-    pub fn new(dynamics: &DynamicsModel, action_box: ActionBox, config: SearchConfig) -> Result<Self, SearchError> {
+    pub fn new(
+        dynamics: &DynamicsModel,
+        action_box: ActionBox,
+        config: SearchConfig,
+    ) -> Result<Self, SearchError> {
         let da = dynamics.action_dim();
         action_box.validate(da)?;
-        let centre: Vec<f64> = action_box.lo.iter().zip(&action_box.hi).map(|(l, h)| 0.5 * (l + h)).collect();
-        let half: Vec<f64> = action_box.lo.iter().zip(&action_box.hi).map(|(l, h)| 0.5 * (h - l)).collect();
+        let centre: Vec<f64> = action_box
+            .lo
+            .iter()
+            .zip(&action_box.hi)
+            .map(|(l, h)| 0.5 * (l + h))
+            .collect();
+        let half: Vec<f64> = action_box
+            .lo
+            .iter()
+            .zip(&action_box.hi)
+            .map(|(l, h)| 0.5 * (h - l))
+            .collect();
         let mut spread_starts = Vec::new();
         // The safe action first: it is always a sensible candidate.
         let mut safe = vec![0.0; da];
         action_box.safe_action(&mut safe);
-        spread_starts.extend(safe.iter().enumerate().map(|(i, a)| (a - centre[i]) / half[i]));
+        spread_starts.extend(
+            safe.iter()
+                .enumerate()
+                .map(|(i, a)| (a - centre[i]) / half[i]),
+        );
         if config.corner_starts && da <= 4 {
             for corner in 0..(1usize << da) {
-                spread_starts.extend((0..da).map(|i| if corner >> i & 1 == 1 { 1.0 } else { -1.0 }));
+                spread_starts
+                    .extend((0..da).map(|i| if corner >> i & 1 == 1 { 1.0 } else { -1.0 }));
             }
         }
         for k in 1..=config.halton_starts {
-            spread_starts.extend((0..da).map(|i| 2.0 * radical_inverse(k, PRIMES[i % PRIMES.len()]) - 1.0));
+            spread_starts
+                .extend((0..da).map(|i| 2.0 * radical_inverse(k, PRIMES[i % PRIMES.len()]) - 1.0));
         }
         let candidate_count = spread_starts.len() / da + MAX_WARM_STARTS;
         Ok(Self {
@@ -180,7 +202,13 @@ impl ActionSearch {
     }
 
     /// Climbs `Q(s, ·)` from `start` and writes the action reached into `out`.
-    pub fn refine(&mut self, q: &ActionValue, s: &[f64], start: &[f64], out: &mut [f64]) -> SearchOutcome {
+    pub fn refine(
+        &mut self,
+        q: &ActionValue,
+        s: &[f64],
+        start: &[f64],
+        out: &mut [f64],
+    ) -> SearchOutcome {
         let da = self.u.len();
         for i in 0..da {
             self.u[i] = (start[i] - self.centre[i]) / self.half[i];
@@ -191,13 +219,20 @@ impl ActionSearch {
 
     /// Screens the warm starts (at most [`MAX_WARM_STARTS`]) and the spread starts by `Q`,
     /// refines the best `refine_best` of them, and writes the best action into `out`.
-    pub fn search(&mut self, q: &ActionValue, s: &[f64], warm_starts: &[&[f64]], out: &mut [f64]) -> SearchOutcome {
+    pub fn search(
+        &mut self,
+        q: &ActionValue,
+        s: &[f64],
+        warm_starts: &[&[f64]],
+        out: &mut [f64],
+    ) -> SearchOutcome {
         let da = self.u.len();
         let warm = warm_starts.len().min(MAX_WARM_STARTS);
         let count = warm + self.spread_starts.len() / da;
         for (w, start) in warm_starts.iter().take(warm).enumerate() {
             for i in 0..da {
-                self.candidates[w * da + i] = ((start[i] - self.centre[i]) / self.half[i]).clamp(-1.0, 1.0);
+                self.candidates[w * da + i] =
+                    ((start[i] - self.centre[i]) / self.half[i]).clamp(-1.0, 1.0);
             }
         }
         self.candidates[warm * da..count * da].copy_from_slice(&self.spread_starts);
@@ -209,14 +244,15 @@ impl ActionSearch {
             }
             let v = q.eval(s, &self.a, &mut self.workspace);
             evaluations += 1;
-            self.screened.push((if v.is_finite() { v } else { f64::NEG_INFINITY }, c));
+            self.screened
+                .push((if v.is_finite() { v } else { f64::NEG_INFINITY }, c));
         }
-        self.screened
-            .sort_unstable_by(|x, y| y.0.total_cmp(&x.0));
+        self.screened.sort_unstable_by(|x, y| y.0.total_cmp(&x.0));
         let mut best = f64::NEG_INFINITY;
         for r in 0..self.config.refine_best.max(1).min(count) {
             let c = self.screened[r].1;
-            self.u.copy_from_slice(&self.candidates[c * da..(c + 1) * da]);
+            self.u
+                .copy_from_slice(&self.candidates[c * da..(c + 1) * da]);
             let (value, evals) = self.climb(q, s);
             evaluations += evals;
             if value > best {
@@ -253,15 +289,27 @@ impl ActionSearch {
             }
             -v
         });
-        let value = if report.value.is_finite() { -report.value } else { f64::NEG_INFINITY };
+        let value = if report.value.is_finite() {
+            -report.value
+        } else {
+            f64::NEG_INFINITY
+        };
         (value, report.evaluations)
     }
 
-    fn finish(&mut self, q: &ActionValue, s: &[f64], value: f64, evaluations: usize, out: &mut [f64]) -> SearchOutcome {
+    fn finish(
+        &mut self,
+        q: &ActionValue,
+        s: &[f64],
+        value: f64,
+        evaluations: usize,
+        out: &mut [f64],
+    ) -> SearchOutcome {
         let finite = value.is_finite() && self.u.iter().all(|v| v.is_finite());
         if finite {
             for (i, o) in out.iter_mut().enumerate() {
-                *o = (self.centre[i] + self.half[i] * self.u[i]).clamp(self.action_box.lo[i], self.action_box.hi[i]);
+                *o = (self.centre[i] + self.half[i] * self.u[i])
+                    .clamp(self.action_box.lo[i], self.action_box.hi[i]);
             }
             SearchOutcome {
                 value,

@@ -1,0 +1,209 @@
+//! Benchmarks of the math core on a robot-sized model (30 transitions, 6 GP inputs, 250 support
+//! points): one `Q(s,a)` + gradient, one warm-started action search, one multi-start search,
+//! one value-iteration sweep, and GP fits of 30 and 500 points.
+//!
+//! Run: `cargo bench --bench core` (add `-- --quick` for fewer samples, `-- --q-only` to loop
+//! on `Q` alone under a profiler). Latencies are printed as
+//! percentiles from an HDR histogram (ns).
+
+use hdrhistogram::Histogram;
+use pvi::gp::{fit, FitOptions};
+use pvi::policy::{ActionSearch, QWorkspace, SearchConfig};
+use pvi::synthetic::robot_model;
+use pvi::value::ValueFunction;
+use pvi::vi::{value_iteration, ViConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::hint::black_box;
+use std::time::Instant;
+
+fn report(name: &str, h: &Histogram<u64>) {
+    println!(
+        "{name:<44} n={:<7} p50={:>10} p90={:>10} p99={:>10} p99.9={:>10} max={:>10} ns",
+        h.len(),
+        h.value_at_quantile(0.5),
+        h.value_at_quantile(0.9),
+        h.value_at_quantile(0.99),
+        h.value_at_quantile(0.999),
+        h.max()
+    );
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 3_600_000_000_000, 3).unwrap_or_else(|e| panic!("histogram: {e}"))
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    // `--q-only`: just the Q + gradient loop, many times (for a profiler).
+    let q_only = std::env::args().any(|a| a == "--q-only");
+    let samples = if quick { 2_000 } else { 20_000 };
+    let model = robot_model(30, 250, 1);
+    let policy = model
+        .policy
+        .as_ref()
+        .unwrap_or_else(|| panic!("synthetic model has a policy"));
+    let q = model
+        .action_value()
+        .unwrap_or_else(|| panic!("synthetic model has a policy"));
+    let mut ws = QWorkspace::new(&model.dynamics);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let states: Vec<[f64; 3]> = (0..1024)
+        .map(|_| {
+            [
+                rng.random_range(-0.1..1.1),
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.1..0.1),
+            ]
+        })
+        .collect();
+    let actions: Vec<[f64; 3]> = (0..1024)
+        .map(|_| {
+            [
+                rng.random_range(-3000.0..3000.0),
+                rng.random_range(-3000.0..3000.0),
+                rng.random_range(-3000.0..3000.0),
+            ]
+        })
+        .collect();
+    println!(
+        "model: {} transitions, {} GP inputs, {} support points",
+        model.dynamics.len(),
+        6,
+        policy.value.len()
+    );
+
+    let mut h = histogram();
+    let mut grad = [0.0; 3];
+    for i in 0..samples {
+        let t = Instant::now();
+        black_box(q.eval_with_gradient(&states[i % 1024], &actions[i % 1024], &mut ws, &mut grad));
+        h.record(t.elapsed().as_nanos() as u64).ok();
+    }
+    report("Q(s,a) + dQ/da", &h);
+    if q_only {
+        for i in 0..2_000_000 {
+            black_box(q.eval_with_gradient(
+                &states[i % 1024],
+                &actions[i % 1024],
+                &mut ws,
+                &mut grad,
+            ));
+        }
+        return;
+    }
+
+    // Warm start as the policy server does it: from the last action of a trajectory of nearby states.
+    let mut search = ActionSearch::new(
+        &model.dynamics,
+        policy.action_box.clone(),
+        SearchConfig::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut h = histogram();
+    let mut evals = histogram();
+    let mut action = [0.0; 3];
+    let mut last = [0.0; 3];
+    last.copy_from_slice(
+        policy
+            .value
+            .action(policy.value.nearest_support(&[0.0, 0.0, 0.0])),
+    );
+    for i in 0..samples {
+        let k = i % 1000;
+        let s = [k as f64 / 1000.0, 0.0, 0.0];
+        let t = Instant::now();
+        let outcome = search.refine(&q, &s, &last, &mut action);
+        h.record(t.elapsed().as_nanos() as u64).ok();
+        evals.record(outcome.evaluations as u64).ok();
+        if k == 999 {
+            last.copy_from_slice(policy.value.action(0));
+        } else {
+            last = action;
+        }
+    }
+    report("action search, warm start (last action)", &h);
+    println!(
+        "{:<44} p50={} p99={} max={}",
+        "  Q evaluations per warm search",
+        evals.value_at_quantile(0.5),
+        evals.value_at_quantile(0.99),
+        evals.max()
+    );
+
+    let mut h = histogram();
+    for i in 0..samples {
+        let s = states[i % 1024];
+        let t = Instant::now();
+        let nearest = policy.value.nearest_support(&s);
+        black_box(search.refine(&q, &s, policy.value.action(nearest), &mut action));
+        h.record(t.elapsed().as_nanos() as u64).ok();
+    }
+    report("action search, warm start (nearest support)", &h);
+
+    let mut h = histogram();
+    for i in 0..samples / 10 {
+        let s = states[i % 1024];
+        let t = Instant::now();
+        black_box(search.search(&q, &s, &[&last], &mut action));
+        h.record(t.elapsed().as_nanos() as u64).ok();
+    }
+    report("action search, multi-start (VI)", &h);
+
+    let sweeps = if quick { 3 } else { 10 };
+    let mut h = histogram();
+    for _ in 0..sweeps {
+        let mut value = ValueFunction::new(
+            3,
+            3,
+            policy.value.support().to_vec(),
+            policy.value.hyperparameters().clone(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        value
+            .set_values(policy.value.values())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let config = ViConfig {
+            max_sweeps: 1,
+            ..Default::default()
+        };
+        let t = Instant::now();
+        value_iteration(
+            &model.dynamics,
+            &policy.reward,
+            &mut value,
+            &policy.action_box,
+            &config,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        h.record(t.elapsed().as_nanos() as u64).ok();
+    }
+    report(
+        &format!(
+            "VI sweep, 250 points ({} threads)",
+            rayon::current_num_threads()
+        ),
+        &h,
+    );
+
+    for (n, dim, repeats) in [
+        (30usize, 6usize, if quick { 3 } else { 10 }),
+        (500, 2, if quick { 1 } else { 3 }),
+    ] {
+        let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+        let x: Vec<f64> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f64> = x
+            .chunks(dim)
+            .map(|r| (2.0 * r[0]).sin() + 0.3 * r[dim - 1] + 0.01 * rng.random_range(-1.0..1.0))
+            .collect();
+        let mut options = FitOptions::for_data(&x, dim, &y);
+        options.restarts = 4;
+        let mut h = histogram();
+        for _ in 0..repeats {
+            let t = Instant::now();
+            black_box(fit(&x, dim, &y, &options).unwrap_or_else(|e| panic!("{e}")));
+            h.record(t.elapsed().as_nanos() as u64).ok();
+        }
+        report(&format!("GP fit, {n} points x {dim} inputs, 5 starts"), &h);
+    }
+}

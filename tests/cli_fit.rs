@@ -1,0 +1,87 @@
+//! `pvi fit` end to end: a transitions CSV in, `model.json` out, with likelihoods at least as
+//! good as scikit-learn's fitted optimum, and malformed files refused with file, row and column.
+
+use serde_json::Value;
+use std::path::PathBuf;
+use std::process::Command;
+
+fn fixtures() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("pvi-cli-fit-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn fit_writes_the_model_with_sklearn_grade_likelihoods() {
+    let dir = scratch("ok");
+    let out = dir.join("model.json");
+    let status = Command::new(env!("CARGO_BIN_EXE_pvi"))
+        .args(["fit", "--transitions"])
+        .arg(fixtures().join("transitions_small.csv"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let model: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let oracle: Value = serde_json::from_str(
+        &std::fs::read_to_string(fixtures().join("transitions_small_sklearn.json")).unwrap(),
+    )
+    .unwrap();
+    let dynamics = model["dynamics"].as_array().unwrap();
+    assert_eq!(dynamics.len(), 2);
+    for (j, d) in dynamics.iter().enumerate() {
+        assert_eq!(d["lengthscales"].as_array().unwrap().len(), 3, "s0, s1, a0");
+        assert!(d["signal_std"].as_f64().unwrap() > 0.0 && d["noise_std"].as_f64().unwrap() > 0.0);
+        let ours = d["log_marginal_likelihood"].as_f64().unwrap();
+        let theirs = oracle["dims"][j]["log_marginal_likelihood"]
+            .as_f64()
+            .unwrap();
+        assert!(
+            ours >= theirs - 1e-6 * theirs.abs(),
+            "dim {j}: ours {ours} < sklearn {theirs}"
+        );
+    }
+    // The model loads back through the validating loader.
+    pvi::model::LearnedModel::load_json(&out).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn malformed_transitions_are_refused_naming_file_row_and_column() {
+    let dir = scratch("bad");
+    let cases = [
+        ("missing.csv", "s0,s1,a0,n0\n1,2,3,4\n", "n1"),
+        ("text.csv", "s0,a0,n0\n1,2,3\n1,x,3\n", "a0"),
+        ("nan.csv", "s0,a0,n0\n1,2,3\n1,2,NaN\n", "n0"),
+        ("ragged.csv", "s0,a0,n0\n1,2,3\n1,2\n", "line 3"),
+    ];
+    for (name, text, needle) in cases {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        let output = Command::new(env!("CARGO_BIN_EXE_pvi"))
+            .args(["fit", "--transitions"])
+            .arg(&path)
+            .arg("--out")
+            .arg(dir.join("never.json"))
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{name} was accepted");
+        assert!(
+            stderr.contains(name) && stderr.contains(needle),
+            "{name}: {stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+    }
+    assert!(!dir.join("never.json").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}

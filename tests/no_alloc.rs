@@ -1,0 +1,84 @@
+//! The policy's hot path — `Q`, its gradient, and the action search — does not allocate once a
+//! model is loaded. A counting global allocator counts every allocation made by this thread
+//! while the measured section runs.
+
+use pvi::policy::{ActionSearch, QWorkspace, SearchConfig};
+use pvi::synthetic::robot_model;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct CountingAllocator;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<usize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator;
+
+fn allocations_during(f: impl FnOnce()) -> usize {
+    COUNT.with(|c| c.set(0));
+    COUNTING.with(|c| c.set(true));
+    f();
+    COUNTING.with(|c| c.set(false));
+    COUNT.with(Cell::get)
+}
+
+#[test]
+fn the_counter_sees_allocations() {
+    let n = allocations_during(|| {
+        std::hint::black_box(vec![1u8; 64]);
+    });
+    assert_eq!(n, 1);
+}
+
+#[test]
+fn q_gradient_and_action_search_do_not_allocate() {
+    let model = robot_model(30, 250, 11);
+    let policy = model.policy.as_ref().unwrap();
+    let q = model.action_value().unwrap();
+    let mut ws = QWorkspace::new(&model.dynamics);
+    let mut search = ActionSearch::new(
+        &model.dynamics,
+        policy.action_box.clone(),
+        SearchConfig::default(),
+    )
+    .unwrap();
+    let mut grad = [0.0; 3];
+    let mut action = [0.0; 3];
+    let mut sink = 0.0;
+    let n = allocations_during(|| {
+        for i in 0..200 {
+            let s = [i as f64 / 200.0, 0.01, -0.02];
+            sink += q.eval(&s, &[100.0, -200.0, 300.0], &mut ws);
+            sink += q.eval_with_gradient(&s, &[100.0, -200.0, 300.0], &mut ws, &mut grad);
+            let nearest = policy.value.nearest_support(&s);
+            let warm = policy.value.action(nearest);
+            sink += search.refine(&q, &s, warm, &mut action).value;
+            sink += search
+                .search(&q, &s, &[warm, &action.clone()], &mut action)
+                .value;
+        }
+    });
+    assert!(sink.is_finite());
+    assert_eq!(n, 0, "{n} allocations on the hot path");
+}

@@ -1,0 +1,210 @@
+//! `Q(s,a)`, its action gradient, the action search, value iteration and the model file,
+//! each against an independent oracle (finite differences, brute-force grids, the Bellman
+//! equation, a save/load round trip).
+
+use pvi::dynamics::DynamicsModel;
+use pvi::expectation::SeSum;
+use pvi::model::LearnedModel;
+use pvi::policy::{ActionBox, ActionSearch, ActionValue, QWorkspace, SearchConfig};
+use pvi::synthetic::{robot_model, WHEEL_RPM_LIMIT};
+use pvi::value::ValueFunction;
+use pvi::vi::{value_iteration, ViConfig};
+
+#[test]
+fn q_gradient_matches_finite_differences() {
+    let model = robot_model(30, 250, 3);
+    let q = model.action_value().unwrap();
+    let mut ws = QWorkspace::new(&model.dynamics);
+    let mut grad = [0.0; 3];
+    for (s, a) in [
+        ([0.0, 0.0, 0.0], [1200.0, -800.0, 300.0]),
+        ([0.5, 0.05, -0.05], [-2500.0, 2000.0, 100.0]),
+        ([0.9, -0.1, 0.1], [10.0, -20.0, 2900.0]),
+    ] {
+        let value = q.eval_with_gradient(&s, &a, &mut ws, &mut grad);
+        assert!((value - q.eval(&s, &a, &mut ws)).abs() < 1e-12);
+        for c in 0..3 {
+            let h = 0.5; // rpm: small against the GP's action lengthscales
+            let (mut ap, mut am) = (a, a);
+            ap[c] += h;
+            am[c] -= h;
+            let fd = (q.eval(&s, &ap, &mut ws) - q.eval(&s, &am, &mut ws)) / (2.0 * h);
+            let tol = 1e-5 * (fd.abs() + grad[c].abs()) + 1e-12;
+            assert!(
+                (fd - grad[c]).abs() <= tol,
+                "s {s:?} a {a:?} dQ/da{c}: analytic {} fd {fd}",
+                grad[c]
+            );
+        }
+    }
+}
+
+#[test]
+fn search_finds_the_brute_force_maximum() {
+    let model = robot_model(30, 250, 5);
+    let policy = model.policy.as_ref().unwrap();
+    let q = model.action_value().unwrap();
+    let mut search = ActionSearch::new(
+        &model.dynamics,
+        policy.action_box.clone(),
+        SearchConfig::default(),
+    )
+    .unwrap();
+    let mut ws = QWorkspace::new(&model.dynamics);
+    for s in [[0.0, 0.0, 0.0], [0.6, 0.1, 0.0]] {
+        let mut best = f64::NEG_INFINITY;
+        let steps = 24;
+        for i in 0..=steps {
+            for j in 0..=steps {
+                for k in 0..=steps {
+                    let grid = |t: usize| {
+                        -WHEEL_RPM_LIMIT + 2.0 * WHEEL_RPM_LIMIT * t as f64 / steps as f64
+                    };
+                    best = best.max(q.eval(&s, &[grid(i), grid(j), grid(k)], &mut ws));
+                }
+            }
+        }
+        let mut a = [0.0; 3];
+        let outcome = search.search(&q, &s, &[], &mut a);
+        assert!(!outcome.fell_back_to_safe);
+        assert!(a.iter().all(|v| v.abs() <= WHEEL_RPM_LIMIT));
+        assert!((outcome.value - q.eval(&s, &a, &mut ws)).abs() < 1e-12);
+        // The search may only beat the grid, or fall short of it by a hair.
+        assert!(
+            outcome.value >= best - 1e-4,
+            "s {s:?}: search {} < grid {best}",
+            outcome.value
+        );
+        // A warm start at the optimum stays there.
+        let mut b = [0.0; 3];
+        let warm = search.refine(&q, &s, &a, &mut b);
+        assert!(warm.value >= outcome.value - 1e-9);
+    }
+}
+
+/// A 1-D integrator `s' = s + 0.1·a` with the goal at 0, learned from exact data.
+fn integrator() -> (DynamicsModel, SeSum, ActionBox) {
+    let mut data = pvi::data::transitions::Transitions::new(1, 1);
+    for i in 0..25 {
+        let s = -1.0 + 2.0 * (i % 5) as f64 / 4.0;
+        let a = -1.0 + 2.0 * (i / 5) as f64 / 4.0;
+        data.push(&[s], &[a], &[s + 0.1 * a]).unwrap();
+    }
+    let dynamics = DynamicsModel::fit(&data, &Default::default()).unwrap();
+    let reward = SeSum::saturating_reward(&[0.0], &[1.0], 0.2).unwrap();
+    let action_box = ActionBox {
+        lo: vec![-1.0],
+        hi: vec![1.0],
+    };
+    (dynamics, reward, action_box)
+}
+
+#[test]
+fn value_iteration_satisfies_the_bellman_equation() {
+    let (dynamics, reward, action_box) = integrator();
+    let support: Vec<f64> = (0..21).map(|i| -1.0 + 0.1 * i as f64).collect();
+    let hyper = pvi::gp::GpHyperparameters {
+        lengthscales: vec![0.15],
+        signal_std: 1.0,
+        noise_std: 0.1,
+    };
+    let mut value = ValueFunction::new(1, 1, support, hyper).unwrap();
+    let config = ViConfig {
+        gamma: 0.8,
+        tolerance: 1e-6,
+        max_sweeps: 300,
+        ..Default::default()
+    };
+    let report = value_iteration(&dynamics, &reward, &mut value, &action_box, &config).unwrap();
+    assert!(report.converged, "{report:?}");
+    let q = ActionValue {
+        dynamics: &dynamics,
+        reward: &reward,
+        value: Some(value.as_se_sum()),
+        gamma: config.gamma,
+    };
+    let mut ws = QWorkspace::new(&dynamics);
+    let upper = 1.0 / (1.0 - config.gamma);
+    for i in 0..value.len() {
+        let s = value.support_point(i).to_vec();
+        // Oracle for the max: a fine grid over the action.
+        let best = (0..=400)
+            .map(|k| {
+                q.eval(&s, &[-1.0 + k as f64 / 200.0], &mut ws)
+                    .clamp(0.0, upper)
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            (value.values()[i] - best).abs() < 1e-4,
+            "V(s_{i}) = {} vs max_a Q = {best}",
+            value.values()[i]
+        );
+        // The stored action drives toward the goal.
+        let a = value.action(i)[0];
+        if s[0] > 0.15 {
+            assert!(a < -0.5, "at {s:?} the action {a} does not head for 0");
+        } else if s[0] < -0.15 {
+            assert!(a > 0.5, "at {s:?} the action {a} does not head for 0");
+        }
+    }
+    // Values fall off with the distance from the goal.
+    assert!(value.eval(&[0.0]) > value.eval(&[0.5]) && value.eval(&[0.5]) > value.eval(&[1.0]));
+}
+
+#[test]
+fn model_round_trips_through_json_and_refuses_damage() {
+    let model = robot_model(30, 50, 9);
+    let dir = std::env::temp_dir().join(format!("pvi-model-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.json");
+    model.save_json(&path).unwrap();
+    let loaded = LearnedModel::load_json(&path).unwrap();
+    let (q1, q2) = (
+        model.action_value().unwrap(),
+        loaded.action_value().unwrap(),
+    );
+    let (mut w1, mut w2) = (
+        QWorkspace::new(&model.dynamics),
+        QWorkspace::new(&loaded.dynamics),
+    );
+    let (s, a) = ([0.3, 0.0, 0.1], [500.0, -500.0, 1000.0]);
+    assert!((q1.eval(&s, &a, &mut w1) - q2.eval(&s, &a, &mut w2)).abs() < 1e-12);
+    assert_eq!(model.to_file(), loaded.to_file());
+
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let expect_error = |json: &serde_json::Value, needle: &str| {
+        let bytes = serde_json::to_vec(json).unwrap();
+        let err = LearnedModel::from_json_bytes(&bytes, "test-model")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("test-model") && err.contains(needle),
+            "{err} lacks {needle}"
+        );
+    };
+    let original = json.clone();
+    json["dynamics"][1]["lengthscales"][0] = serde_json::json!(0.123);
+    expect_error(&json, "dynamics[1].log_marginal_likelihood");
+    json = original.clone();
+    json["dynamics"][0]["lengthscales"] = serde_json::json!([1.0, 2.0]);
+    expect_error(&json, "dynamics[0]");
+    json = original.clone();
+    json["policy"]["gamma"] = serde_json::json!(1.5);
+    expect_error(&json, "policy.gamma");
+    json = original.clone();
+    json["policy"]["value"]["actions"][3] = serde_json::json!([1.0]);
+    expect_error(&json, "policy.value.actions[3]");
+    json = original.clone();
+    json["format_version"] = serde_json::json!(99);
+    expect_error(&json, "format_version");
+    json = original;
+    json["surprise"] = serde_json::json!(1);
+    expect_error(&json, "surprise");
+    let truncated = &text.as_bytes()[..text.len() / 2];
+    let err = LearnedModel::from_json_bytes(truncated, "half.json")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("half.json") && err.contains("line"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
