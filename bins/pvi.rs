@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 use pvi::data::transitions::read_csv;
 use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
+use pvi::learn::{RunConfig, RunEvent};
 use pvi::model::LearnedModel;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -35,6 +36,21 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Learn a task in one process (Algorithm 1) and write the run folder.
+    Learn {
+        /// Run config (TOML), e.g. config/robotino.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Seed (overrides episodes.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Override a config key: `--set learner.vi.gamma=0.5` (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Run folder (default runs/<timestamp>).
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -46,6 +62,12 @@ fn main() -> ExitCode {
             restarts,
             seed,
         } => fit(&transitions, &out, restarts, seed),
+        Command::Learn {
+            config,
+            seed,
+            overrides,
+            run_dir,
+        } => learn(&config, seed, &overrides, run_dir),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -105,4 +127,71 @@ fn fit(
         );
     }
     Ok(())
+}
+
+fn learn(
+    config_path: &std::path::Path,
+    seed: Option<u64>,
+    overrides: &[String],
+    run_dir: Option<PathBuf>,
+) -> Result<(), String> {
+    let config: RunConfig = pvi::config::load(config_path, overrides).map_err(|e| e.to_string())?;
+    let seed = seed.unwrap_or(config.episodes.seed);
+    let run_dir =
+        run_dir.unwrap_or_else(|| PathBuf::from("runs").join(format!("learn-{}", unix_seconds())));
+    std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    println!(
+        "{:>7} {:>11} {:>7} {:>9} {:>10} {:>9} {:>12} {:>8}",
+        "episode",
+        "transitions",
+        "support",
+        "VI sweeps",
+        "learner s",
+        "return",
+        "final err m",
+        "success"
+    );
+    let outcome = pvi::learn::learn(&config, seed, |event| match event {
+        RunEvent::Learning {
+            episode,
+            transitions,
+        } => {
+            eprint!("  learning for episode {episode} from {transitions} transitions ...\r");
+        }
+        RunEvent::Episode(row) => {
+            println!(
+                "{:>7} {:>11} {:>7} {:>9} {:>10.2} {:>9.3} {:>12} {:>8}",
+                row.episode,
+                row.transitions,
+                row.support_points,
+                row.vi_sweeps,
+                row.learner_seconds,
+                row.episode_return,
+                row.final_error_m
+                    .map_or("-".to_string(), |e| format!("{e:.4}")),
+                row.success
+            );
+        }
+    })
+    .map_err(|e| e.to_string())?;
+    if let Some(model) = &outcome.model {
+        model
+            .save_json(&run_dir.join("model.json"))
+            .map_err(|e| e.to_string())?;
+    }
+    outcome
+        .transitions
+        .write_csv(&run_dir.join("transitions.csv"))
+        .map_err(|e| e.to_string())?;
+    let episodes = serde_json::to_vec_pretty(&outcome.rows).map_err(|e| e.to_string())?;
+    pvi::model::write_atomically(&run_dir.join("episodes.json"), &episodes)
+        .map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    println!("run folder: {}", run_dir.display());
+    Ok(())
+}
+
+fn unix_seconds() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
 }

@@ -49,6 +49,11 @@ pub trait Plant: Send {
     fn tick(&mut self) -> Result<(), PlantError>;
     /// Writes the current observation into `out` (length `spec().state_dim`).
     fn observe(&mut self, out: &mut [f64]) -> Result<(), PlantError>;
+    /// Writes the noise-free observation where the backend knows it (a simulator's true
+    /// state); a hardware bridge reports its measurement. Results are judged on this.
+    fn ground_truth(&mut self, out: &mut [f64]) -> Result<(), PlantError> {
+        self.observe(out)
+    }
     /// The action that brings the plant to a safe stop.
     fn safe_action(&self, out: &mut [f64]) {
         out.iter_mut().for_each(|a| *a = 0.0);

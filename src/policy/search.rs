@@ -201,6 +201,11 @@ impl ActionSearch {
         &self.action_box
     }
 
+    /// `Q(s, a)` through this search's workspace.
+    pub fn value(&mut self, q: &ActionValue, s: &[f64], a: &[f64]) -> f64 {
+        q.eval(s, a, &mut self.workspace)
+    }
+
     /// Climbs `Q(s, ·)` from `start` and writes the action reached into `out`.
     pub fn refine(
         &mut self,

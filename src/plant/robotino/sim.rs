@@ -449,6 +449,19 @@ impl Plant for RobotinoSim {
         Ok(())
     }
 
+    /// Writes the true pose and the true body velocity (slip included).
+    fn ground_truth(&mut self, out: &mut [f64]) -> Result<(), PlantError> {
+        if out.len() != 6 {
+            return Err(PlantError::Backend(format!(
+                "robotino observation buffer must have length 6, got {}",
+                out.len()
+            )));
+        }
+        out[..3].copy_from_slice(&self.pose);
+        out[3..].copy_from_slice(&self.true_body_velocity());
+        Ok(())
+    }
+
     /// Writes `[x, y, θ, vx, vy, ω]`: the noisy odometry pose and the encoder body velocity.
     fn observe(&mut self, out: &mut [f64]) -> Result<(), PlantError> {
         if out.len() != 6 {

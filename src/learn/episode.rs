@@ -1,0 +1,98 @@
+//! One episode on a plant: observe, decide, hold the action for `decision_every` ticks, record
+//! the transition, until the episode's decisions are used up.
+
+use super::task::Task;
+use crate::data::transitions::Transitions;
+use crate::plant::{Plant, PlantError};
+use crate::policy::{ActionSource, Controller};
+use serde::Serialize;
+
+/// What an episode produced and how it is judged.
+#[derive(Debug, Clone)]
+pub struct EpisodeResult {
+    /// The transitions, tagged with the episode number.
+    pub transitions: Transitions,
+    /// Sum of the rewards of the next states.
+    pub episode_return: f64,
+    /// Robot: distance of the true final position from the goal, metres.
+    pub final_error_m: Option<f64>,
+    /// Mountain car: whether `x ≥ 0.45` was reached at any tick.
+    pub reached_goal: bool,
+    /// The true final observation.
+    pub final_truth: Vec<f64>,
+    /// Decisions where the controller fell back to the safe action.
+    pub safe_fallbacks: usize,
+}
+
+/// Per-episode figures, as printed and written to the run folder.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeRow {
+    /// Episode number, from 1 (the first is the random one).
+    pub episode: usize,
+    /// Transitions in the data set after this episode.
+    pub transitions: usize,
+    /// Support points of the model that drove this episode (0 for random episodes).
+    pub support_points: usize,
+    /// VI sweeps of that model.
+    pub vi_sweeps: usize,
+    /// Learner seconds spent producing that model.
+    pub learner_seconds: f64,
+    /// Episode return.
+    #[serde(rename = "return")]
+    pub episode_return: f64,
+    /// Robot: final position error, metres.
+    pub final_error_m: Option<f64>,
+    /// Whether the episode met the task's success criterion.
+    pub success: bool,
+}
+
+/// Runs one episode of `task` on `plant` with `controller`.
+pub fn run_episode(
+    plant: &mut dyn Plant,
+    task: &Task,
+    controller: &mut Controller,
+    episode: u32,
+) -> Result<EpisodeResult, PlantError> {
+    let spec = plant.spec().clone();
+    let (ds, da) = (task.state_dim(), task.action_dim());
+    let mut observation = vec![0.0; spec.state_dim];
+    let mut truth = vec![0.0; spec.state_dim];
+    let (mut state, mut next) = (vec![0.0; ds], vec![0.0; ds]);
+    let mut action = vec![0.0; da];
+    let mut transitions = Transitions::new(ds, da);
+    let mut episode_return = 0.0;
+    let mut reached_goal = false;
+    let mut safe_fallbacks = 0;
+    plant.reset()?;
+    controller.reset_episode();
+    plant.observe(&mut observation)?;
+    task.state_of(&observation, &mut state);
+    for _ in 0..task.decisions {
+        let decision = controller.act(&state, &mut action);
+        if decision.source == ActionSource::Safe {
+            safe_fallbacks += 1;
+        }
+        plant.apply(&action)?;
+        for _ in 0..task.decision_every {
+            plant.tick()?;
+            plant.ground_truth(&mut truth)?;
+            reached_goal |= task.at_goal(&truth);
+        }
+        plant.observe(&mut observation)?;
+        task.state_of(&observation, &mut next);
+        transitions
+            .push_in_episode(episode, &state, &action, &next)
+            .map_err(|e| PlantError::Backend(format!("observation rejected: {e}")))?;
+        episode_return += task.reward_of(&next);
+        state.copy_from_slice(&next);
+    }
+    plant.ground_truth(&mut truth)?;
+    Ok(EpisodeResult {
+        transitions,
+        episode_return,
+        final_error_m: task.position_error(&truth),
+        reached_goal,
+        final_truth: truth,
+        safe_fallbacks,
+    })
+}

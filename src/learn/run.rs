@@ -1,0 +1,224 @@
+//! A whole learning run in one process (Algorithm 1): random episodes, then per episode learn
+//! a model and run its policy. The run config is the TOML file every command reads.
+
+use super::episode::{run_episode, EpisodeRow};
+use super::learner::{LearnError, Learner, LearnerConfig};
+use super::task::{Task, TaskConfig, TaskKind};
+use crate::config::{check_range, Validate, ValidationError};
+use crate::data::transitions::Transitions;
+use crate::model::LearnedModel;
+use crate::plant::mountain_car::{MountainCar, MountainCarConfig};
+use crate::plant::robotino::{RobotinoSim, RobotinoSimConfig};
+use crate::plant::{Plant, PlantError};
+use crate::policy::{Controller, ControllerConfig};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Which plant backend drives the task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantBackend {
+    /// The built-in simulator of the task's plant.
+    #[default]
+    Sim,
+}
+
+/// The `[plant]` table: the backend and each simulator's settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    /// `"sim"`.
+    #[serde(default)]
+    pub backend: PlantBackend,
+    /// Mountain-car simulator settings.
+    #[serde(default)]
+    pub mountain_car: MountainCarConfig,
+    /// Robotino simulator settings.
+    #[serde(default)]
+    pub robotino: RobotinoSimConfig,
+}
+
+/// The `[episodes]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodesConfig {
+    /// Episodes in all, the random ones included.
+    pub count: usize,
+    /// Leading episodes of uniform random actions.
+    #[serde(default = "one")]
+    pub random: usize,
+    /// Seed of the plant's noise, the exploration and the GP restarts (`--seed` overrides).
+    #[serde(default)]
+    pub seed: u64,
+    /// Robot: an episode succeeds when its final position error is at most this, metres.
+    #[serde(default = "default_success_error")]
+    pub success_error_m: f64,
+}
+
+fn one() -> usize {
+    1
+}
+fn default_success_error() -> f64 {
+    0.02
+}
+
+/// A learning run's configuration: the TOML file of `pvi learn`, `pvi experiment` and the stack.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// The task.
+    pub task: TaskConfig,
+    /// The plant backend.
+    #[serde(default)]
+    pub plant: PlantConfig,
+    /// Episode counts and seed.
+    pub episodes: EpisodesConfig,
+    /// The learner.
+    pub learner: LearnerConfig,
+    /// The controller (policy) settings.
+    #[serde(default)]
+    pub policy: ControllerConfig,
+}
+
+impl Validate for RunConfig {
+    fn validate(&self) -> Result<(), ValidationError> {
+        self.task.validate().map_err(|e| e.within("task"))?;
+        let count = self.episodes.count;
+        check_range("episodes.count", count, 1..=10_000)?;
+        check_range("episodes.random", self.episodes.random, 1..=count)?;
+        check_range(
+            "episodes.success_error_m",
+            self.episodes.success_error_m,
+            0.0..=10.0,
+        )?;
+        self.plant
+            .robotino
+            .validate()
+            .map_err(|r| ValidationError::new("plant.robotino", r))?;
+        let task = self.task();
+        self.learner
+            .validate(task.state_dim())
+            .map_err(|e| e.within("learner"))?;
+        Ok(())
+    }
+}
+
+impl RunConfig {
+    /// The resolved task.
+    pub fn task(&self) -> Task {
+        match self.task.kind {
+            TaskKind::MountainCar => Task::new(&self.task, &[-1.0], &[1.0]),
+            TaskKind::Robotino => {
+                let limit = self.plant.robotino.motor_limit_rpm;
+                Task::new(&self.task, &[-limit; 3], &[limit; 3])
+            }
+        }
+    }
+
+    /// The plant of the configured backend.
+    pub fn make_plant(&self, seed: u64) -> Result<Box<dyn Plant>, PlantError> {
+        Ok(match (self.task.kind, self.plant.backend) {
+            (TaskKind::MountainCar, PlantBackend::Sim) => {
+                Box::new(MountainCar::new(self.plant.mountain_car.clone(), seed)?)
+            }
+            (TaskKind::Robotino, PlantBackend::Sim) => {
+                Box::new(RobotinoSim::new(self.plant.robotino.clone(), seed)?)
+            }
+        })
+    }
+}
+
+/// Why a run stopped.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// The plant failed.
+    #[error("plant: {0}")]
+    Plant(#[from] PlantError),
+    /// The learner failed.
+    #[error("learner: {0}")]
+    Learn(#[from] LearnError),
+}
+
+/// A finished run: one row per episode, the last model and every transition.
+#[derive(Debug)]
+pub struct RunOutcome {
+    /// One row per episode.
+    pub rows: Vec<EpisodeRow>,
+    /// The last model learned (after the last episode's data).
+    pub model: Option<LearnedModel>,
+    /// Every transition, tagged by episode.
+    pub transitions: Transitions,
+}
+
+/// Runs the whole learning loop for `seed`, calling `on_event` as it goes.
+pub fn learn(
+    config: &RunConfig,
+    seed: u64,
+    mut on_event: impl FnMut(RunEvent<'_>),
+) -> Result<RunOutcome, RunError> {
+    let task = config.task();
+    let mut plant = config.make_plant(seed)?;
+    let mut controller = Controller::new(
+        task.state_dim(),
+        task.action_box.clone(),
+        config.policy.clone(),
+        seed ^ 0x5eed,
+    );
+    let mut learner_config = config.learner.clone();
+    learner_config.dynamics.seed = learner_config.dynamics.seed.wrapping_add(seed);
+    let mut learner = Learner::new(task.clone(), learner_config);
+    let mut rows = Vec::new();
+    let mut stats = None;
+    for episode in 0..config.episodes.count {
+        if episode >= config.episodes.random {
+            on_event(RunEvent::Learning {
+                episode: episode + 1,
+                transitions: learner.data().len(),
+            });
+            let (model, s) = learner.learn()?;
+            controller
+                .set_model(model)
+                .map_err(|e| LearnError::Vi(crate::vi::ViError::Search(e)))?;
+            stats = Some(s);
+        }
+        let result = run_episode(plant.as_mut(), &task, &mut controller, episode as u32)?;
+        learner.add(&result.transitions)?;
+        let success = match task.kind {
+            TaskKind::MountainCar => result.reached_goal,
+            TaskKind::Robotino => result
+                .final_error_m
+                .is_some_and(|e| e <= config.episodes.success_error_m),
+        };
+        let row = EpisodeRow {
+            episode: episode + 1,
+            transitions: learner.data().len(),
+            support_points: stats.as_ref().map_or(0, |s| s.support_points),
+            vi_sweeps: stats.as_ref().map_or(0, |s| s.vi_sweeps),
+            learner_seconds: stats.as_ref().map_or(0.0, |s| s.seconds),
+            episode_return: result.episode_return,
+            final_error_m: result.final_error_m,
+            success,
+        };
+        on_event(RunEvent::Episode(&row));
+        rows.push(row);
+    }
+    Ok(RunOutcome {
+        rows,
+        model: learner.model().cloned(),
+        transitions: learner.data().clone(),
+    })
+}
+
+/// Progress of a run, for printing.
+#[derive(Debug, Clone, Copy)]
+pub enum RunEvent<'a> {
+    /// The learner starts fitting before episode `episode`.
+    Learning {
+        /// The episode the model is for (from 1).
+        episode: usize,
+        /// Transitions it learns from.
+        transitions: usize,
+    },
+    /// An episode ended.
+    Episode(&'a EpisodeRow),
+}

@@ -1,0 +1,258 @@
+//! The benchmark tasks: which plant, which part of its observation is the learning state, the
+//! reward, the action box, the state box support points are spread over, and how a run is judged.
+
+use crate::config::{check_range, ensure, ValidationError};
+use crate::model::RewardSpec;
+use crate::plant::mountain_car::{GOAL_POSITION, MAX_POSITION, MAX_SPEED, MIN_POSITION};
+use crate::policy::ActionBox;
+use serde::{Deserialize, Serialize};
+
+/// Which benchmark.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskKind {
+    /// Gymnasium's `MountainCarContinuous-v0`: reach `x ≥ 0.45` and stay on the slope.
+    MountainCar,
+    /// Omni-drive robot (Robotino 3): translate by a distance in one direction.
+    Robotino,
+}
+
+/// Direction of the robot's translation, in the frame of its start pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Direction {
+    /// +x.
+    Forward,
+    /// −x.
+    Backward,
+    /// +y.
+    Left,
+    /// −y.
+    Right,
+}
+
+impl Direction {
+    /// Unit vector of the direction in the start frame.
+    pub fn unit(self) -> [f64; 2] {
+        match self {
+            Direction::Forward => [1.0, 0.0],
+            Direction::Backward => [-1.0, 0.0],
+            Direction::Left => [0.0, 1.0],
+            Direction::Right => [0.0, -1.0],
+        }
+    }
+}
+
+/// What the robot's learning state holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RobotState {
+    /// `(x, y, θ)`: the paper's state. Motor lag makes it non-Markov.
+    Pose,
+    /// `(x, y, θ, vx, vy, ω)`: pose plus the body velocity the odometry reports (SPEC §9).
+    PoseVelocity,
+}
+
+/// The `[task]` table: which benchmark and its reward and timing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    /// `"mountain-car"` or `"robotino"`.
+    pub kind: TaskKind,
+    /// Robot: direction of the translation.
+    #[serde(default = "default_direction")]
+    pub direction: Direction,
+    /// Robot: length of the translation, metres.
+    #[serde(default = "default_distance")]
+    pub distance_m: f64,
+    /// Robot: what the learning state holds.
+    #[serde(default = "default_robot_state")]
+    pub state: RobotState,
+    /// Robot: reward weight of the heading error against the position error (0 ignores θ).
+    #[serde(default = "default_theta_weight")]
+    pub theta_weight: f64,
+    /// Mountain car: the goal position of the reward (the episode succeeds at `x ≥ 0.45`).
+    #[serde(default = "default_goal_x")]
+    pub goal_x: f64,
+    /// Cost width `c` of the saturating reward (default 0.25 for the robot, 0.15 for the car).
+    pub cost_width: Option<f64>,
+    /// Decisions (transitions) per episode.
+    pub decisions: usize,
+    /// Plant ticks per decision: the action is held this long (the mountain car's action repeat).
+    pub decision_every: usize,
+}
+
+fn default_direction() -> Direction {
+    Direction::Forward
+}
+fn default_distance() -> f64 {
+    1.0
+}
+fn default_robot_state() -> RobotState {
+    RobotState::PoseVelocity
+}
+fn default_theta_weight() -> f64 {
+    0.5
+}
+fn default_goal_x() -> f64 {
+    MAX_POSITION
+}
+
+impl TaskConfig {
+    /// Range checks, naming the key inside `[task]`.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        ensure(self.decisions > 0, "decisions", || {
+            "must be positive".into()
+        })?;
+        ensure(self.decision_every > 0, "decision_every", || {
+            "must be positive".into()
+        })?;
+        check_range("distance_m", self.distance_m, 0.01..=10.0)?;
+        check_range("theta_weight", self.theta_weight, 0.0..=100.0)?;
+        check_range("goal_x", self.goal_x, MIN_POSITION..=MAX_POSITION)?;
+        if let Some(c) = self.cost_width {
+            check_range("cost_width", c, 1e-4..=100.0)?;
+        }
+        Ok(())
+    }
+}
+
+/// A task resolved from its config: everything the learner and the episode runner need.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Task {
+    /// Which benchmark.
+    pub kind: TaskKind,
+    /// Indices of the plant observation that form the learning state.
+    pub state_dims: Vec<usize>,
+    /// Names of the learning-state entries.
+    pub state_names: Vec<String>,
+    /// Reward on the next learning state.
+    pub reward: RewardSpec,
+    /// Action bounds.
+    pub action_box: ActionBox,
+    /// Box over the learning state that spread support candidates cover.
+    pub state_box: ActionBox,
+    /// Start states of model rollouts (learning states).
+    pub start_states: Vec<Vec<f64>>,
+    /// Decisions per episode.
+    pub decisions: usize,
+    /// Plant ticks per decision.
+    pub decision_every: usize,
+    /// Robot: the goal position `(x, y)` in the start frame.
+    pub goal_xy: Option<[f64; 2]>,
+}
+
+impl Task {
+    /// Resolves a task for a plant with `action_lo`/`action_hi` bounds.
+    pub fn new(config: &TaskConfig, action_lo: &[f64], action_hi: &[f64]) -> Self {
+        let action_box = ActionBox {
+            lo: action_lo.to_vec(),
+            hi: action_hi.to_vec(),
+        };
+        match config.kind {
+            TaskKind::MountainCar => {
+                let c = config.cost_width.unwrap_or(0.15);
+                Task {
+                    kind: TaskKind::MountainCar,
+                    state_dims: vec![0, 1],
+                    state_names: vec!["x".into(), "v".into()],
+                    reward: RewardSpec {
+                        goal: vec![config.goal_x, 0.0],
+                        weights: vec![1.0, 0.0],
+                        cost_width: c,
+                    },
+                    action_box,
+                    state_box: ActionBox {
+                        lo: vec![MIN_POSITION, -MAX_SPEED],
+                        hi: vec![MAX_POSITION, MAX_SPEED],
+                    },
+                    start_states: vec![vec![-0.6, 0.0], vec![-0.5, 0.0], vec![-0.4, 0.0]],
+                    decisions: config.decisions,
+                    decision_every: config.decision_every,
+                    goal_xy: None,
+                }
+            }
+            TaskKind::Robotino => {
+                let c = config.cost_width.unwrap_or(0.25);
+                let u = config.direction.unit();
+                let goal = [u[0] * config.distance_m, u[1] * config.distance_m];
+                let margin = 0.3;
+                let (mut lo, mut hi) = (
+                    vec![goal[0].min(0.0) - margin, goal[1].min(0.0) - margin, -0.4],
+                    vec![goal[0].max(0.0) + margin, goal[1].max(0.0) + margin, 0.4],
+                );
+                let mut names: Vec<String> = ["x", "y", "theta"].map(String::from).to_vec();
+                let mut dims = vec![0, 1, 2];
+                let mut goal_state = vec![goal[0], goal[1], 0.0];
+                let mut weights = vec![1.0, 1.0, config.theta_weight];
+                if config.state == RobotState::PoseVelocity {
+                    dims.extend([3, 4, 5]);
+                    names.extend(["vx", "vy", "omega"].map(String::from));
+                    goal_state.extend([0.0; 3]);
+                    weights.extend([0.0; 3]);
+                    lo.extend([-0.8, -0.8, -1.0]);
+                    hi.extend([0.8, 0.8, 1.0]);
+                }
+                let start = vec![0.0; dims.len()];
+                Task {
+                    kind: TaskKind::Robotino,
+                    state_dims: dims,
+                    state_names: names,
+                    reward: RewardSpec {
+                        goal: goal_state,
+                        weights,
+                        cost_width: c,
+                    },
+                    action_box,
+                    state_box: ActionBox { lo, hi },
+                    start_states: vec![start],
+                    decisions: config.decisions,
+                    decision_every: config.decision_every,
+                    goal_xy: Some(goal),
+                }
+            }
+        }
+    }
+
+    /// Learning-state dimension.
+    pub fn state_dim(&self) -> usize {
+        self.state_dims.len()
+    }
+
+    /// Action dimension.
+    pub fn action_dim(&self) -> usize {
+        self.action_box.dim()
+    }
+
+    /// Extracts the learning state from a plant observation.
+    pub fn state_of(&self, observation: &[f64], out: &mut [f64]) {
+        for (o, d) in out.iter_mut().zip(&self.state_dims) {
+            *o = observation[*d];
+        }
+    }
+
+    /// The saturating reward of a learning state.
+    pub fn reward_of(&self, state: &[f64]) -> f64 {
+        let r = &self.reward;
+        let mut d2 = 0.0;
+        for i in 0..state.len() {
+            let e = r.weights[i] * (state[i] - r.goal[i]);
+            d2 += e * e;
+        }
+        (-d2 / (2.0 * r.cost_width * r.cost_width)).exp()
+    }
+
+    /// Robot: distance of a true observation's position from the goal, metres.
+    pub fn position_error(&self, truth: &[f64]) -> Option<f64> {
+        self.goal_xy
+            .map(|g| ((truth[0] - g[0]).powi(2) + (truth[1] - g[1]).powi(2)).sqrt())
+    }
+
+    /// Mountain car: whether a true observation is at the goal (`x ≥ 0.45`).
+    pub fn at_goal(&self, truth: &[f64]) -> bool {
+        match self.kind {
+            TaskKind::MountainCar => truth[0] >= GOAL_POSITION,
+            TaskKind::Robotino => false,
+        }
+    }
+}

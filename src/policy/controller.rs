@@ -1,0 +1,205 @@
+//! The controller: state in, action out. Random exploration while there is no model; with a
+//! model, gradient ascent on `Q` warm-started from the last action or the stored optimum of the
+//! nearest support point, whichever scores higher. Used by the in-process learner and the
+//! policy server alike; nothing allocates in [`Controller::act`].
+
+use super::q::ActionValue;
+use super::search::{ActionBox, ActionSearch, SearchConfig, SearchError};
+use crate::model::LearnedModel;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// How the controller searches for an action.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// The gradient-ascent settings.
+    pub search: SearchConfig,
+    /// Also screen the spread starts (slower, more robust) instead of refining the best warm start.
+    pub multi_start: bool,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            search: SearchConfig {
+                gradient_tolerance: 1e-5,
+                ..SearchConfig::default()
+            },
+            multi_start: false,
+        }
+    }
+}
+
+/// Where an action came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActionSource {
+    /// The learned policy.
+    Policy,
+    /// Uniform random exploration (no model yet).
+    Exploration,
+    /// The safe action: invalid state, or a search that produced no finite value.
+    Safe,
+}
+
+/// What [`Controller::act`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    /// Where the action came from.
+    pub source: ActionSource,
+    /// `Q(s, a)` of the action, when a model was used.
+    pub value: f64,
+    /// Evaluations of `Q`.
+    pub evaluations: usize,
+}
+
+/// A model together with the search state sized for it.
+struct Loaded {
+    model: LearnedModel,
+    search: ActionSearch,
+}
+
+/// Turns states into actions with the latest model.
+pub struct Controller {
+    action_box: ActionBox,
+    config: ControllerConfig,
+    state_dim: usize,
+    loaded: Option<Loaded>,
+    last_action: Vec<f64>,
+    has_last: bool,
+    rng: ChaCha8Rng,
+}
+
+impl Controller {
+    /// A controller without a model (it explores) for states of `state_dim` and `action_box`.
+    pub fn new(
+        state_dim: usize,
+        action_box: ActionBox,
+        config: ControllerConfig,
+        seed: u64,
+    ) -> Self {
+        let dim = action_box.dim();
+        Self {
+            action_box,
+            config,
+            state_dim,
+            loaded: None,
+            last_action: vec![0.0; dim],
+            has_last: false,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    /// Installs a model with a policy (allocates: call between episodes or between queries).
+    pub fn set_model(&mut self, model: LearnedModel) -> Result<(), SearchError> {
+        let Some(policy) = model.policy.as_ref() else {
+            return Err(SearchError::InvalidBox(
+                "the model has no policy yet".into(),
+            ));
+        };
+        if model.dynamics.state_dim() != self.state_dim || policy.action_box != self.action_box {
+            return Err(SearchError::InvalidBox(format!(
+                "model has {} states and box {:?}; controller has {} states and box {:?}",
+                model.dynamics.state_dim(),
+                policy.action_box,
+                self.state_dim,
+                self.action_box
+            )));
+        }
+        let search = ActionSearch::new(
+            &model.dynamics,
+            policy.action_box.clone(),
+            self.config.search.clone(),
+        )?;
+        self.loaded = Some(Loaded { model, search });
+        Ok(())
+    }
+
+    /// The installed model, if any.
+    pub fn model(&self) -> Option<&LearnedModel> {
+        self.loaded.as_ref().map(|l| &l.model)
+    }
+
+    /// Forgets the last action (a new episode starts from rest).
+    pub fn reset_episode(&mut self) {
+        self.has_last = false;
+    }
+
+    /// Writes the action for `state` into `out` (length = action dimension).
+    pub fn act(&mut self, state: &[f64], out: &mut [f64]) -> Decision {
+        if state.len() != self.state_dim
+            || state.iter().any(|v| !v.is_finite())
+            || out.len() != self.action_box.dim()
+        {
+            self.action_box.safe_action(out);
+            return Decision {
+                source: ActionSource::Safe,
+                value: f64::NAN,
+                evaluations: 0,
+            };
+        }
+        let Some(loaded) = self.loaded.as_mut() else {
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = self
+                    .rng
+                    .random_range(self.action_box.lo[i]..=self.action_box.hi[i]);
+            }
+            return Decision {
+                source: ActionSource::Exploration,
+                value: f64::NAN,
+                evaluations: 0,
+            };
+        };
+        let Loaded { model, search } = loaded;
+        let Some(policy) = model.policy.as_ref() else {
+            self.action_box.safe_action(out);
+            return Decision {
+                source: ActionSource::Safe,
+                value: f64::NAN,
+                evaluations: 0,
+            };
+        };
+        let q = ActionValue {
+            dynamics: &model.dynamics,
+            reward: &policy.reward,
+            value: Some(policy.value.as_se_sum()),
+            gamma: policy.gamma,
+        };
+        let stored = policy.value.action(policy.value.nearest_support(state));
+        let outcome = if self.config.multi_start {
+            let warm: [&[f64]; 2] = [stored, &self.last_action];
+            let count = if self.has_last { 2 } else { 1 };
+            search.search(&q, state, &warm[..count], out)
+        } else {
+            // Climb from whichever warm start scores higher.
+            let mut start = stored;
+            let mut extra = 0;
+            if self.has_last {
+                extra = 2;
+                if search.value(&q, state, &self.last_action) > search.value(&q, state, stored) {
+                    start = &self.last_action;
+                }
+            }
+            let mut outcome = search.refine(&q, state, start, out);
+            outcome.evaluations += extra;
+            outcome
+        };
+        if outcome.fell_back_to_safe || out.iter().any(|v| !v.is_finite()) {
+            self.action_box.safe_action(out);
+            self.has_last = false;
+            return Decision {
+                source: ActionSource::Safe,
+                value: outcome.value,
+                evaluations: outcome.evaluations,
+            };
+        }
+        self.last_action.copy_from_slice(out);
+        self.has_last = true;
+        Decision {
+            source: ActionSource::Policy,
+            value: outcome.value,
+            evaluations: outcome.evaluations,
+        }
+    }
+}
