@@ -51,6 +51,24 @@ enum Command {
         #[arg(long)]
         run_dir: Option<PathBuf>,
     },
+    /// Learn a task for several seeds and summarise (success rate, errors, episodes to success).
+    Experiment {
+        /// Run config (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        /// Number of seeds.
+        #[arg(long, default_value_t = 10)]
+        seeds: u64,
+        /// First seed; seeds are first..first+seeds.
+        #[arg(long, default_value_t = 0)]
+        first_seed: u64,
+        /// Print the summary as one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Override a config key (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -68,6 +86,13 @@ fn main() -> ExitCode {
             overrides,
             run_dir,
         } => learn(&config, seed, &overrides, run_dir),
+        Command::Experiment {
+            config,
+            seeds,
+            first_seed,
+            json,
+            overrides,
+        } => experiment(&config, first_seed, seeds, json, &overrides),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -115,7 +140,8 @@ fn fit(
         "{:>4}  {:>14}  {:>11}  {:>11}  lengthscales (states, then actions)",
         "dim", "log marg. lik.", "signal_std", "noise_std"
     );
-    for (j, gp) in model.dynamics.gps().iter().enumerate() {
+    for (j, m) in model.dynamics.dims().iter().enumerate() {
+        let gp = &m.gp;
         let h = gp.hyperparameters();
         let ls: Vec<String> = h.lengthscales.iter().map(|l| format!("{l:.4e}")).collect();
         println!(
@@ -194,4 +220,54 @@ fn unix_seconds() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs())
+}
+
+fn experiment(
+    config_path: &std::path::Path,
+    first: u64,
+    count: u64,
+    json: bool,
+    overrides: &[String],
+) -> Result<(), String> {
+    let config: RunConfig = pvi::config::load(config_path, overrides).map_err(|e| e.to_string())?;
+    let seeds: Vec<u64> = (first..first + count).collect();
+    let summary = pvi::learn::run_experiment(&config, &seeds).map_err(|e| e.to_string())?;
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&summary).map_err(|e| e.to_string())?
+        );
+        return Ok(());
+    }
+    println!(
+        "{:>6} {:>10}  error after each episode (m) / return",
+        "seed", "first ok"
+    );
+    for (i, seed) in summary.seeds.iter().enumerate() {
+        let per_episode: Vec<String> = summary.error_by_episode_m[i]
+            .iter()
+            .zip(&summary.returns[i])
+            .map(|(e, r)| e.map_or(format!("{r:.2}"), |e| format!("{e:.4}")))
+            .collect();
+        let first_ok = summary.episodes_to_success[i].map_or("-".to_string(), |e| e.to_string());
+        println!("{seed:>6} {first_ok:>10}  {}", per_episode.join(" "));
+    }
+    println!(
+        "success rate {:.2}; successes by episode {:?}",
+        summary.success_rate, summary.successes_by_episode
+    );
+    if let (Some(median), Some(worst)) = (summary.median_final_error_m, summary.worst_final_error_m)
+    {
+        println!("final error: median {:.4} m, worst {:.4} m", median, worst);
+    }
+    let seconds: Vec<f64> = summary
+        .learner_seconds
+        .iter()
+        .flatten()
+        .copied()
+        .filter(|s| *s > 0.0)
+        .collect();
+    let max = seconds.iter().fold(0.0f64, |m, s| m.max(*s));
+    println!("learner seconds per episode: max {max:.2}");
+    Ok(())
 }

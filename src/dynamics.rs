@@ -1,9 +1,16 @@
-//! The dynamics model: one GP per state dimension on the input `x = [s; a]`, trained on the
-//! differences `Δ_j = s'_j − s_j`, predicting `s' ~ N(s + μ(x), diag(σ²(x)))`.
+//! The dynamics model: one GP per state dimension, trained on the differences
+//! `Δ_j = s'_j − s_j`, predicting `s' ~ N(s + μ(x), diag(σ²(x)))`.
+//!
+//! The GP input is `x = [s_I; a]`: the state entries `I` the config keeps (all by default; a
+//! robot's dynamics do not depend on where it stands, so its position can be left out) and the
+//! action. Each dimension may have a linear prior mean `m(x) = wᵀx + b`, fitted by ridge
+//! regression before the GP models the residual: with a handful of transitions it carries the
+//! near-linear response to the action that an SE kernel alone would shrink toward zero (SPEC §9).
 
 use crate::data::transitions::Transitions;
 use crate::gp::fit::RelativeBounds;
 use crate::gp::{fit, FitOptions, Gp, GpError, GpWorkspace};
+use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -19,6 +26,18 @@ pub struct DynamicsFitConfig {
     pub max_iterations: usize,
     /// Seed of the random restarts.
     pub seed: u64,
+    /// State entries used as GP inputs (all when absent).
+    pub state_inputs: Option<Vec<usize>>,
+    /// Fit a linear prior mean by ridge regression and the GP on its residual.
+    pub linear_mean: bool,
+    /// Ridge penalty of the linear mean, on standardised inputs, per transition.
+    pub ridge: f64,
+    /// Whether the linear mean has an intercept (false: it is zero at the zero input, as a
+    /// displacement is when nothing moves).
+    pub intercept: bool,
+    /// Indices `[x, y, θ]` of a planar pose in the state: the position change is then modelled
+    /// in the frame of the heading at the start of the transition and rotated back to the world.
+    pub planar_pose: Option<[usize; 3]>,
 }
 
 impl Default for DynamicsFitConfig {
@@ -28,8 +47,93 @@ impl Default for DynamicsFitConfig {
             restarts: 4,
             max_iterations: 200,
             seed: 0,
+            state_inputs: None,
+            linear_mean: false,
+            ridge: 1e-2,
+            intercept: true,
+            planar_pose: None,
         }
     }
+}
+
+/// A linear prior mean `m(x) = wᵀx + b` over the GP input.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinearMean {
+    /// One weight per GP input.
+    pub weights: Vec<f64>,
+    /// The intercept.
+    pub bias: f64,
+}
+
+impl LinearMean {
+    /// `wᵀx + b`.
+    #[inline]
+    pub fn eval(&self, x: &[f64]) -> f64 {
+        self.bias + self.weights.iter().zip(x).map(|(w, v)| w * v).sum::<f64>()
+    }
+
+    /// Ridge regression of `targets` on `inputs` (row-major, `dim` columns), scaling each
+    /// column to unit spread and penalising `ridge · n · |w|²`; with `intercept = false` the
+    /// mean is zero at the zero input.
+    pub fn fit(inputs: &[f64], dim: usize, targets: &[f64], ridge: f64, intercept: bool) -> Self {
+        let n = targets.len();
+        let mean_x: Vec<f64> = (0..dim)
+            .map(|d| {
+                if intercept {
+                    inputs.iter().skip(d).step_by(dim).sum::<f64>() / n as f64
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let scale_x: Vec<f64> = (0..dim)
+            .map(|d| {
+                let var = inputs
+                    .iter()
+                    .skip(d)
+                    .step_by(dim)
+                    .map(|v| (v - mean_x[d]).powi(2))
+                    .sum::<f64>()
+                    / n as f64;
+                if var > 0.0 && var.is_finite() {
+                    var.sqrt()
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let mean_y = if intercept {
+            targets.iter().sum::<f64>() / n as f64
+        } else {
+            0.0
+        };
+        let z = DMatrix::from_fn(n, dim, |i, d| {
+            (inputs[i * dim + d] - mean_x[d]) / scale_x[d]
+        });
+        let y = DVector::from_fn(n, |i, _| targets[i] - mean_y);
+        let mut gram = z.transpose() * &z;
+        for d in 0..dim {
+            gram[(d, d)] += ridge.max(1e-12) * n as f64;
+        }
+        let rhs = z.transpose() * y;
+        let w = gram
+            .cholesky()
+            .map(|c| c.solve(&rhs))
+            .unwrap_or_else(|| DVector::zeros(dim));
+        let weights: Vec<f64> = (0..dim).map(|d| w[d] / scale_x[d]).collect();
+        let bias = mean_y - weights.iter().zip(&mean_x).map(|(w, m)| w * m).sum::<f64>();
+        Self { weights, bias }
+    }
+}
+
+/// One state dimension's model: optional linear mean plus a GP on the residual.
+#[derive(Debug, Clone)]
+pub struct DimensionModel {
+    /// The linear prior mean, if any.
+    pub mean: Option<LinearMean>,
+    /// The GP (on the residual when there is a mean).
+    pub gp: Gp,
 }
 
 /// One GP per state dimension predicting the next state from the state and the action.
@@ -37,7 +141,9 @@ impl Default for DynamicsFitConfig {
 pub struct DynamicsModel {
     state_dim: usize,
     action_dim: usize,
-    gps: Vec<Gp>,
+    state_inputs: Vec<usize>,
+    planar_pose: Option<[usize; 3]>,
+    dims: Vec<DimensionModel>,
 }
 
 /// Scratch buffers for allocation-free predictions from one [`DynamicsModel`].
@@ -48,73 +154,100 @@ pub struct DynamicsWorkspace {
 }
 
 impl DynamicsModel {
-    /// Fits one GP per state dimension on the transitions.
+    /// Fits one model per state dimension on the transitions.
     pub fn fit(data: &Transitions, config: &DynamicsFitConfig) -> Result<Self, GpError> {
         let (ds, da) = (data.state_dim(), data.action_dim());
         if data.is_empty() {
             return Err(GpError::NoData);
         }
-        let inputs = Self::inputs_of(data);
-        let gps = (0..ds)
+        let state_inputs = resolve_state_inputs(config.state_inputs.as_deref(), ds)?;
+        let dim = state_inputs.len() + da;
+        let inputs = Self::inputs_of(data, &state_inputs);
+        let planar_pose = config.planar_pose;
+        check_planar_pose(planar_pose, ds)?;
+        let dims = (0..ds)
             .into_par_iter()
             .map(|j| {
-                let targets: Vec<f64> = (0..data.len())
-                    .map(|i| data.next_state(i)[j] - data.state(i)[j])
+                let deltas: Vec<f64> = (0..data.len())
+                    .map(|i| local_delta(planar_pose, data.state(i), data.next_state(i), j))
                     .collect();
+                let mean = config.linear_mean.then(|| {
+                    LinearMean::fit(&inputs, dim, &deltas, config.ridge, config.intercept)
+                });
+                let targets = residual(&inputs, dim, &deltas, mean.as_ref());
                 let options = FitOptions {
-                    bounds: config.bounds.resolve(&inputs, ds + da, &targets),
+                    bounds: config.bounds.resolve(&inputs, dim, &targets),
                     restarts: config.restarts,
                     max_iterations: config.max_iterations,
                     seed: config.seed.wrapping_add(j as u64),
                 };
-                fit(&inputs, ds + da, &targets, &options)
+                let gp = fit(&inputs, dim, &targets, &options)?;
+                Ok(DimensionModel { mean, gp })
             })
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self {
-            state_dim: ds,
-            action_dim: da,
-            gps,
-        })
+            .collect::<Result<Vec<_>, GpError>>()?;
+        Self::from_parts(ds, da, state_inputs, planar_pose, dims)
     }
 
-    /// A model from already conditioned GPs (one per state dimension, each on `ds + da` inputs).
-    pub fn from_gps(state_dim: usize, action_dim: usize, gps: Vec<Gp>) -> Result<Self, GpError> {
-        if gps.len() != state_dim {
+    /// A model from already built parts, checking that their shapes agree.
+    pub fn from_parts(
+        state_dim: usize,
+        action_dim: usize,
+        state_inputs: Vec<usize>,
+        planar_pose: Option<[usize; 3]>,
+        dims: Vec<DimensionModel>,
+    ) -> Result<Self, GpError> {
+        let state_inputs = resolve_state_inputs(Some(&state_inputs), state_dim)?;
+        check_planar_pose(planar_pose, state_dim)?;
+        let dim = state_inputs.len() + action_dim;
+        if dims.len() != state_dim {
             return Err(GpError::Dimension(format!(
-                "{} GPs for {state_dim} state dimensions",
-                gps.len()
+                "{} models for {state_dim} state dimensions",
+                dims.len()
             )));
         }
-        if let Some((j, gp)) = gps
-            .iter()
-            .enumerate()
-            .find(|(_, gp)| gp.input_dim() != state_dim + action_dim)
-        {
-            return Err(GpError::Dimension(format!(
-                "GP {j} has {} inputs, expected {}",
-                gp.input_dim(),
-                state_dim + action_dim
-            )));
-        }
-        if let Some(j) = (1..gps.len()).find(|j| gps[*j].len() != gps[0].len()) {
-            return Err(GpError::Dimension(format!(
-                "GP {j} has {} training points, GP 0 has {}",
-                gps[j].len(),
-                gps[0].len()
-            )));
+        for (j, m) in dims.iter().enumerate() {
+            if m.gp.input_dim() != dim {
+                return Err(GpError::Dimension(format!(
+                    "GP {j} has {} inputs, expected {dim}",
+                    m.gp.input_dim()
+                )));
+            }
+            if m.gp.len() != dims[0].gp.len() {
+                return Err(GpError::Dimension(format!(
+                    "GP {j} has {} training points, GP 0 has {}",
+                    m.gp.len(),
+                    dims[0].gp.len()
+                )));
+            }
+            if let Some(mean) = &m.mean {
+                if mean.weights.len() != dim
+                    || mean
+                        .weights
+                        .iter()
+                        .chain([&mean.bias])
+                        .any(|v| !v.is_finite())
+                {
+                    return Err(GpError::InvalidValue(format!(
+                        "linear mean {j} needs {dim} finite weights and a finite bias"
+                    )));
+                }
+            }
         }
         Ok(Self {
             state_dim,
             action_dim,
-            gps,
+            state_inputs,
+            planar_pose,
+            dims,
         })
     }
 
-    /// The GP inputs `[s; a]` of every transition, row-major.
-    pub fn inputs_of(data: &Transitions) -> Vec<f64> {
-        let mut inputs = Vec::with_capacity(data.len() * (data.state_dim() + data.action_dim()));
+    /// The GP inputs `[s_I; a]` of every transition, row-major.
+    pub fn inputs_of(data: &Transitions, state_inputs: &[usize]) -> Vec<f64> {
+        let mut inputs = Vec::with_capacity(data.len() * (state_inputs.len() + data.action_dim()));
         for i in 0..data.len() {
-            inputs.extend_from_slice(data.state(i));
+            let s = data.state(i);
+            inputs.extend(state_inputs.iter().map(|d| s[*d]));
             inputs.extend_from_slice(data.action(i));
         }
         inputs
@@ -130,27 +263,45 @@ impl DynamicsModel {
         self.action_dim
     }
 
-    /// The GP of each state dimension.
-    pub fn gps(&self) -> &[Gp] {
-        &self.gps
+    /// The state entries that are GP inputs.
+    pub fn state_inputs(&self) -> &[usize] {
+        &self.state_inputs
+    }
+
+    /// The `[x, y, θ]` indices whose position change is modelled in the heading frame, if any.
+    pub fn planar_pose(&self) -> Option<[usize; 3]> {
+        self.planar_pose
+    }
+
+    /// The model of each state dimension.
+    pub fn dims(&self) -> &[DimensionModel] {
+        &self.dims
     }
 
     /// Number of training transitions.
     pub fn len(&self) -> usize {
-        self.gps[0].len()
+        self.dims[0].gp.len()
     }
 
     /// Whether the model has no training data (never true for a constructed model).
     pub fn is_empty(&self) -> bool {
-        self.gps.is_empty() || self.gps[0].is_empty()
+        self.dims.is_empty() || self.dims[0].gp.is_empty()
     }
 
     /// Buffers sized for this model.
     pub fn workspace(&self) -> DynamicsWorkspace {
         DynamicsWorkspace {
-            x: vec![0.0; self.state_dim + self.action_dim],
+            x: vec![0.0; self.state_inputs.len() + self.action_dim],
             gp: GpWorkspace::new(self.len(), self.action_dim),
         }
+    }
+
+    fn fill_input(&self, s: &[f64], a: &[f64], x: &mut [f64]) {
+        let k = self.state_inputs.len();
+        for (o, d) in x[..k].iter_mut().zip(&self.state_inputs) {
+            *o = s[*d];
+        }
+        x[k..].copy_from_slice(a);
     }
 
     /// Mean and variance of the next state for state `s` and action `a`.
@@ -162,12 +313,21 @@ impl DynamicsModel {
         mean: &mut [f64],
         var: &mut [f64],
     ) {
-        ws.x[..self.state_dim].copy_from_slice(s);
-        ws.x[self.state_dim..].copy_from_slice(a);
-        for (j, gp) in self.gps.iter().enumerate() {
-            let (m, v) = gp.predict(&ws.x, &mut ws.gp);
-            mean[j] = s[j] + m;
+        self.fill_input(s, a, &mut ws.x);
+        for (j, m) in self.dims.iter().enumerate() {
+            let (mu, v) = m.gp.predict(&ws.x, &mut ws.gp);
+            let prior = m.mean.as_ref().map_or(0.0, |l| l.eval(&ws.x));
+            mean[j] = s[j] + prior + mu;
             var[j] = v;
+        }
+        if let Some([px, py, pt]) = self.planar_pose {
+            let (sin, cos) = s[pt].sin_cos();
+            let (dx, dy) = (mean[px] - s[px], mean[py] - s[py]);
+            mean[px] = s[px] + cos * dx - sin * dy;
+            mean[py] = s[py] + sin * dx + cos * dy;
+            let (vx, vy) = (var[px], var[py]);
+            var[px] = cos * cos * vx + sin * sin * vy;
+            var[py] = sin * sin * vx + cos * cos * vy;
         }
     }
 
@@ -184,19 +344,107 @@ impl DynamicsModel {
         d_mean: &mut [f64],
         d_var: &mut [f64],
     ) {
-        let (ds, da) = (self.state_dim, self.action_dim);
-        ws.x[..ds].copy_from_slice(s);
-        ws.x[ds..].copy_from_slice(a);
-        for (j, gp) in self.gps.iter().enumerate() {
-            let (m, v) = gp.predict_with_gradient(
+        let da = self.action_dim;
+        let first = self.state_inputs.len();
+        self.fill_input(s, a, &mut ws.x);
+        for (j, m) in self.dims.iter().enumerate() {
+            let dm = &mut d_mean[j * da..(j + 1) * da];
+            let (mu, v) = m.gp.predict_with_gradient(
                 &ws.x,
-                ds,
+                first,
                 &mut ws.gp,
-                &mut d_mean[j * da..(j + 1) * da],
+                dm,
                 &mut d_var[j * da..(j + 1) * da],
             );
-            mean[j] = s[j] + m;
+            let prior = match &m.mean {
+                Some(l) => {
+                    for (g, w) in dm.iter_mut().zip(&l.weights[first..]) {
+                        *g += w;
+                    }
+                    l.eval(&ws.x)
+                }
+                None => 0.0,
+            };
+            mean[j] = s[j] + prior + mu;
             var[j] = v;
+        }
+        if let Some([px, py, pt]) = self.planar_pose {
+            // Rotate the heading-frame prediction (and its action gradients) to the world; the
+            // variance keeps the diagonal of the rotated covariance.
+            let (sin, cos) = s[pt].sin_cos();
+            let (dx, dy) = (mean[px] - s[px], mean[py] - s[py]);
+            mean[px] = s[px] + cos * dx - sin * dy;
+            mean[py] = s[py] + sin * dx + cos * dy;
+            let (vx, vy) = (var[px], var[py]);
+            var[px] = cos * cos * vx + sin * sin * vy;
+            var[py] = sin * sin * vx + cos * cos * vy;
+            for c in 0..da {
+                let (gx, gy) = (d_mean[px * da + c], d_mean[py * da + c]);
+                d_mean[px * da + c] = cos * gx - sin * gy;
+                d_mean[py * da + c] = sin * gx + cos * gy;
+                let (hx, hy) = (d_var[px * da + c], d_var[py * da + c]);
+                d_var[px * da + c] = cos * cos * hx + sin * sin * hy;
+                d_var[py * da + c] = sin * sin * hx + cos * cos * hy;
+            }
+        }
+    }
+}
+
+/// The change of state entry `j` from `s` to `next`; with a planar pose, the position change
+/// is expressed in the frame of the heading at `s`.
+pub fn local_delta(planar_pose: Option<[usize; 3]>, s: &[f64], next: &[f64], j: usize) -> f64 {
+    match planar_pose {
+        Some([px, py, pt]) if j == px || j == py => {
+            let (sin, cos) = s[pt].sin_cos();
+            let (dx, dy) = (next[px] - s[px], next[py] - s[py]);
+            if j == px {
+                cos * dx + sin * dy
+            } else {
+                -sin * dx + cos * dy
+            }
+        }
+        _ => next[j] - s[j],
+    }
+}
+
+fn check_planar_pose(planar_pose: Option<[usize; 3]>, state_dim: usize) -> Result<(), GpError> {
+    if let Some(p) = planar_pose {
+        if p.iter().any(|d| *d >= state_dim) || p[0] == p[1] || p[0] == p[2] || p[1] == p[2] {
+            return Err(GpError::Dimension(format!(
+                "planar pose {p:?} must name three distinct entries of a {state_dim}-dimensional state"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// `deltas − m(x)` for every input row (the deltas themselves without a mean).
+pub fn residual(inputs: &[f64], dim: usize, deltas: &[f64], mean: Option<&LinearMean>) -> Vec<f64> {
+    match mean {
+        None => deltas.to_vec(),
+        Some(m) => deltas
+            .iter()
+            .zip(inputs.chunks_exact(dim))
+            .map(|(d, x)| d - m.eval(x))
+            .collect(),
+    }
+}
+
+fn resolve_state_inputs(
+    state_inputs: Option<&[usize]>,
+    state_dim: usize,
+) -> Result<Vec<usize>, GpError> {
+    match state_inputs {
+        None => Ok((0..state_dim).collect()),
+        Some(list) => {
+            for (i, d) in list.iter().enumerate() {
+                if *d >= state_dim || list[..i].contains(d) {
+                    return Err(GpError::Dimension(format!(
+                        "state input {d} is out of range for {state_dim} states or repeated"
+                    )));
+                }
+            }
+            Ok(list.to_vec())
         }
     }
 }

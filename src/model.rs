@@ -5,7 +5,7 @@
 //! is the ready-to-evaluate form. Converting a file into a model validates everything
 //! (format, dimensions, finiteness, likelihoods) and names the field that is wrong.
 
-use crate::dynamics::DynamicsModel;
+use crate::dynamics::{DimensionModel, DynamicsModel, LinearMean};
 use crate::expectation::SeSum;
 use crate::gp::{Gp, GpHyperparameters};
 use crate::policy::{ActionBox, ActionValue};
@@ -63,15 +63,25 @@ pub struct GpRecord {
     pub noise_std: f64,
     /// Log marginal likelihood of the training data at these values (scikit-learn's convention).
     pub log_marginal_likelihood: f64,
+    /// Linear prior mean the GP models the residual of, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub linear_mean: Option<LinearMean>,
 }
 
-/// The dynamics training data: GP inputs `[s; a]` and one target column `s'_j − s_j` per state dimension.
+/// The dynamics training data: GP inputs `[s_I; a]` and one target column per state dimension.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingData {
-    /// One row `[s; a]` per transition.
+    /// The state entries `I` that are GP inputs (all state entries when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_inputs: Option<Vec<usize>>,
+    /// `[x, y, θ]` of a planar pose whose position change is modelled in the heading frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub planar_pose: Option<[usize; 3]>,
+    /// One row `[s_I; a]` per transition.
     pub inputs: Vec<Vec<f64>>,
-    /// `targets[j][i] = s'_j − s_j` of transition `i`.
+    /// `targets[j][i]`: the GP target of transition `i`, `s'_j − s_j` minus the linear mean
+    /// of dimension `j` when it has one.
     pub targets: Vec<Vec<f64>>,
 }
 
@@ -184,30 +194,36 @@ impl LearnedModel {
     /// The serialisable form of this model.
     pub fn to_file(&self) -> ModelFile {
         let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
-        let gps = self.dynamics.gps();
-        let inputs = gps[0]
+        let dims = self.dynamics.dims();
+        let width = self.dynamics.state_inputs().len() + da;
+        let inputs = dims[0]
+            .gp
             .inputs()
-            .chunks(ds + da)
+            .chunks(width)
             .map(<[f64]>::to_vec)
             .collect();
+        let all_states = self.dynamics.state_inputs().iter().copied().eq(0..ds);
         ModelFile {
             format: MODEL_FORMAT.to_string(),
             format_version: MODEL_FORMAT_VERSION,
             model_version: self.version,
             state_dim: ds,
             action_dim: da,
-            dynamics: gps
+            dynamics: dims
                 .iter()
-                .map(|gp| GpRecord {
-                    lengthscales: gp.hyperparameters().lengthscales.clone(),
-                    signal_std: gp.hyperparameters().signal_std,
-                    noise_std: gp.hyperparameters().noise_std,
-                    log_marginal_likelihood: gp.log_marginal_likelihood(),
+                .map(|m| GpRecord {
+                    lengthscales: m.gp.hyperparameters().lengthscales.clone(),
+                    signal_std: m.gp.hyperparameters().signal_std,
+                    noise_std: m.gp.hyperparameters().noise_std,
+                    log_marginal_likelihood: m.gp.log_marginal_likelihood(),
+                    linear_mean: m.mean.clone(),
                 })
                 .collect(),
             training: TrainingData {
+                state_inputs: (!all_states).then(|| self.dynamics.state_inputs().to_vec()),
+                planar_pose: self.dynamics.planar_pose(),
                 inputs,
-                targets: gps.iter().map(|gp| gp.targets().to_vec()).collect(),
+                targets: dims.iter().map(|m| m.gp.targets().to_vec()).collect(),
             },
             policy: self.policy.as_ref().map(|p| PolicyRecord {
                 reward: p.reward_spec.clone(),
@@ -285,7 +301,18 @@ impl LearnedModel {
                 format!("{ds} states and {da} actions: both must be positive"),
             ));
         }
-        let dim = ds + da;
+        let state_inputs = file
+            .training
+            .state_inputs
+            .clone()
+            .unwrap_or_else(|| (0..ds).collect());
+        if let Some(d) = state_inputs.iter().find(|d| **d >= ds) {
+            return Err(invalid(
+                "training.state_inputs",
+                format!("names state {d} of {ds}"),
+            ));
+        }
+        let dim = state_inputs.len() + da;
         if file.dynamics.len() != ds {
             return Err(invalid(
                 "dynamics",
@@ -346,10 +373,14 @@ impl LearnedModel {
                     format!("is {stored} but the data and hyperparameters give {recomputed}: file corrupt or edited"),
                 ));
             }
-            gps.push(gp);
+            gps.push(DimensionModel {
+                mean: record.linear_mean.clone(),
+                gp,
+            });
         }
         let dynamics =
-            DynamicsModel::from_gps(ds, da, gps).map_err(|e| invalid("dynamics", e.to_string()))?;
+            DynamicsModel::from_parts(ds, da, state_inputs, file.training.planar_pose, gps)
+                .map_err(|e| invalid("dynamics", e.to_string()))?;
         let policy = match file.policy {
             None => None,
             Some(p) => Some(Self::policy_from_record(p, ds, da).map_err(|r| invalid(&r.0, r.1))?),

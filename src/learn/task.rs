@@ -71,6 +71,10 @@ pub struct TaskConfig {
     /// Robot: reward weight of the heading error against the position error (0 ignores θ).
     #[serde(default = "default_theta_weight")]
     pub theta_weight: f64,
+    /// Robot with `state = "pose-velocity"`: reward weight of the body velocity (rewards
+    /// arriving at rest; 0 ignores the velocity).
+    #[serde(default = "default_velocity_weight")]
+    pub velocity_weight: f64,
     /// Mountain car: the goal position of the reward (the episode succeeds at `x ≥ 0.45`).
     #[serde(default = "default_goal_x")]
     pub goal_x: f64,
@@ -94,6 +98,9 @@ fn default_robot_state() -> RobotState {
 fn default_theta_weight() -> f64 {
     0.5
 }
+fn default_velocity_weight() -> f64 {
+    0.5
+}
 fn default_goal_x() -> f64 {
     MAX_POSITION
 }
@@ -109,6 +116,7 @@ impl TaskConfig {
         })?;
         check_range("distance_m", self.distance_m, 0.01..=10.0)?;
         check_range("theta_weight", self.theta_weight, 0.0..=100.0)?;
+        check_range("velocity_weight", self.velocity_weight, 0.0..=100.0)?;
         check_range("goal_x", self.goal_x, MIN_POSITION..=MAX_POSITION)?;
         if let Some(c) = self.cost_width {
             check_range("cost_width", c, 1e-4..=100.0)?;
@@ -189,7 +197,8 @@ impl Task {
                     dims.extend([3, 4, 5]);
                     names.extend(["vx", "vy", "omega"].map(String::from));
                     goal_state.extend([0.0; 3]);
-                    weights.extend([0.0; 3]);
+                    let w = config.velocity_weight;
+                    weights.extend([w, w, 0.0]);
                     lo.extend([-0.8, -0.8, -1.0]);
                     hi.extend([0.8, 0.8, 1.0]);
                 }
