@@ -99,7 +99,7 @@ fn default_theta_weight() -> f64 {
     0.5
 }
 fn default_velocity_weight() -> f64 {
-    0.5
+    0.25
 }
 fn default_goal_x() -> f64 {
     MAX_POSITION
