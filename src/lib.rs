@@ -11,6 +11,7 @@
 //! - [`vi`]: value iteration over the support points.
 //! - [`model`]: the learned model as a versioned, validated file.
 //! - [`data`]: transitions and their CSV format.
+//! - [`learn`]: tasks, episodes, the learner and the in-process learning run.
 //! - [`plant`]: the plant interface and its backends (simulators, hardware bridges).
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
@@ -22,7 +23,9 @@ pub mod data;
 pub mod dynamics;
 pub mod expectation;
 pub mod gp;
+pub mod halton;
 pub mod ipc;
+pub mod learn;
 pub mod model;
 pub mod optim;
 pub mod plant;

@@ -4,6 +4,7 @@
 use crate::data::transitions::Transitions;
 use crate::dynamics::{DynamicsFitConfig, DynamicsModel};
 use crate::gp::GpHyperparameters;
+use crate::halton::halton;
 use crate::model::{LearnedModel, Policy, RewardSpec};
 use crate::policy::ActionBox;
 use crate::value::ValueFunction;
@@ -66,9 +67,9 @@ pub fn robot_model(transitions: usize, support_points: usize, seed: u64) -> Lear
         DynamicsModel::fit(&data, &config).unwrap_or_else(|e| panic!("synthetic fit: {e}"));
     let mut support = Vec::with_capacity(support_points * 3);
     for k in 1..=support_points {
-        support.push(-0.2 + 1.4 * halton(k, 2));
-        support.push(-0.3 + 0.6 * halton(k, 3));
-        support.push(-0.3 + 0.6 * halton(k, 5));
+        support.push(-0.2 + 1.4 * halton(k, 0));
+        support.push(-0.3 + 0.6 * halton(k, 1));
+        support.push(-0.3 + 0.6 * halton(k, 2));
     }
     let hyper = GpHyperparameters {
         lengthscales: vec![0.25, 0.25, 0.5],
@@ -114,14 +115,4 @@ pub fn robot_model(transitions: usize, support_points: usize, seed: u64) -> Lear
             value,
         }),
     }
-}
-
-fn halton(mut k: usize, base: usize) -> f64 {
-    let (mut r, mut f) = (0.0, 1.0 / base as f64);
-    while k > 0 {
-        r += f * (k % base) as f64;
-        k /= base;
-        f /= base as f64;
-    }
-    r
 }

@@ -1,1 +1,104 @@
-//! (in progress)
+//! Inter-process communication between the plant, the learner and the policy server over
+//! iceoryx2 zero-copy shared-memory services.
+//!
+//! - [`messages`]: the `#[repr(C)]` plain-data payloads and their validation.
+//! - [`services`]: service names derived from a prefix, and typed ports for every process
+//!   (policy server and client, transition stream, model distribution).
+//! - [`wait`]: how a receiver waits for data (busy spin, spin then block, block).
+//! - [`cleanup_stale_nodes`]: removal of resources left behind by processes that died.
+//!
+//! # Action queries
+//!
+//! Queries and replies travel over two single-entry iceoryx2 blackboards (newest value wins),
+//! each with an event service that wakes a blocked receiver. The choice was made by measurement
+//! (`cargo bench --bench ipc_roundtrip`, which compares the three candidates between two
+//! processes):
+//!
+//! - publish-subscribe and request-response both allocate on every send in iceoryx2 0.10
+//!   (`Publisher::loan_uninit` / `Client::loan_uninit` / `ActiveRequest::loan_uninit` create an
+//!   `Rc` for the sample's shared state, and `Server::receive` an `Arc` loan counter per
+//!   request), which breaks the rule that the query path allocates nothing after setup;
+//! - the blackboard write (`update_with_copy`) and read (`get`) allocate nothing and take no
+//!   lock (a two-cell sequence-counted copy), and with the default blocking wait its round
+//!   trip had the lowest p99 of the three in every run (≈ 40–80 µs against 120–250 µs); with
+//!   spinning waits the ranking changed from run to run with the load on the two cores.
+//!
+//! A plant and a policy server are the only writers of their board: one of each per prefix.
+//!
+//! # Threads
+//!
+//! Ports built on [`iceoryx2::service::ipc::Service`] are single-threaded (`!Send`): create each
+//! port on the thread that uses it. The exception is [`services::ModelPublisher`], which owns a
+//! thread of its own and can be moved freely.
+//!
+//! # Logging
+//!
+//! iceoryx2 logs through its own logger (e.g. a warning when no iceoryx2 config file exists);
+//! a process can silence it with `iceoryx2::prelude::set_log_level(LogLevel::Error)`.
+
+#![warn(missing_docs)]
+
+pub mod cleanup;
+pub mod error;
+pub mod messages;
+pub mod services;
+pub mod wait;
+
+pub use cleanup::cleanup_stale_nodes;
+pub use error::IpcError;
+pub use messages::{
+    ActionQuery, ActionReply, EpisodeEvent, EpisodeKind, ModelHeader, PayloadError, ReplyStatus,
+    TransitionMsg, MAX_ACTION_DIM, MAX_STATE_DIM, TRANSITION_FALLBACK, TRANSITION_TERMINAL,
+};
+pub use services::{
+    IpcNode, ModelPublisher, ModelSample, ModelSubscriber, PolicyClientPort, PolicyServerPort,
+    ServiceNames, TransitionPublisher, TransitionSubscriber,
+};
+pub use wait::WaitStrategy;
+
+use serde::{Deserialize, Serialize};
+
+/// Settings shared by all processes of one stack.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IpcConfig {
+    /// Prefix of every service name, so that several stacks can run side by side.
+    pub prefix: String,
+    /// How receivers wait for data.
+    pub wait: WaitStrategy,
+    /// Transitions the learner's subscriber can queue before the oldest are overwritten.
+    pub transition_buffer: usize,
+    /// Model body size (bytes) the model publisher reserves at start; larger models still fit
+    /// (the shared memory grows), this only avoids reallocations.
+    pub model_initial_bytes: usize,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            prefix: "pvi".to_string(),
+            wait: WaitStrategy::default(),
+            transition_buffer: 4096,
+            model_initial_bytes: 1 << 20,
+        }
+    }
+}
+
+impl IpcConfig {
+    /// The default settings with another service prefix.
+    pub fn with_prefix(prefix: impl Into<String>) -> Self {
+        Self {
+            prefix: prefix.into(),
+            ..Self::default()
+        }
+    }
+
+    /// The same settings with another wait strategy.
+    pub fn with_wait(mut self, wait: WaitStrategy) -> Self {
+        self.wait = wait;
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests;

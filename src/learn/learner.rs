@@ -6,6 +6,7 @@ use crate::config::{check_range, ensure, ValidationError};
 use crate::data::transitions::{Transitions, TransitionsError};
 use crate::dynamics::{DynamicsFitConfig, DynamicsModel};
 use crate::gp::{GpError, GpHyperparameters};
+use crate::halton::halton;
 use crate::model::{LearnedModel, Policy};
 use crate::policy::{ActionSearch, ActionValue, SearchConfig};
 use crate::support::SupportSet;
@@ -239,7 +240,7 @@ impl Learner {
                 break;
             }
             for d in 0..ds {
-                candidate[d] = b.lo[d] + (b.hi[d] - b.lo[d]) * halton(k, PRIMES[d % PRIMES.len()]);
+                candidate[d] = b.lo[d] + (b.hi[d] - b.lo[d]) * halton(k, d);
             }
             support.try_admit(&candidate);
         }
@@ -381,16 +382,4 @@ impl Learner {
         }
         Ok(())
     }
-}
-
-const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
-
-fn halton(mut k: usize, base: usize) -> f64 {
-    let (mut r, mut f) = (0.0, 1.0 / base as f64);
-    while k > 0 {
-        r += f * (k % base) as f64;
-        k /= base;
-        f /= base as f64;
-    }
-    r
 }

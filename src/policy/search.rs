@@ -8,6 +8,7 @@
 
 use super::q::{ActionValue, QWorkspace};
 use crate::dynamics::DynamicsModel;
+use crate::halton::halton;
 use crate::optim::{BoundedLbfgs, LbfgsOptions};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -166,8 +167,7 @@ impl ActionSearch {
             }
         }
         for k in 1..=config.halton_starts {
-            spread_starts
-                .extend((0..da).map(|i| 2.0 * radical_inverse(k, PRIMES[i % PRIMES.len()]) - 1.0));
+            spread_starts.extend((0..da).map(|i| 2.0 * halton(k, i) - 1.0));
         }
         let candidate_count = spread_starts.len() / da + MAX_WARM_STARTS;
         Ok(Self {
@@ -331,18 +331,4 @@ impl ActionSearch {
             }
         }
     }
-}
-
-const PRIMES: [usize; 8] = [2, 3, 5, 7, 11, 13, 17, 19];
-
-/// The van der Corput radical inverse of `k` in `base` (a Halton coordinate in `[0, 1)`).
-fn radical_inverse(mut k: usize, base: usize) -> f64 {
-    let mut result = 0.0;
-    let mut f = 1.0 / base as f64;
-    while k > 0 {
-        result += f * (k % base) as f64;
-        k /= base;
-        f /= base as f64;
-    }
-    result
 }

@@ -1,0 +1,104 @@
+//! A process that is SIGKILLed leaves its iceoryx2 node behind (and, here, the single writer
+//! slot of the query blackboard); `cleanup_stale_nodes` finds and removes it, after which a new
+//! plant can take over the stack.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use pvi::ipc::cleanup::dead_node_names;
+use pvi::ipc::{cleanup_stale_nodes, ActionReply, IpcConfig, IpcNode, ReplyStatus, WaitStrategy};
+
+const CHILD_ENV: &str = "PVI_IPC_STALE_CHILD_PREFIX";
+
+/// Child role (only when started by `killed_plant_is_cleaned_up`): holds a plant port until
+/// killed.
+#[test]
+fn stale_child_entry() {
+    let Ok(prefix) = std::env::var(CHILD_ENV) else {
+        return;
+    };
+    let cfg = IpcConfig::with_prefix(prefix).with_wait(WaitStrategy::Block);
+    let name = format!("stale-child-{}", std::process::id());
+    let node = IpcNode::new(&cfg, &name).expect("child node");
+    let mut client = node.policy_client().expect("child client");
+    client.send_query(&[1.0, 2.0]).expect("child query");
+    println!("PVI_CHILD_READY {name}");
+    std::thread::sleep(Duration::from_secs(60));
+}
+
+#[test]
+fn killed_plant_is_cleaned_up() {
+    let prefix = format!("pvi-stale-test/{}", std::process::id());
+    let cfg = IpcConfig::with_prefix(prefix.clone()).with_wait(WaitStrategy::Block);
+
+    let mut child = Command::new(std::env::current_exe().expect("test binary"))
+        .args([
+            "stale_child_entry",
+            "--exact",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env(CHILD_ENV, &prefix)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn child");
+    let stdout = child.stdout.take().expect("child stdout");
+    let mut child_node = None;
+    for line in BufReader::new(stdout).lines() {
+        let line = line.expect("child output");
+        // The harness may print "test stale_child_entry ... " on the same line first.
+        if let Some((_, name)) = line.split_once("PVI_CHILD_READY ") {
+            child_node = Some(name.trim().to_string());
+            break;
+        }
+    }
+    let child_node = child_node.expect("child became ready");
+    child.kill().expect("SIGKILL child");
+    child.wait().expect("reap child");
+
+    // The dead node is listed as dead.
+    let t0 = Instant::now();
+    loop {
+        let dead = dead_node_names().expect("list nodes");
+        if dead.iter().any(|n| n == &child_node) {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "{child_node} not listed as dead: {dead:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    // No node exists in this process yet (iceoryx2 also cleans dead nodes whenever a node is
+    // created or a service opened, which would hide what `cleanup_stale_nodes` does).
+    let cleaned = cleanup_stale_nodes(&cfg).expect("cleanup");
+    let dead = dead_node_names().expect("list nodes");
+    assert!(
+        !dead.iter().any(|n| n == &child_node),
+        "{child_node} still dead after cleanup ({cleaned} cleaned): {dead:?}"
+    );
+    // Only another process cleaning up in the same instant could have taken it from us.
+    assert!(cleaned >= 1, "cleanup_stale_nodes removed nothing");
+    println!("cleanup_stale_nodes removed {cleaned} node(s)");
+
+    // The stack works again: a new plant and a server complete a round trip.
+    let node = IpcNode::new(&cfg, "stale-survivor").expect("node");
+    let mut client = node.policy_client().expect("new plant after cleanup");
+    let mut server = node.policy_server().expect("server");
+    let seq = client.send_query(&[3.0]).expect("send");
+    let q = server
+        .wait_query(Some(Instant::now() + Duration::from_secs(1)))
+        .expect("wait query")
+        .expect("query");
+    assert_eq!(q.seq, seq);
+    let reply = ActionReply::new(q.seq, &[0.5], ReplyStatus::Ok, 1).expect("reply");
+    server.send_reply(&reply).expect("send reply");
+    let r = client
+        .wait_reply(Instant::now() + Duration::from_secs(1))
+        .expect("wait reply")
+        .expect("reply");
+    assert_eq!(r.action(), &[0.5]);
+}
