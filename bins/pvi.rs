@@ -51,6 +51,21 @@ enum Command {
         #[arg(long)]
         run_dir: Option<PathBuf>,
     },
+    /// Run the three-process stack (policy server, learner, plant) over iceoryx2 and summarise.
+    Run {
+        /// Run config (TOML).
+        #[arg(long, default_value = "config/robotino.toml")]
+        config: PathBuf,
+        /// Seed (overrides episodes.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Override a config key (repeatable), passed to all three processes.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Run folder shared by the three (default runs/<timestamp>).
+        #[arg(long)]
+        run_dir: Option<PathBuf>,
+    },
     /// Learn a task for several seeds and summarise (success rate, errors, episodes to success).
     Experiment {
         /// Run config (TOML).
@@ -86,6 +101,12 @@ fn main() -> ExitCode {
             overrides,
             run_dir,
         } => learn(&config, seed, &overrides, run_dir),
+        Command::Run {
+            config,
+            seed,
+            overrides,
+            run_dir,
+        } => run(&config, seed, &overrides, run_dir),
         Command::Experiment {
             config,
             seeds,
@@ -269,5 +290,52 @@ fn experiment(
         .collect();
     let max = seconds.iter().fold(0.0f64, |m, s| m.max(*s));
     println!("learner seconds per episode: max {max:.2}");
+    Ok(())
+}
+
+fn run(
+    config_path: &std::path::Path,
+    seed: Option<u64>,
+    overrides: &[String],
+    run_dir: Option<PathBuf>,
+) -> Result<(), String> {
+    // Validate here so a bad config fails once, not three times.
+    let config: RunConfig = pvi::config::load(config_path, overrides).map_err(|e| e.to_string())?;
+    let seed = seed.unwrap_or(config.episodes.seed);
+    let run_dir =
+        run_dir.unwrap_or_else(|| PathBuf::from("runs").join(format!("run-{}", unix_seconds())));
+    let stop = pvi::stack::process::stop_on_signals()?;
+    let summary = pvi::stack::supervisor::run_stack(config_path, seed, overrides, &run_dir, &stop)
+        .map_err(|e| e.to_string())?;
+    println!(
+        "{:>7} {:>11} {:>9} {:>12} {:>8} {:>10}",
+        "episode", "transitions", "return", "final err m", "success", "learner s"
+    );
+    for e in &summary.episodes {
+        println!(
+            "{:>7} {:>11} {:>9.3} {:>12} {:>8} {:>10.2}",
+            e.episode,
+            e.transitions,
+            e.episode_return,
+            e.final_error_m
+                .map_or("-".to_string(), |v| format!("{v:.4}")),
+            e.success,
+            e.learner_seconds
+        );
+    }
+    println!(
+        "queries {} (answered {}), deadline misses {}; round trip p50 {:.1} µs p99 {:.1} µs; policy compute p50 {:.1} µs p99 {:.1} µs",
+        summary.queries,
+        summary.queries_answered,
+        summary.deadline_misses,
+        summary.roundtrip_p50_ns as f64 / 1e3,
+        summary.roundtrip_p99_ns as f64 / 1e3,
+        summary.compute_p50_ns as f64 / 1e3,
+        summary.compute_p99_ns as f64 / 1e3
+    );
+    println!(
+        "run folder: {} (summary.json, plant-roundtrip.hgrm, policy-compute.hgrm)",
+        run_dir.display()
+    );
     Ok(())
 }

@@ -13,6 +13,7 @@
 //! - [`data`]: transitions and their CSV format.
 //! - [`learn`]: tasks, episodes, the learner and the in-process learning run.
 //! - [`plant`]: the plant interface and its backends (simulators, hardware bridges).
+//! - [`stack`]: the plant loop, learner service, policy server and supervisor of the three-process stack.
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
 // Numerical kernels index several arrays in step; iterator chains would hide the algebra.
@@ -25,11 +26,13 @@ pub mod expectation;
 pub mod gp;
 pub mod halton;
 pub mod ipc;
+pub mod latency;
 pub mod learn;
 pub mod model;
 pub mod optim;
 pub mod plant;
 pub mod policy;
+pub mod stack;
 pub mod support;
 pub mod synthetic;
 pub mod value;

@@ -1068,6 +1068,14 @@ impl std::fmt::Debug for ModelSubscriber {
 }
 
 impl ModelSubscriber {
+    /// Whether a model is waiting to be received (cheap, allocates nothing: the policy server
+    /// checks it before answering each query, so a query never meets a stale model).
+    pub fn has_pending(&self) -> Result<bool, IpcError> {
+        self.sub
+            .has_samples()
+            .map_err(|e| recv_err(&self.names.model, e))
+    }
+
     /// The newest model received since the last call, if any (older ones are dropped). A
     /// subscriber created after the publication still gets the latest model (service history)
     /// within a few tens of milliseconds. A body that fails its checksum is an error.

@@ -8,7 +8,7 @@ use crate::config::{check_range, Validate, ValidationError};
 use crate::data::transitions::Transitions;
 use crate::model::LearnedModel;
 use crate::plant::mountain_car::{MountainCar, MountainCarConfig};
-use crate::plant::robotino::{RobotinoSim, RobotinoSimConfig};
+use crate::plant::robotino::{RobotinoRest, RobotinoRestConfig, RobotinoSim, RobotinoSimConfig};
 use crate::plant::{Plant, PlantError};
 use crate::policy::{Controller, ControllerConfig};
 use serde::{Deserialize, Serialize};
@@ -21,21 +21,28 @@ pub enum PlantBackend {
     /// The built-in simulator of the task's plant.
     #[default]
     Sim,
+    /// Robotino task only: a real Robotino, or `robotino-sim`, through its REST API
+    /// (`[plant.robotino_rest]`).
+    RobotinoRest,
 }
 
 /// The `[plant]` table: the backend and each simulator's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct PlantConfig {
-    /// `"sim"`.
+    /// `"sim"` or `"robotino-rest"`.
     #[serde(default)]
     pub backend: PlantBackend,
     /// Mountain-car simulator settings.
     #[serde(default)]
     pub mountain_car: MountainCarConfig,
-    /// Robotino simulator settings.
+    /// Robotino simulator settings. Its `motor_limit_rpm` sets the robot task's action box for
+    /// every backend.
     #[serde(default)]
     pub robotino: RobotinoSimConfig,
+    /// Robotino REST bridge settings (backend `"robotino-rest"`).
+    #[serde(default)]
+    pub robotino_rest: RobotinoRestConfig,
 }
 
 /// The `[episodes]` table.
@@ -78,6 +85,9 @@ pub struct RunConfig {
     /// The controller (policy) settings.
     #[serde(default)]
     pub policy: ControllerConfig,
+    /// The three-process stack (ignored by the in-process commands).
+    #[serde(default)]
+    pub stack: crate::stack::StackConfig,
 }
 
 impl Validate for RunConfig {
@@ -124,6 +134,27 @@ impl RunConfig {
             (TaskKind::Robotino, PlantBackend::Sim) => {
                 Box::new(RobotinoSim::new(self.plant.robotino.clone(), seed)?)
             }
+            (TaskKind::Robotino, PlantBackend::RobotinoRest) => {
+                let (rest, box_limit) = (
+                    &self.plant.robotino_rest,
+                    self.plant.robotino.motor_limit_rpm,
+                );
+                if rest.motor_limit_rpm != box_limit {
+                    return Err(PlantError::Backend(format!(
+                        "plant.robotino_rest.motor_limit_rpm = {} must equal \
+                         plant.robotino.motor_limit_rpm = {box_limit} (the task's action box)",
+                        rest.motor_limit_rpm
+                    )));
+                }
+                rest.validate()
+                    .map_err(|e| PlantError::Backend(format!("plant.robotino_rest.{e}")))?;
+                Box::new(RobotinoRest::new(rest.clone())?)
+            }
+            (TaskKind::MountainCar, PlantBackend::RobotinoRest) => {
+                return Err(PlantError::Backend(
+                    "plant.backend = \"robotino-rest\" drives only the robotino task".into(),
+                ))
+            }
         })
     }
 }
@@ -148,6 +179,19 @@ pub struct RunOutcome {
     pub model: Option<LearnedModel>,
     /// Every transition, tagged by episode.
     pub transitions: Transitions,
+}
+
+/// The seed of the controller's exploration for a run seed (the in-process run and the policy
+/// server use the same, so a stack run reproduces `pvi learn`).
+pub fn exploration_seed(seed: u64) -> u64 {
+    seed ^ 0x5eed
+}
+
+/// The learner settings of a run seed (the GP restarts are seeded from it).
+pub fn learner_config_for_seed(config: &RunConfig, seed: u64) -> LearnerConfig {
+    let mut learner = config.learner.clone();
+    learner.dynamics.seed = learner.dynamics.seed.wrapping_add(seed);
+    learner
 }
 
 /// Runs the whole learning loop for `seed`, calling `on_event` as it goes.

@@ -1,0 +1,333 @@
+//! `robotino-sim`: the Robotino simulator ([`RobotinoSim`]) served over the Robotino REST API,
+//! so the REST bridge (`plant.backend = "robotino-rest"`) can be run and tested without a robot.
+//!
+//! Endpoints (loopback by default):
+//!
+//! - `GET /data/odometry` → `[x, y, rot, vx, vy, omega, seq]`: the simulator's noisy odometry
+//!   in its own world frame. It is never reset: the pose accumulates across episodes like a
+//!   real robot's. `seq` counts the simulator's readings (one per control period).
+//! - `POST /data/omnidrive` with `[vx, vy, omega]` (m/s, m/s, rad/s, body frame): the command,
+//!   turned into wheel speeds (clamped to the motor limit) for the simulator. With no POST for
+//!   200 ms the command becomes zero, as on the robot.
+//! - `GET /data/truth` → the same format with the true pose and true body velocity. **Not part
+//!   of the real API**: it is for judging runs (the bridge's `truth_path`).
+//!
+//! Time (`--clock`):
+//!
+//! - `realtime` (default): a thread advances the simulator one control period per
+//!   `1 / control_hz` seconds of wall-clock time; GETs return the latest reading. The 200 ms
+//!   rule uses wall-clock time.
+//! - `stepped`: the simulator advances one control period per `GET /data/odometry` (and only
+//!   then), before answering it; nothing else moves it. Runs are then deterministic for a seed
+//!   and as fast as the client. The 200 ms rule counts simulated time: after 200 ms of
+//!   simulated periods (10 at 50 Hz) without a POST the command becomes zero.
+//!
+//! It prints `robotino-sim listening on http://ADDR:PORT ...` on stdout once it listens (with
+//! `--port 0` the port is the one the system chose), and stops cleanly on SIGTERM or Ctrl-C.
+
+use clap::{Parser, ValueEnum};
+use pvi::plant::robotino::{OmniDriveKinematics, RobotinoSim, RobotinoSimConfig};
+use pvi::plant::Plant;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// How simulated time advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Clock {
+    /// With wall-clock time, one control period per `1 / control_hz` s.
+    Realtime,
+    /// One control period per `GET /data/odometry` (deterministic, fast).
+    Stepped,
+}
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "robotino-sim",
+    about = "The Robotino simulator behind the Robotino REST API (GET /data/odometry, \
+             POST /data/omnidrive; plus GET /data/truth, which the real robot does not have)"
+)]
+struct Args {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1")]
+    bind: String,
+    /// Port to listen on (0: any free port; the URL printed on stdout tells which).
+    #[arg(long, default_value_t = 8080)]
+    port: u16,
+    /// Seed of the simulator's noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Simulator settings: a TOML file of the simulator's keys, or a run config whose
+    /// `[plant.robotino]` table is used (e.g. config/robotino-rest.toml). Default: the
+    /// simulator's defaults (SPEC §7 noise).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// How simulated time advances: `realtime` (wall clock) or `stepped` (one control period
+    /// per odometry GET).
+    #[arg(long, value_enum, default_value_t = Clock::Realtime)]
+    clock: Clock,
+}
+
+/// The robot stops when it receives no command for this long.
+const COMMAND_TIMEOUT: Duration = Duration::from_millis(200);
+
+/// The emulated robot: the simulator, its latest reading and the command watchdog.
+struct Robot {
+    sim: RobotinoSim,
+    kin: OmniDriveKinematics,
+    clock: Clock,
+    period_s: f64,
+    /// Readings (control periods) so far; the `seq` of the latest reading.
+    seq: u64,
+    reading: [f64; 6],
+    command_live: bool,
+    last_post_wall: Instant,
+    last_post_seq: u64,
+}
+
+impl Robot {
+    fn new(config: RobotinoSimConfig, seed: u64, clock: Clock) -> Result<Self, String> {
+        let mut sim = RobotinoSim::new(config, seed).map_err(|e| e.to_string())?;
+        let kin = sim.kinematics().clone();
+        let period_s = sim.spec().tick_seconds;
+        let mut reading = [0.0; 6];
+        sim.observe(&mut reading).map_err(|e| e.to_string())?;
+        Ok(Self {
+            sim,
+            kin,
+            clock,
+            period_s,
+            seq: 0,
+            reading,
+            command_live: false,
+            last_post_wall: Instant::now(),
+            last_post_seq: 0,
+        })
+    }
+
+    /// One control period: the 200 ms rule, the simulator's tick, a new odometry reading.
+    fn step(&mut self) -> Result<(), String> {
+        if self.command_live {
+            let stale = match self.clock {
+                Clock::Realtime => self.last_post_wall.elapsed() >= COMMAND_TIMEOUT,
+                Clock::Stepped => {
+                    (self.seq - self.last_post_seq) as f64 * self.period_s
+                        >= COMMAND_TIMEOUT.as_secs_f64() - 1e-9
+                }
+            };
+            if stale {
+                self.sim.apply(&[0.0; 3]).map_err(|e| e.to_string())?;
+                self.command_live = false;
+            }
+        }
+        self.sim.tick().map_err(|e| e.to_string())?;
+        self.sim
+            .observe(&mut self.reading)
+            .map_err(|e| e.to_string())?;
+        self.seq += 1;
+        Ok(())
+    }
+
+    fn set_command(&mut self, body: [f64; 3]) -> Result<(), String> {
+        let rpm = self.kin.wheel_speeds_from_body(body[0], body[1], body[2]);
+        self.sim.apply(&rpm).map_err(|e| e.to_string())?;
+        self.command_live = true;
+        self.last_post_wall = Instant::now();
+        self.last_post_seq = self.seq;
+        Ok(())
+    }
+
+    fn odometry_json(&self) -> String {
+        reading_json(&self.reading, self.seq)
+    }
+
+    fn truth_json(&mut self) -> Result<String, String> {
+        let mut truth = [0.0; 6];
+        self.sim
+            .ground_truth(&mut truth)
+            .map_err(|e| e.to_string())?;
+        Ok(reading_json(&truth, self.seq))
+    }
+}
+
+fn reading_json(r: &[f64; 6], seq: u64) -> String {
+    serde_json::to_string(&(r[0], r[1], r[2], r[3], r[4], r[5], seq))
+        .unwrap_or_else(|_| "[]".to_string())
+}
+
+/// `[vx, vy, omega]`: three finite numbers.
+fn parse_command(body: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = serde_json::from_str(body.trim())
+        .map_err(|e| format!("expected a JSON array [vx, vy, omega] of numbers: {e}"))?;
+    if v.len() != 3 {
+        return Err(format!(
+            "expected 3 numbers [vx, vy, omega], got {}",
+            v.len()
+        ));
+    }
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(format!("non-finite command {v:?}"));
+    }
+    Ok([v[0], v[1], v[2]])
+}
+
+fn lock(robot: &Mutex<Robot>) -> MutexGuard<'_, Robot> {
+    robot.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Reads the simulator settings: a bare simulator table, or a run config's `[plant.robotino]`.
+fn load_config(path: &Path) -> Result<RobotinoSimConfig, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let table: toml::Table =
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let sub = table
+        .get("plant")
+        .and_then(|p| p.get("robotino"))
+        .and_then(|r| r.as_table())
+        .cloned();
+    let config: RobotinoSimConfig = match sub {
+        Some(t) => t
+            .try_into()
+            .map_err(|e| format!("{}: [plant.robotino]: {e}", path.display()))?,
+        None => table
+            .try_into()
+            .map_err(|e| format!("{}: {e}", path.display()))?,
+    };
+    config
+        .validate()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(config)
+}
+
+type Reply = (u16, String);
+
+fn handle(robot: &Mutex<Robot>, request: &mut tiny_http::Request) -> Reply {
+    let path = request.url().split('?').next().unwrap_or("").to_string();
+    let method = request.method().clone();
+    match (method, path.as_str()) {
+        (tiny_http::Method::Get, "/data/odometry") => {
+            let mut r = lock(robot);
+            if r.clock == Clock::Stepped {
+                if let Err(e) = r.step() {
+                    return (500, format!("simulator failed: {e}"));
+                }
+            }
+            (200, r.odometry_json())
+        }
+        (tiny_http::Method::Get, "/data/truth") => match lock(robot).truth_json() {
+            Ok(s) => (200, s),
+            Err(e) => (500, format!("simulator failed: {e}")),
+        },
+        (tiny_http::Method::Post, "/data/omnidrive") => {
+            let mut body = String::new();
+            if let Err(e) = request.as_reader().take(4096).read_to_string(&mut body) {
+                return (400, format!("cannot read the body: {e}"));
+            }
+            match parse_command(&body) {
+                Ok(c) => match lock(robot).set_command(c) {
+                    Ok(()) => (200, String::new()),
+                    Err(e) => (500, format!("simulator failed: {e}")),
+                },
+                Err(e) => (400, e),
+            }
+        }
+        (_, "/data/odometry" | "/data/truth" | "/data/omnidrive") => {
+            (405, "method not allowed".to_string())
+        }
+        _ => (404, format!("no such endpoint: {path}")),
+    }
+}
+
+/// Advances the simulator with wall-clock time until `stop` is set.
+fn realtime_loop(robot: Arc<Mutex<Robot>>, stop: Arc<AtomicBool>, period: Duration) {
+    let mut start = Instant::now();
+    let mut k: u32 = 0;
+    while !stop.load(Ordering::Relaxed) {
+        k = k.saturating_add(1);
+        let target = start + period * k;
+        let now = Instant::now();
+        if now < target {
+            std::thread::sleep(target - now);
+        } else if now - target > period * 10 {
+            // Far behind (the machine stalled): do not replay the backlog at once.
+            start = now;
+            k = 0;
+        }
+        if let Err(e) = lock(&robot).step() {
+            eprintln!("robotino-sim: simulator failed: {e}");
+            stop.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+fn run(args: Args) -> Result<(), String> {
+    let config = match &args.config {
+        Some(p) => load_config(p)?,
+        None => RobotinoSimConfig::default(),
+    };
+    let period = Duration::from_secs_f64(1.0 / config.control_hz);
+    let robot = Arc::new(Mutex::new(Robot::new(config, args.seed, args.clock)?));
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        // A second signal while shutting down exits at once.
+        signal_hook::flag::register_conditional_shutdown(sig, 1, Arc::clone(&stop))
+            .and_then(|_| signal_hook::flag::register(sig, Arc::clone(&stop)))
+            .map_err(|e| format!("cannot install the signal handler: {e}"))?;
+    }
+    let server = tiny_http::Server::http((args.bind.as_str(), args.port))
+        .map_err(|e| format!("cannot listen on {}:{}: {e}", args.bind, args.port))?;
+    let addr = server
+        .server_addr()
+        .to_ip()
+        .ok_or("the server has no IP address")?;
+    println!(
+        "robotino-sim listening on http://{addr} (clock {:?}, seed {})",
+        args.clock, args.seed
+    );
+    std::io::stdout().flush().map_err(|e| e.to_string())?;
+    let ticker = (args.clock == Clock::Realtime).then(|| {
+        let (robot, stop) = (Arc::clone(&robot), Arc::clone(&stop));
+        std::thread::spawn(move || realtime_loop(robot, stop, period))
+    });
+    while !stop.load(Ordering::Relaxed) {
+        let mut request = match server.recv_timeout(Duration::from_millis(50)) {
+            Ok(Some(r)) => r,
+            Ok(None) => continue,
+            Err(e) => {
+                eprintln!("robotino-sim: accept failed: {e}");
+                continue;
+            }
+        };
+        let (status, body) = handle(&robot, &mut request);
+        let content_type = if status == 200 {
+            "application/json"
+        } else {
+            "text/plain; charset=utf-8"
+        };
+        let mut response = tiny_http::Response::from_string(body).with_status_code(status);
+        if let Ok(h) = tiny_http::Header::from_bytes("Content-Type", content_type) {
+            response = response.with_header(h);
+        }
+        // A client that went away is not our problem.
+        let _ = request.respond(response);
+    }
+    if let Some(t) = ticker {
+        let _ = t.join();
+    }
+    let seq = lock(&robot).seq;
+    eprintln!("robotino-sim: stopped after {seq} readings");
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("robotino-sim: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,65 @@
+//! The `[stack]` table of the run config: IPC settings, deadlines and peer handling.
+
+use crate::config::{check_range, ValidationError};
+use crate::ipc::IpcConfig;
+use serde::{Deserialize, Serialize};
+
+/// What a process does when a peer it needs is not there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PeerPolicy {
+    /// Say so and keep waiting (up to `peer_timeout_s`).
+    Wait,
+    /// Stop at once with a message.
+    Fail,
+}
+
+/// Settings of the three-process stack.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StackConfig {
+    /// Service prefix, wait strategy and buffer sizes.
+    pub ipc: IpcConfig,
+    /// The plant's control rate in Hz (default: the plant's own tick rate).
+    pub control_hz: Option<f64>,
+    /// Longest wait for an action after a query, ms; past it the plant applies the safe action.
+    pub action_deadline_ms: f64,
+    /// What the plant does when no policy server is there at start.
+    pub on_missing_peer: PeerPolicy,
+    /// How long a waiting process waits for a peer (or a model) before giving up, s.
+    pub peer_timeout_s: f64,
+    /// How often the processes print their latency percentiles, s.
+    pub report_every_s: f64,
+}
+
+impl Default for StackConfig {
+    fn default() -> Self {
+        Self {
+            ipc: IpcConfig::default(),
+            control_hz: None,
+            action_deadline_ms: 5.0,
+            on_missing_peer: PeerPolicy::Wait,
+            peer_timeout_s: 60.0,
+            report_every_s: 10.0,
+        }
+    }
+}
+
+impl StackConfig {
+    /// Range checks, naming the key inside `[stack]`.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        if let Some(hz) = self.control_hz {
+            check_range("control_hz", hz, 0.1..=100_000.0)?;
+        }
+        check_range(
+            "action_deadline_ms",
+            self.action_deadline_ms,
+            0.001..=10_000.0,
+        )?;
+        check_range("peer_timeout_s", self.peer_timeout_s, 0.0..=86_400.0)?;
+        check_range("report_every_s", self.report_every_s, 0.1..=86_400.0)?;
+        crate::ipc::ServiceNames::new(&self.ipc.prefix)
+            .map(|_| ())
+            .map_err(|e| ValidationError::new("ipc.prefix", e.to_string()))
+    }
+}

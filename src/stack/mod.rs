@@ -1,0 +1,58 @@
+//! The three-process stack: the plant's control loop, the learner service and the policy
+//! server, each a function the thin binaries in `bins/` call, plus the supervisor behind
+//! `pvi run`. They talk over the iceoryx2 services of [`crate::ipc`].
+
+pub mod config;
+pub mod learner_service;
+pub mod plant_loop;
+pub mod policy_server;
+pub mod process;
+pub mod supervisor;
+
+pub use config::{PeerPolicy, StackConfig};
+
+use thiserror::Error;
+
+/// Why a stack process stopped with an error.
+#[derive(Debug, Error)]
+pub enum StackError {
+    /// An iceoryx2 service failed.
+    #[error(transparent)]
+    Ipc(#[from] crate::ipc::IpcError),
+    /// A peer process is missing or died.
+    #[error("{0}")]
+    Peer(String),
+    /// The plant backend failed.
+    #[error("plant: {0}")]
+    Plant(#[from] crate::plant::PlantError),
+    /// The learner failed.
+    #[error("learner: {0}")]
+    Learn(#[from] crate::learn::LearnError),
+    /// A file of the run folder could not be written or read.
+    #[error("{path}: {message}")]
+    File {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+impl StackError {
+    /// A file error naming the path.
+    pub fn file(path: &std::path::Path, message: impl std::fmt::Display) -> Self {
+        StackError::File {
+            path: path.display().to_string(),
+            message: message.to_string(),
+        }
+    }
+}
+
+/// Writes `value` as pretty JSON to `path`, atomically.
+pub fn write_json<T: serde::Serialize>(
+    path: &std::path::Path,
+    value: &T,
+) -> Result<(), StackError> {
+    let bytes = serde_json::to_vec_pretty(value).map_err(|e| StackError::file(path, e))?;
+    crate::model::write_atomically(path, &bytes).map_err(|e| StackError::file(path, e))
+}

@@ -1,0 +1,342 @@
+//! The plant process: the control loop at a fixed rate on absolute deadlines. Each decision
+//! tick it reads the state, asks the policy server for an action (the safe action if none
+//! arrives by the deadline), applies it and, at the end of the decision interval, publishes
+//! the transition; it runs the episodes and waits for the learner's model between them.
+
+use super::{write_json, PeerPolicy, StackError};
+use crate::ipc::{cleanup_stale_nodes, EpisodeEvent, IpcNode, PolicyClientPort, TransitionMsg};
+use crate::latency::{LatencyRecorder, LatencySummary};
+use crate::learn::{EpisodeRow, RunConfig, TaskKind};
+use crate::plant::Plant;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// What the plant process reports at the end (`plant-summary.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PlantReport {
+    /// One row per episode (support points and learner time are the learner's business: 0 here).
+    pub episodes: Vec<PlantEpisode>,
+    /// Action queries sent.
+    pub queries: u64,
+    /// Queries whose action did not arrive by the deadline (the safe action was applied).
+    pub deadline_misses: u64,
+    /// Round trips (query sent to action received), ns.
+    pub roundtrip: LatencySummary,
+    /// Control ticks that started late by more than one period.
+    pub overruns: u64,
+    /// Whether every episode ran (false when stopped early).
+    pub completed: bool,
+}
+
+/// One episode as the plant saw it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PlantEpisode {
+    /// Episode number from 1.
+    pub episode: usize,
+    /// Transitions published so far in the run.
+    pub transitions: usize,
+    /// Robot: true final position error, m.
+    pub final_error_m: Option<f64>,
+    /// Sum of the rewards of the next states.
+    #[serde(rename = "return")]
+    pub episode_return: f64,
+    /// Mountain car: the goal was reached.
+    pub success: bool,
+    /// Deadline misses in this episode.
+    pub deadline_misses: u64,
+    /// Version of the model the policy server answered with at the end of the episode.
+    pub model_version: u64,
+}
+
+impl From<&PlantEpisode> for EpisodeRow {
+    fn from(p: &PlantEpisode) -> Self {
+        EpisodeRow {
+            episode: p.episode,
+            transitions: p.transitions,
+            support_points: 0,
+            vi_sweeps: 0,
+            learner_seconds: 0.0,
+            episode_return: p.episode_return,
+            final_error_m: p.final_error_m,
+            success: p.success,
+        }
+    }
+}
+
+/// Connects to the policy server, waiting or failing as the config says.
+fn connect_policy(
+    node: &IpcNode,
+    config: &RunConfig,
+    stop: &AtomicBool,
+) -> Result<PolicyClientPort, StackError> {
+    let started = Instant::now();
+    let mut told = false;
+    loop {
+        match node.policy_client() {
+            Ok(port) => return Ok(port),
+            Err(e) => {
+                let service = &node.names().policy_reply;
+                if config.stack.on_missing_peer == PeerPolicy::Fail {
+                    return Err(StackError::Peer(format!(
+                        "no policy server on `{service}` ({e}); start `policy --config …` first, or set stack.on_missing_peer = \"wait\""
+                    )));
+                }
+                if started.elapsed().as_secs_f64() > config.stack.peer_timeout_s
+                    || stop.load(Ordering::Relaxed)
+                {
+                    return Err(StackError::Peer(format!(
+                        "no policy server on `{service}` after {:.0} s ({e})",
+                        started.elapsed().as_secs_f64()
+                    )));
+                }
+                if !told {
+                    eprintln!("plant: waiting for a policy server on `{service}` …");
+                    told = true;
+                }
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        }
+    }
+}
+
+/// Runs every episode of `config` on `plant`, publishing transitions; writes
+/// `plant-roundtrip.hgrm`, `plant-roundtrip.hlog` and `plant-summary.json` into `run_dir`.
+pub fn run_plant(
+    config: &RunConfig,
+    plant: &mut dyn Plant,
+    run_dir: &Path,
+    stop: &AtomicBool,
+) -> Result<PlantReport, StackError> {
+    let ipc = &config.stack.ipc;
+    let removed = cleanup_stale_nodes(ipc)?;
+    if removed > 0 {
+        eprintln!("plant: removed the resources of {removed} dead iceoryx2 node(s)");
+    }
+    let node = IpcNode::new(ipc, "plant")?;
+    let mut client = connect_policy(&node, config, stop)?;
+    let transitions = node.transition_publisher()?;
+    let models = node.model_subscriber()?;
+    let task = config.task();
+    let spec = plant.spec().clone();
+    let (ds, da) = (task.state_dim(), task.action_dim());
+    let period =
+        Duration::from_secs_f64(1.0 / config.stack.control_hz.unwrap_or(1.0 / spec.tick_seconds));
+    let deadline = Duration::from_secs_f64(config.stack.action_deadline_ms / 1000.0);
+    let report_every = Duration::from_secs_f64(config.stack.report_every_s);
+
+    let mut recorder = LatencyRecorder::new();
+    let mut observation = vec![0.0; spec.state_dim];
+    let mut truth = vec![0.0; spec.state_dim];
+    let (mut state, mut next) = (vec![0.0; ds], vec![0.0; ds]);
+    let mut action = vec![0.0; da];
+    let mut safe = vec![0.0; da];
+    plant.safe_action(&mut safe);
+    let mut report = PlantReport {
+        episodes: Vec::new(),
+        queries: 0,
+        deadline_misses: 0,
+        roundtrip: LatencySummary::default(),
+        overruns: 0,
+        completed: false,
+    };
+    let mut published = 0usize;
+    let mut last_report = Instant::now();
+    let mut model_version = 0u64;
+
+    'episodes: for episode in 0..config.episodes.count {
+        if episode >= config.episodes.random {
+            let wanted = (episode - config.episodes.random + 1) as u64;
+            model_version = wait_for_model(&models, wanted, config.stack.peer_timeout_s, stop)?;
+        }
+        transitions.send_episode_event(&EpisodeEvent::start(episode as u32))?;
+        plant.reset()?;
+        if model_version > 0 {
+            // The robot is at rest: wait (without a deadline miss) until the policy server
+            // answers with the new model, so no decision meets a server busy installing it.
+            plant.observe(&mut observation)?;
+            task.state_of(&observation, &mut state);
+            wait_for_policy_model(
+                &mut client,
+                &state,
+                model_version,
+                config.stack.peer_timeout_s,
+                stop,
+            )?;
+        }
+        plant.observe(&mut observation)?;
+        task.state_of(&observation, &mut state);
+        let (mut episode_return, mut misses, mut reached) = (0.0, 0u64, false);
+        let mut step = 0u32;
+        let start = Instant::now();
+        let ticks = task.decisions * task.decision_every;
+        for tick in 0..ticks {
+            if stop.load(Ordering::Relaxed) {
+                plant.apply(&safe)?;
+                break 'episodes;
+            }
+            if tick % task.decision_every == 0 {
+                let query = crate::ipc::ActionQuery::new(0, &state)
+                    .map_err(|e| StackError::Peer(format!("state not sendable: {e}")))?
+                    .with_position(episode as u32, step);
+                let sent = Instant::now();
+                client.send(query)?;
+                report.queries += 1;
+                match client.wait_reply(sent + deadline)? {
+                    Some(reply) if reply.action().len() == da => {
+                        recorder.record(sent.elapsed().as_nanos() as u64);
+                        action.copy_from_slice(reply.action());
+                        model_version = reply.model_version;
+                    }
+                    _ => {
+                        action.copy_from_slice(&safe);
+                        misses += 1;
+                    }
+                }
+                plant.apply(&action)?;
+            }
+            plant.tick()?;
+            plant.ground_truth(&mut truth)?;
+            reached |= task.at_goal(&truth);
+            if tick % task.decision_every == task.decision_every - 1 {
+                plant.observe(&mut observation)?;
+                task.state_of(&observation, &mut next);
+                let reward = task.reward_of(&next);
+                episode_return += reward;
+                let msg = TransitionMsg::new(
+                    episode as u32,
+                    step,
+                    &state,
+                    &action,
+                    &next,
+                    reward,
+                    period.as_secs_f64() * task.decision_every as f64,
+                )
+                .map_err(|e| StackError::Peer(format!("transition not sendable: {e}")))?
+                .with_model_version(model_version);
+                transitions.send_transition(&msg)?;
+                published += 1;
+                state.copy_from_slice(&next);
+                step += 1;
+            }
+            let due = start + period * (tick as u32 + 1);
+            let now = Instant::now();
+            if now < due {
+                std::thread::sleep(due - now);
+            } else if now > due + period {
+                report.overruns += 1;
+            }
+            if last_report.elapsed() >= report_every {
+                println!("plant: round trip {}", recorder.interval_summary());
+                recorder.rotate_interval();
+                last_report = Instant::now();
+            }
+        }
+        plant.apply(&safe)?;
+        plant.ground_truth(&mut truth)?;
+        report.deadline_misses += misses;
+        let row = PlantEpisode {
+            episode: episode + 1,
+            transitions: published,
+            final_error_m: task.position_error(&truth),
+            episode_return,
+            success: match task.kind {
+                TaskKind::MountainCar => reached,
+                TaskKind::Robotino => task
+                    .position_error(&truth)
+                    .is_some_and(|e| e <= config.episodes.success_error_m),
+            },
+            deadline_misses: misses,
+            model_version,
+        };
+        println!(
+            "plant: episode {} done: return {:.3}, final error {}, deadline misses {}",
+            row.episode,
+            row.episode_return,
+            row.final_error_m
+                .map_or("-".into(), |e| format!("{e:.4} m")),
+            misses
+        );
+        let end = EpisodeEvent::end(episode as u32, step, misses as u32, episode_return)
+            .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
+        transitions.send_episode_event(&end)?;
+        report.episodes.push(row);
+    }
+    report.completed = report.episodes.len() == config.episodes.count;
+    report.roundtrip = recorder.summary();
+    println!("plant: round trip over the run: {}", report.roundtrip);
+    let hgrm = run_dir.join("plant-roundtrip.hgrm");
+    recorder
+        .write_hgrm(&hgrm)
+        .map_err(|e| StackError::file(&hgrm, e))?;
+    let hlog = run_dir.join("plant-roundtrip.hlog");
+    recorder
+        .write_interval_log(&hlog, "plant-roundtrip")
+        .map_err(|e| StackError::file(&hlog, e))?;
+    write_json(&run_dir.join("plant-summary.json"), &report)?;
+    Ok(report)
+}
+
+/// Sends probe queries until a reply computed with model `version` (or newer) arrives.
+fn wait_for_policy_model(
+    client: &mut PolicyClientPort,
+    state: &[f64],
+    version: u64,
+    timeout_s: f64,
+    stop: &AtomicBool,
+) -> Result<(), StackError> {
+    let started = Instant::now();
+    loop {
+        let query = crate::ipc::ActionQuery::new(0, state)
+            .map_err(|e| StackError::Peer(format!("state not sendable: {e}")))?;
+        client.send(query)?;
+        if let Some(reply) = client.wait_reply(Instant::now() + Duration::from_millis(50))? {
+            if reply.model_version >= version {
+                return Ok(());
+            }
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Err(StackError::Peer(
+                "stopped while waiting for the policy server".into(),
+            ));
+        }
+        if started.elapsed().as_secs_f64() > timeout_s {
+            return Err(StackError::Peer(format!(
+                "the policy server did not answer with model version {version} within {timeout_s:.0} s"
+            )));
+        }
+    }
+}
+
+/// Waits until the learner has published a model of at least version `wanted`.
+fn wait_for_model(
+    models: &crate::ipc::ModelSubscriber,
+    wanted: u64,
+    timeout_s: f64,
+    stop: &AtomicBool,
+) -> Result<u64, StackError> {
+    let started = Instant::now();
+    let mut told = false;
+    let mut latest = 0;
+    loop {
+        if let Some(sample) = models.wait_latest(Instant::now() + Duration::from_millis(100))? {
+            latest = sample.header().version;
+        }
+        if latest >= wanted {
+            return Ok(latest);
+        }
+        if stop.load(Ordering::Relaxed) {
+            return Err(StackError::Peer("stopped while waiting for a model".into()));
+        }
+        if started.elapsed().as_secs_f64() > timeout_s {
+            return Err(StackError::Peer(format!(
+                "no model version {wanted} from the learner after {timeout_s:.0} s (latest seen: {latest}); is `learner` running?"
+            )));
+        }
+        if !told && started.elapsed() > Duration::from_secs(2) {
+            eprintln!("plant: waiting for model version {wanted} from the learner …");
+            told = true;
+        }
+    }
+}

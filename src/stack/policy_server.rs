@@ -1,0 +1,191 @@
+//! The policy process: answers action queries with the controller (random exploration until a
+//! model exists, then warm-started gradient ascent on `Q`), swaps in each new model between
+//! queries, and records the compute time of every query in an HDR histogram.
+
+use super::{write_json, StackError};
+use crate::ipc::{cleanup_stale_nodes, ActionReply, IpcNode, ReplyStatus};
+use crate::latency::{LatencyRecorder, LatencySummary};
+use crate::learn::RunConfig;
+use crate::model::LearnedModel;
+use crate::policy::{ActionSource, Controller};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// What the policy server reports when it stops (`policy-summary.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PolicyReport {
+    /// Queries answered.
+    pub queries: u64,
+    /// Answers by exploration (no model yet).
+    pub exploring: u64,
+    /// Answers with the safe action (invalid state, failed search).
+    pub safe_fallbacks: u64,
+    /// Queries the plant replaced before the server read them.
+    pub skipped_queries: u64,
+    /// Invalid queries refused (NaN, infinite or wrong-length states).
+    pub invalid_queries: u64,
+    /// Models installed.
+    pub models_installed: u64,
+    /// Models refused (corrupt or not matching the task), with the reason of the last one.
+    pub models_refused: u64,
+    /// Compute time of every query, ns.
+    pub compute: LatencySummary,
+}
+
+/// Serves queries until `stop` is set; writes `policy-compute.hgrm`, `policy-compute.hlog`
+/// and `policy-summary.json` into `run_dir`.
+pub fn run_policy_server(
+    config: &RunConfig,
+    seed: u64,
+    run_dir: &Path,
+    stop: &AtomicBool,
+) -> Result<PolicyReport, StackError> {
+    let ipc = &config.stack.ipc;
+    let removed = cleanup_stale_nodes(ipc)?;
+    if removed > 0 {
+        eprintln!("policy: removed the resources of {removed} dead iceoryx2 node(s)");
+    }
+    let node = IpcNode::new(ipc, "policy")?;
+    let mut server = node.policy_server()?;
+    let models = node.model_subscriber()?;
+    let task = config.task();
+    let mut controller = Controller::new(
+        task.state_dim(),
+        task.action_box.clone(),
+        config.policy.clone(),
+        crate::learn::run::exploration_seed(seed),
+    );
+    let mut report = PolicyReport {
+        queries: 0,
+        exploring: 0,
+        safe_fallbacks: 0,
+        skipped_queries: 0,
+        invalid_queries: 0,
+        models_installed: 0,
+        models_refused: 0,
+        compute: LatencySummary::default(),
+    };
+    let mut version = 0u64;
+    // A restarted server picks up the latest model from disk until the learner publishes.
+    let on_disk = run_dir.join("model.json");
+    if on_disk.exists() {
+        match LearnedModel::load_json(&on_disk) {
+            Ok(model) if model.policy.is_some() => {
+                let v = model.version;
+                match controller.set_model(model) {
+                    Ok(()) => {
+                        version = v;
+                        report.models_installed += 1;
+                        println!(
+                            "policy: loaded model version {v} from {}",
+                            on_disk.display()
+                        );
+                    }
+                    Err(e) => eprintln!("policy: ignoring {}: {e}", on_disk.display()),
+                }
+            }
+            Ok(_) => {}
+            Err(e) => eprintln!("policy: ignoring {}: {e}", on_disk.display()),
+        }
+    }
+    println!(
+        "policy: serving on `{}` ({:?} wait)",
+        node.names().policy_query,
+        server.wait_strategy()
+    );
+    let mut recorder = LatencyRecorder::new();
+    let mut action = vec![0.0; task.action_dim()];
+    let report_every = Duration::from_secs_f64(config.stack.report_every_s);
+    let mut last_report = Instant::now();
+    let install = |controller: &mut Controller,
+                   version: &mut u64,
+                   report: &mut PolicyReport|
+     -> Result<(), StackError> {
+        let Some(sample) = models.try_receive_latest()? else {
+            return Ok(());
+        };
+        let header = *sample.header();
+        if header.version <= *version {
+            return Ok(());
+        }
+        let result = LearnedModel::from_json_bytes(sample.body(), &node.names().model)
+            .map_err(|e| e.to_string())
+            .and_then(|model| controller.set_model(model).map_err(|e| e.to_string()));
+        match result {
+            Ok(()) => {
+                *version = header.version;
+                report.models_installed += 1;
+                println!("policy: installed model version {version}");
+            }
+            Err(e) => {
+                report.models_refused += 1;
+                eprintln!("policy: refused model version {}: {e}", header.version);
+            }
+        }
+        Ok(())
+    };
+    while !stop.load(Ordering::Relaxed) {
+        install(&mut controller, &mut version, &mut report)?;
+        let query = match server.wait_query(Some(Instant::now() + Duration::from_millis(50))) {
+            Ok(Some(query)) => query,
+            Ok(None) => continue,
+            Err(crate::ipc::IpcError::Payload { .. }) => {
+                report.invalid_queries += 1;
+                continue;
+            }
+            Err(crate::ipc::IpcError::Interrupted { .. }) => break,
+            Err(e) => return Err(e.into()),
+        };
+        // A model published while we waited is installed before it could be missed.
+        if models.has_pending()? {
+            install(&mut controller, &mut version, &mut report)?;
+        }
+        let t0 = Instant::now();
+        if query.step == 0 {
+            controller.reset_episode();
+        }
+        let decision = controller.act(query.state(), &mut action);
+        let status = match decision.source {
+            ActionSource::Policy => ReplyStatus::Ok,
+            ActionSource::Exploration => ReplyStatus::Exploring,
+            ActionSource::Safe => ReplyStatus::FallbackSafe,
+        };
+        // The controller never returns a non-finite action; should it, the empty reply makes
+        // the plant apply its safe action.
+        let mut reply =
+            ActionReply::new(query.seq, &action, status, version).unwrap_or(ActionReply::EMPTY);
+        reply.seq = query.seq;
+        let compute_ns = t0.elapsed().as_nanos() as u64;
+        reply.compute_ns = compute_ns;
+        server.send_reply(&reply)?;
+        recorder.record(compute_ns);
+        report.queries += 1;
+        match decision.source {
+            ActionSource::Exploration => report.exploring += 1,
+            ActionSource::Safe => report.safe_fallbacks += 1,
+            ActionSource::Policy => {}
+        }
+        if last_report.elapsed() >= report_every {
+            if recorder.interval_summary().count > 0 {
+                println!("policy: compute {}", recorder.interval_summary());
+            }
+            recorder.rotate_interval();
+            last_report = Instant::now();
+        }
+    }
+    report.skipped_queries = server.skipped_queries();
+    report.compute = recorder.summary();
+    println!("policy: compute over the run: {}", report.compute);
+    let hgrm = run_dir.join("policy-compute.hgrm");
+    recorder
+        .write_hgrm(&hgrm)
+        .map_err(|e| StackError::file(&hgrm, e))?;
+    let hlog = run_dir.join("policy-compute.hlog");
+    recorder
+        .write_interval_log(&hlog, "policy-compute")
+        .map_err(|e| StackError::file(&hlog, e))?;
+    write_json(&run_dir.join("policy-summary.json"), &report)?;
+    Ok(report)
+}
