@@ -13,6 +13,10 @@ pub use config::{PeerPolicy, StackConfig};
 
 use thiserror::Error;
 
+/// The step number of a probe query: the policy server answers it with the safe action and
+/// its model version, without running (or perturbing) the controller.
+pub const PROBE_STEP: u32 = u32::MAX;
+
 /// Why a stack process stopped with an error.
 #[derive(Debug, Error)]
 pub enum StackError {

@@ -65,7 +65,23 @@ impl From<&PlantEpisode> for EpisodeRow {
     }
 }
 
-/// Connects to the policy server, waiting or failing as the config says.
+/// Sends one probe query; the reply's model version if a policy server answered in `wait`.
+fn probe(
+    client: &mut PolicyClientPort,
+    state_dim: usize,
+    wait: Duration,
+) -> Result<Option<u64>, StackError> {
+    let zeros = [0.0; crate::ipc::MAX_STATE_DIM];
+    let query = crate::ipc::ActionQuery::new(0, &zeros[..state_dim])
+        .map_err(|e| StackError::Peer(format!("probe not sendable: {e}")))?
+        .with_position(0, super::PROBE_STEP);
+    client.send(query)?;
+    Ok(client
+        .wait_reply(Instant::now() + wait)?
+        .map(|r| r.model_version))
+}
+
+/// Connects to the policy server and checks that it answers, waiting or failing as the config says.
 fn connect_policy(
     node: &IpcNode,
     config: &RunConfig,
@@ -73,32 +89,43 @@ fn connect_policy(
 ) -> Result<PolicyClientPort, StackError> {
     let started = Instant::now();
     let mut told = false;
+    let state_dim = config.task().state_dim();
+    let service = node.names().policy_reply.clone();
+    let mut port: Option<PolicyClientPort> = None;
     loop {
-        match node.policy_client() {
-            Ok(port) => return Ok(port),
-            Err(e) => {
-                let service = &node.names().policy_reply;
-                if config.stack.on_missing_peer == PeerPolicy::Fail {
-                    return Err(StackError::Peer(format!(
-                        "no policy server on `{service}` ({e}); start `policy --config …` first, or set stack.on_missing_peer = \"wait\""
-                    )));
+        let error = match port.as_mut() {
+            None => match node.policy_client() {
+                Ok(p) => {
+                    port = Some(p);
+                    continue;
                 }
-                if started.elapsed().as_secs_f64() > config.stack.peer_timeout_s
-                    || stop.load(Ordering::Relaxed)
-                {
-                    return Err(StackError::Peer(format!(
-                        "no policy server on `{service}` after {:.0} s ({e})",
-                        started.elapsed().as_secs_f64()
-                    )));
-                }
-                if !told {
-                    eprintln!("plant: waiting for a policy server on `{service}` …");
-                    told = true;
-                }
-                std::thread::sleep(Duration::from_millis(200));
-            }
+                Err(e) => e.to_string(),
+            },
+            Some(p) => match probe(p, state_dim, Duration::from_millis(300))? {
+                Some(_) => break,
+                None => "no answer to a probe query".to_string(),
+            },
+        };
+        if config.stack.on_missing_peer == PeerPolicy::Fail {
+            return Err(StackError::Peer(format!(
+                "no policy server on `{service}` ({error}); start `policy --config …` first, or set stack.on_missing_peer = \"wait\""
+            )));
         }
+        if started.elapsed().as_secs_f64() > config.stack.peer_timeout_s
+            || stop.load(Ordering::Relaxed)
+        {
+            return Err(StackError::Peer(format!(
+                "no policy server on `{service}` after {:.0} s ({error})",
+                started.elapsed().as_secs_f64()
+            )));
+        }
+        if !told {
+            eprintln!("plant: waiting for a policy server on `{service}` …");
+            told = true;
+        }
+        std::thread::sleep(Duration::from_millis(200));
     }
+    port.ok_or_else(|| StackError::Peer(format!("no policy server on `{service}`")))
 }
 
 /// Runs every episode of `config` on `plant`, publishing transitions; writes

@@ -142,6 +142,13 @@ pub fn run_policy_server(
         if models.has_pending()? {
             install(&mut controller, &mut version, &mut report)?;
         }
+        if query.step == super::PROBE_STEP {
+            task.action_box.safe_action(&mut action);
+            let reply = ActionReply::new(query.seq, &action, ReplyStatus::FallbackSafe, version)
+                .unwrap_or(ActionReply::EMPTY);
+            server.send_reply(&reply)?;
+            continue;
+        }
         let t0 = Instant::now();
         if query.step == 0 {
             controller.reset_episode();

@@ -1,0 +1,141 @@
+//! The three-process stack end to end: `pvi run` starts policy, learner and plant over iceoryx2,
+//! learns the robot's forward task, and leaves a summary and histograms that account for every
+//! query; a plant without a policy server says so and stops.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("pvi-stack-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn config(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("config")
+        .join(name)
+}
+
+/// Total count in the footer of an `.hgrm` file.
+fn hgrm_count(path: &Path) -> u64 {
+    let text = std::fs::read_to_string(path).unwrap();
+    let line = text
+        .lines()
+        .find(|l| l.contains("Total count"))
+        .unwrap_or_else(|| panic!("{text}"));
+    line.rsplit('=')
+        .next()
+        .unwrap()
+        .trim_end_matches(']')
+        .trim()
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
+    let dir = scratch("forward");
+    let output = Command::new(env!("CARGO_BIN_EXE_pvi"))
+        .args(["run", "--config"])
+        .arg(config("robotino.toml"))
+        .args(["--seed", "0", "--run-dir"])
+        .arg(&dir)
+        .args([
+            "--set",
+            &format!("stack.ipc.prefix=pvi-test-{}", std::process::id()),
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        output.status.success(),
+        "stdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // Output of all three processes was forwarded with a prefix.
+    for prefix in ["[plant]", "[learner]", "[policy]"] {
+        assert!(
+            stdout.contains(prefix) || stderr.contains(prefix),
+            "no {prefix} lines"
+        );
+    }
+
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let episodes = summary["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 5);
+    assert!(summary["completed"].as_bool().unwrap());
+    let first = episodes[0]["final_error_m"].as_f64().unwrap();
+    let last = episodes[4]["final_error_m"].as_f64().unwrap();
+    assert!(
+        first > 0.2,
+        "the random episode should end far from the goal, got {first}"
+    );
+    assert!(
+        last <= 0.02,
+        "final error {last} m after 5 episodes: {summary}"
+    );
+    for (i, e) in episodes.iter().enumerate() {
+        assert_eq!(e["episode"].as_u64().unwrap(), i as u64 + 1);
+        assert_eq!(e["transitions"].as_u64().unwrap(), 8 * (i as u64 + 1));
+        assert!(e["return"].as_f64().unwrap().is_finite());
+    }
+
+    // Every decision queried the policy; every answered query is one histogram sample.
+    let queries = summary["queries"].as_u64().unwrap();
+    let misses = summary["deadline_misses"].as_u64().unwrap();
+    assert_eq!(queries, 5 * 8);
+    assert_eq!(
+        hgrm_count(&dir.join("plant-roundtrip.hgrm")),
+        queries - misses
+    );
+    let policy: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("policy-summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        hgrm_count(&dir.join("policy-compute.hgrm")),
+        policy["queries"].as_u64().unwrap()
+    );
+    assert!(policy["queries"].as_u64().unwrap() >= queries - misses);
+    assert!(
+        summary["roundtrip_p50_ns"].as_u64().unwrap() > 0
+            && summary["compute_p99_ns"].as_u64().unwrap() > 0
+    );
+    assert!(
+        summary["roundtrip_p99_ns"].as_u64().unwrap()
+            >= summary["roundtrip_p50_ns"].as_u64().unwrap()
+    );
+
+    // The learner's files: the model loads, the transitions are the plant's 40.
+    pvi::model::LearnedModel::load_json(&dir.join("model.json")).unwrap();
+    let data = pvi::data::transitions::read_csv(&dir.join("transitions.csv")).unwrap();
+    assert_eq!(data.len(), 40);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_plant_without_a_policy_server_says_so_and_stops() {
+    let dir = scratch("alone");
+    let output = Command::new(env!("CARGO_BIN_EXE_plant"))
+        .arg("--config")
+        .arg(config("robotino.toml"))
+        .arg("--run-dir")
+        .arg(&dir)
+        .args([
+            "--set",
+            &format!("stack.ipc.prefix=pvi-alone-{}", std::process::id()),
+        ])
+        .args(["--set", "stack.on_missing_peer=fail"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(
+        stderr.contains("no policy server") && stderr.contains("policy/reply"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    std::fs::remove_dir_all(&dir).ok();
+}
