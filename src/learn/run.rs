@@ -175,7 +175,8 @@ pub enum RunError {
 pub struct RunOutcome {
     /// One row per episode.
     pub rows: Vec<EpisodeRow>,
-    /// The last model learned (after the last episode's data).
+    /// The model that drove the last episode (learned before it; the last episode's own data is
+    /// in `transitions` but no model is fitted after it).
     pub model: Option<LearnedModel>,
     /// Every transition, tagged by episode.
     pub transitions: Transitions,
