@@ -62,8 +62,12 @@ impl SeSum {
                 weights.len()
             )));
         }
-        if let Some(l) = lengthscales.iter().find(|l| !(l.is_finite() && **l > 0.0)) {
-            return Err(SeSumError::InvalidValue(format!("lengthscale {l}")));
+        let usable =
+            |l: f64| l.is_finite() && l > 0.0 && (l * l).is_finite() && (1.0 / (l * l)).is_finite();
+        if let Some(l) = lengthscales.iter().find(|l| !usable(**l)) {
+            return Err(SeSumError::InvalidValue(format!(
+                "lengthscale {l} (its square must be finite and non-zero)"
+            )));
         }
         if !(signal_var.is_finite() && signal_var > 0.0) {
             return Err(SeSumError::InvalidValue(format!(

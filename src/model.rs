@@ -385,11 +385,59 @@ impl LearnedModel {
             None => None,
             Some(p) => Some(Self::policy_from_record(p, ds, da).map_err(|r| invalid(&r.0, r.1))?),
         };
-        Ok(Self {
+        let model = Self {
             version: file.model_version,
             dynamics,
             policy,
-        })
+        };
+        model
+            .check_finite_predictions()
+            .map_err(|(field, reason)| invalid(&field, reason))?;
+        Ok(model)
+    }
+
+    /// Evaluates the model where it was built (every training input, every support point with
+    /// its stored action): a model whose values are each finite can still overflow in use.
+    fn check_finite_predictions(&self) -> Result<(), (String, String)> {
+        let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
+        let mut ws = self.dynamics.workspace();
+        let (mut mean, mut var) = (vec![0.0; ds], vec![0.0; ds]);
+        // A state matching the GP inputs: the selected entries from the row, the rest zero.
+        let mut s = vec![0.0; ds];
+        let k = self.dynamics.state_inputs().len();
+        let width = k + da;
+        for (i, row) in self.dynamics.dims()[0]
+            .gp
+            .inputs()
+            .chunks(width)
+            .enumerate()
+        {
+            s.iter_mut().for_each(|v| *v = 0.0);
+            for (j, d) in self.dynamics.state_inputs().iter().enumerate() {
+                s[*d] = row[j];
+            }
+            self.dynamics
+                .predict(&s, &row[k..], &mut ws, &mut mean, &mut var);
+            if mean.iter().chain(&var).any(|v| !v.is_finite()) {
+                return Err((
+                    format!("training.inputs[{i}]"),
+                    "gives a non-finite prediction".into(),
+                ));
+            }
+        }
+        if let (Some(q), Some(p)) = (self.action_value(), self.policy.as_ref()) {
+            let mut qws = crate::policy::QWorkspace::new(&self.dynamics);
+            for i in 0..p.value.len() {
+                let v = q.eval(p.value.support_point(i), p.value.action(i), &mut qws);
+                if !v.is_finite() || !p.value.eval(p.value.support_point(i)).is_finite() {
+                    return Err((
+                        format!("policy.value.support[{i}]"),
+                        "gives a non-finite Q or V".into(),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     fn policy_from_record(

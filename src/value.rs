@@ -147,8 +147,13 @@ impl ValueFunction {
         if let Some(i) = values.iter().position(|v| !v.is_finite()) {
             return Err(GpError::InvalidValue(format!("value {i} is {}", values[i])));
         }
-        self.values.copy_from_slice(values);
         let beta = self.chol.solve(&DVector::from_column_slice(values));
+        if let Some(i) = beta.iter().position(|b| !b.is_finite()) {
+            return Err(GpError::InvalidValue(format!(
+                "values give a non-finite weight β[{i}] (values too large)"
+            )));
+        }
+        self.values.copy_from_slice(values);
         self.sum.set_weights(beta.as_slice());
         Ok(())
     }

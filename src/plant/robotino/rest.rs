@@ -350,6 +350,10 @@ pub struct RestStats {
     pub keepalive_errors: u64,
     /// Resets that gave up waiting for rest.
     pub rest_timeouts: u64,
+    /// Ticks whose odometry reading had the sequence number of the one before: the robot
+    /// produced no new reading within the tick (e.g. `realtime = false` against a robot or
+    /// `robotino-sim --clock realtime`, which then barely moves per tick).
+    pub repeated_readings: u64,
 }
 
 /// What the keep-alive thread and the ticks share: the command on the wire and when it was
@@ -509,7 +513,8 @@ fn keepalive_loop(shared: Arc<Shared>, http: Http, keepalive: Duration, command_
                     }
                     Err(_) => {
                         // Retry soon; the runtime's own requests report the failure.
-                        link.last_post = Instant::now() - keepalive / 2;
+                        let now = Instant::now();
+                        link.last_post = now.checked_sub(keepalive / 2).unwrap_or(now);
                         shared.keepalive_errors.fetch_add(1, Ordering::Relaxed);
                     }
                 }
@@ -546,6 +551,8 @@ pub struct RobotinoRest {
     period: Duration,
     schedule_start: Instant,
     schedule_ticks: u32,
+    /// The schedule starts at the first tick after a reset (a full first period).
+    schedule_pending: bool,
     stats: RestStats,
 }
 
@@ -639,6 +646,7 @@ impl RobotinoRest {
             last,
             schedule_start: Instant::now(),
             schedule_ticks: 0,
+            schedule_pending: true,
             stats: RestStats {
                 get,
                 ..Default::default()
@@ -799,7 +807,7 @@ impl RobotinoRest {
         if let Some(url) = self.http.truth_url.clone() {
             self.truth_origin = self.http.get_reading(&url)?.pose;
         }
-        self.restart_schedule();
+        self.schedule_pending = true;
         Ok(())
     }
 }
@@ -858,12 +866,18 @@ impl Plant for RobotinoRest {
     /// One control period: POST the command, wait for the period's end (realtime), GET the
     /// odometry.
     fn tick(&mut self) -> Result<(), PlantError> {
+        if std::mem::take(&mut self.schedule_pending) {
+            self.restart_schedule();
+        }
         if let Err(e) = self.send(true) {
             return Err(self.fail(e));
         }
         self.wait_for_period_end();
-        if let Err(e) = self.read_odometry() {
-            return Err(self.fail(e));
+        let previous = self.last.seq;
+        match self.read_odometry() {
+            Ok(r) if r.seq == previous => self.stats.repeated_readings += 1,
+            Ok(_) => {}
+            Err(e) => return Err(self.fail(e)),
         }
         self.stats.ticks += 1;
         Ok(())
@@ -904,5 +918,110 @@ impl Drop for RobotinoRest {
         }
         self.command = [0.0; 3];
         let _ = self.send(false);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn parses_odometry_and_names_what_is_wrong() {
+        let r = parse_odometry(" [1.5, -2, 0.25, 0.1, 0, -0.5, 42]\n").unwrap();
+        assert_eq!(r.pose, [1.5, -2.0, 0.25]);
+        assert_eq!(r.velocity, [0.1, 0.0, -0.5]);
+        assert_eq!(r.seq, 42);
+        let e = parse_odometry("[1, 2, 3, 4, 5]").unwrap_err();
+        assert_eq!(e, "expected 7 numbers [x,y,rot,vx,vy,omega,seq], got 5");
+        assert!(parse_odometry("{\"x\": 1}")
+            .unwrap_err()
+            .starts_with("malformed JSON"));
+        assert!(parse_odometry("")
+            .unwrap_err()
+            .starts_with("malformed JSON"));
+        assert_eq!(
+            parse_odometry("[0, 0, 0, 0, -inf, 0, 1]").unwrap_err(),
+            "entry 4 (vy) is not finite: -inf"
+        );
+        assert_eq!(
+            parse_odometry("[0, 0, 0, 0, 0, 0, -1]").unwrap_err(),
+            "entry 6 (seq) must be a non-negative integer, got -1"
+        );
+        assert_eq!(
+            parse_odometry("[0, 0, \"a\", 0, 0, 0, 1]").unwrap_err(),
+            "entry 2 (rot) is not a number: \"a\""
+        );
+        // Long bodies are cut in the message.
+        let long = format!("[{}", "1,".repeat(200));
+        assert!(parse_odometry(&long).unwrap_err().ends_with("…`"));
+    }
+
+    #[test]
+    fn config_defaults_validation_and_toml() {
+        let d = RobotinoRestConfig::default();
+        d.validate().unwrap();
+        assert!(d.keepalive_ms < ROBOT_COMMAND_TIMEOUT_MS && d.realtime);
+        let c: RobotinoRestConfig =
+            toml::from_str("url = \"http://10.0.0.2\"\nkeepalive_ms = 150\n").unwrap();
+        assert_eq!(c.url, "http://10.0.0.2");
+        assert_eq!(c.keepalive_ms, 150);
+        assert_eq!(c.request_timeout_ms, 50);
+        c.validate().unwrap();
+        assert!(toml::from_str::<RobotinoRestConfig>("keepalive = 1").is_err());
+        let bad = |f: fn(&mut RobotinoRestConfig), key: &str| {
+            let mut c = RobotinoRestConfig::default();
+            f(&mut c);
+            let e = c.validate().unwrap_err();
+            assert!(e.contains(key), "{key}: {e}");
+        };
+        bad(|c| c.keepalive_ms = 200, "keepalive_ms");
+        bad(|c| c.keepalive_ms = 0, "keepalive_ms");
+        bad(|c| c.request_timeout_ms = 0, "request_timeout_ms");
+        bad(|c| c.url = "robot:80".into(), "url");
+        bad(|c| c.url = "http://".into(), "url");
+        bad(|c| c.url = "https://robot".into(), "https");
+        bad(|c| c.control_hz = f64::NAN, "control_hz");
+        bad(|c| c.motor_limit_rpm = 0.0, "motor_limit_rpm");
+        bad(|c| c.rest_readings = 0, "rest_readings");
+        bad(|c| c.truth_path = Some("data/truth".into()), "truth_path");
+        bad(|c| c.geometry.rw = -1.0, "geometry.rw");
+    }
+
+    #[test]
+    fn mean_pose_uses_the_circular_mean() {
+        let m = mean_pose(&[[1.0, 2.0, PI - 0.1], [3.0, 4.0, -PI + 0.1]]);
+        assert!((m[0] - 2.0).abs() < 1e-12 && (m[1] - 3.0).abs() < 1e-12);
+        assert!((m[2].abs() - PI).abs() < 1e-12, "{m:?}");
+    }
+
+    #[test]
+    fn latency_stats_accumulate() {
+        let mut s = LatencyStats::default();
+        s.record(Duration::from_micros(100));
+        s.record(Duration::from_micros(300));
+        assert_eq!(s.count, 2);
+        assert!((s.mean_us - 200.0).abs() < 1e-9 && (s.max_us - 300.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn unreachable_robot_is_a_clear_error() {
+        // Bind and release a port: nothing listens there now.
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let url = format!("http://127.0.0.1:{port}");
+        let err = RobotinoRest::new(RobotinoRestConfig {
+            url: url.clone(),
+            ..Default::default()
+        })
+        .unwrap_err();
+        let PlantError::Backend(m) = err else {
+            panic!("expected a backend error");
+        };
+        assert!(m.contains(&format!("POST {url}/data/omnidrive")), "{m}");
+        assert!(m.contains("connection refused"), "{m}");
     }
 }
