@@ -168,43 +168,26 @@ impl SeSum {
             lambda *= (self.len2[j] * p[j]).sqrt();
             m[j] = mean[*d];
         }
-        // Blocks of centres through stack buffers, so the distance and accumulation loops
-        // vectorise and only `exp` stays scalar.
-        const BLOCK: usize = 64;
-        let mut sum = 0.0;
         let mut acc_m = [0.0; MAX_DIMS];
         let mut acc_s = [0.0; MAX_DIMS];
-        let mut wq = [0.0; BLOCK];
-        let mut first = 0;
-        while first < self.weights.len() {
-            let len = BLOCK.min(self.weights.len() - first);
-            let centres = &self.centres[first * k..(first + len) * k];
-            let weights = &self.weights[first..first + len];
-            for (i, w) in wq[..len].iter_mut().enumerate() {
-                let c = &centres[i * k..(i + 1) * k];
-                let mut r = 0.0;
-                for j in 0..k {
-                    let diff = c[j] - m[j];
-                    r += diff * diff * p[j];
-                }
-                *w = r;
-            }
-            for (w, b) in wq[..len].iter_mut().zip(weights) {
-                *w = b * (-0.5 * *w).exp();
-                sum += *w;
-            }
-            for j in 0..k {
-                let (mut am, mut as_) = (0.0, 0.0);
-                for (i, w) in wq[..len].iter().enumerate() {
-                    let diff = centres[i * k + j] - m[j];
-                    am += w * diff;
-                    as_ += w * diff * diff;
-                }
-                acc_m[j] += am;
-                acc_s[j] += as_;
-            }
-            first += len;
-        }
+        // Fixed-size kernels for the usual state sizes let the compiler unroll the dimensions.
+        let sum = match k {
+            1 => accumulate::<1>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
+            2 => accumulate::<2>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
+            3 => accumulate::<3>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
+            4 => accumulate::<4>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
+            5 => accumulate::<5>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
+            6 => accumulate::<6>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
+            _ => accumulate_any(
+                k,
+                &self.centres,
+                &self.weights,
+                &m,
+                &p,
+                &mut acc_m,
+                &mut acc_s,
+            ),
+        };
         let scale = self.signal_var * lambda;
         let value = scale * sum;
         d_mean.iter_mut().for_each(|v| *v = 0.0);
@@ -215,6 +198,64 @@ impl SeSum {
         }
         value
     }
+}
+
+/// `Σ_i w_i` and the first and second moments `Σ_i w_i (c_i − m)`, `Σ_i w_i (c_i − m)²` per
+/// dimension, with `w_i = β_i exp(−½ Σ_j p_j (c_ij − m_j)²)`, for `K`-dimensional centres.
+fn accumulate<const K: usize>(
+    centres: &[f64],
+    weights: &[f64],
+    m: &[f64; MAX_DIMS],
+    p: &[f64; MAX_DIMS],
+    acc_m: &mut [f64; MAX_DIMS],
+    acc_s: &mut [f64; MAX_DIMS],
+) -> f64 {
+    let (mut sum, mut am, mut as_) = (0.0, [0.0; K], [0.0; K]);
+    for (c, b) in centres.chunks_exact(K).zip(weights) {
+        let mut diff = [0.0; K];
+        let mut r = 0.0;
+        for j in 0..K {
+            diff[j] = c[j] - m[j];
+            r += diff[j] * diff[j] * p[j];
+        }
+        let w = b * (-0.5 * r).exp();
+        sum += w;
+        for j in 0..K {
+            am[j] += w * diff[j];
+            as_[j] += w * diff[j] * diff[j];
+        }
+    }
+    acc_m[..K].copy_from_slice(&am);
+    acc_s[..K].copy_from_slice(&as_);
+    sum
+}
+
+/// [`accumulate`] for any number of dimensions up to [`MAX_DIMS`].
+fn accumulate_any(
+    k: usize,
+    centres: &[f64],
+    weights: &[f64],
+    m: &[f64; MAX_DIMS],
+    p: &[f64; MAX_DIMS],
+    acc_m: &mut [f64; MAX_DIMS],
+    acc_s: &mut [f64; MAX_DIMS],
+) -> f64 {
+    let mut sum = 0.0;
+    for (c, b) in centres.chunks_exact(k).zip(weights) {
+        let mut r = 0.0;
+        for j in 0..k {
+            let diff = c[j] - m[j];
+            r += diff * diff * p[j];
+        }
+        let w = b * (-0.5 * r).exp();
+        sum += w;
+        for j in 0..k {
+            let diff = c[j] - m[j];
+            acc_m[j] += w * diff;
+            acc_s[j] += w * diff * diff;
+        }
+    }
+    sum
 }
 
 #[cfg(test)]

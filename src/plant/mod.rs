@@ -22,6 +22,9 @@ pub struct PlantSpec {
     pub action_hi: Vec<f64>,
     /// Duration of one control tick in seconds.
     pub tick_seconds: f64,
+    /// Whether [`Plant::tick`] itself waits for the next control period (a hardware bridge in
+    /// real time): a runtime then does not pace the loop a second time.
+    pub self_paced: bool,
     /// Names of the observation entries, for logs and CSV headers.
     pub state_names: Vec<String>,
 }

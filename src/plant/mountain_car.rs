@@ -87,6 +87,7 @@ impl MountainCar {
             action_lo: vec![-1.0],
             action_hi: vec![1.0],
             tick_seconds: 1.0,
+            self_paced: false,
             state_names: vec!["x".to_string(), "v".to_string()],
         };
         let mut car = Self {

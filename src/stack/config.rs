@@ -14,6 +14,46 @@ pub enum PeerPolicy {
     Fail,
 }
 
+/// When `pvi run` restarts a child that died.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// A child that dies ends the run.
+    Never,
+    /// A child that dies (or exits with an error) before the plant finished is restarted.
+    OnFailure,
+}
+
+/// The `[stack.restart]` table: how `pvi run` restarts the plant, learner and policy server.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RestartConfig {
+    /// Whether to restart.
+    pub policy: RestartPolicy,
+    /// Restarts allowed per process in a run.
+    pub max_restarts: u32,
+    /// Wait before the first restart of a process, ms; doubled on each further one.
+    pub backoff_ms: u64,
+}
+
+impl Default for RestartConfig {
+    fn default() -> Self {
+        Self {
+            policy: RestartPolicy::Never,
+            max_restarts: 3,
+            backoff_ms: 200,
+        }
+    }
+}
+
+impl RestartConfig {
+    /// The wait before restart number `n` (from 1).
+    pub fn backoff(&self, n: u32) -> std::time::Duration {
+        let factor = 1u64 << n.saturating_sub(1).min(20);
+        std::time::Duration::from_millis(self.backoff_ms.saturating_mul(factor))
+    }
+}
+
 /// Settings of the three-process stack.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -30,6 +70,8 @@ pub struct StackConfig {
     pub peer_timeout_s: f64,
     /// How often the processes print their latency percentiles, s.
     pub report_every_s: f64,
+    /// Restarts of dead children under `pvi run`.
+    pub restart: RestartConfig,
 }
 
 impl Default for StackConfig {
@@ -41,6 +83,7 @@ impl Default for StackConfig {
             on_missing_peer: PeerPolicy::Wait,
             peer_timeout_s: 60.0,
             report_every_s: 10.0,
+            restart: RestartConfig::default(),
         }
     }
 }
@@ -58,6 +101,16 @@ impl StackConfig {
         )?;
         check_range("peer_timeout_s", self.peer_timeout_s, 0.0..=86_400.0)?;
         check_range("report_every_s", self.report_every_s, 0.1..=86_400.0)?;
+        check_range(
+            "restart.max_restarts",
+            self.restart.max_restarts as f64,
+            0.0..=1000.0,
+        )?;
+        check_range(
+            "restart.backoff_ms",
+            self.restart.backoff_ms as f64,
+            0.0..=600_000.0,
+        )?;
         crate::ipc::ServiceNames::new(&self.ipc.prefix)
             .map(|_| ())
             .map_err(|e| ValidationError::new("ipc.prefix", e.to_string()))

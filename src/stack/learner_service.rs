@@ -3,13 +3,15 @@
 //! publishes it (the policy server and the plant pick it up; a late subscriber gets the latest).
 
 use super::{write_json, StackError};
+use crate::data::log::{read_log_with_dims, LogError, LogReadReport, TransitionLog};
 use crate::data::transitions::Transitions;
 use crate::ipc::{
     cleanup_stale_nodes, EpisodeKind, IpcNode, ModelHeader, ModelPublisher, TransitionMsg,
 };
 use crate::learn::{LearnStats, Learner, RunConfig};
+use crate::model::LearnedModel;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -57,12 +59,56 @@ pub struct LearnerReport {
     pub transitions_received: usize,
     /// Invalid transitions refused.
     pub transitions_refused: usize,
+    /// Transitions recovered from the plant's log (published while the learner was down).
+    #[serde(default)]
+    pub transitions_recovered: usize,
+    /// Transitions in the learner's data set (complete episodes).
+    #[serde(default)]
+    pub transitions_in_data_set: usize,
+    /// Times this learner started on an existing log (restarts).
+    #[serde(default)]
+    pub resumed: usize,
     /// The learning steps.
     pub steps: Vec<LearnerStep>,
 }
 
+/// The learner's own log of every accepted transition (and an end marker per learned episode).
+pub const LEARNER_LOG: &str = "learner-transitions.log";
+/// The plant's log of every published transition (and an end marker per episode).
+pub const PLANT_LOG: &str = "plant-transitions.log";
+
+/// One transition of an episode still being collected, by step.
+type Pending = BTreeMap<u32, (Vec<f64>, Vec<f64>, Vec<f64>)>;
+
+pub(crate) fn log_error(e: LogError) -> StackError {
+    let path = e.path().display().to_string();
+    let text = e.to_string();
+    let message = text
+        .strip_prefix(&format!("{path}: "))
+        .unwrap_or(&text)
+        .to_string();
+    StackError::File { path, message }
+}
+
+/// Reads the plant's log if it exists (a missing log is no data).
+fn read_plant_log(
+    run_dir: &Path,
+    ds: usize,
+    da: usize,
+) -> Result<Option<(Transitions, LogReadReport)>, StackError> {
+    let path = run_dir.join(PLANT_LOG);
+    if !path.exists() {
+        return Ok(None);
+    }
+    read_log_with_dims(&path, ds, da)
+        .map(Some)
+        .map_err(log_error)
+}
+
 /// Collects transitions and learns at every episode end until `stop` is set or the last
-/// episode's data is in; writes `model.json`, `transitions.csv` and `learner-summary.json`.
+/// episode's data is in; writes `model.json`, `transitions.csv`, `learner-transitions.log` and
+/// `learner-summary.json`. A restarted learner reloads its log and `model.json` and carries on;
+/// transitions it missed while down are merged from the plant's log at each episode end.
 pub fn run_learner(
     config: &RunConfig,
     seed: u64,
@@ -75,13 +121,87 @@ pub fn run_learner(
     let subscriber = node.transition_subscriber()?;
     let publisher = ModelPublisher::new(ipc, "learner-model")?;
     let task = config.task();
+    let (ds, da) = (task.state_dim(), task.action_dim());
     let mut learner = Learner::new(
         task.clone(),
         crate::learn::run::learner_config_for_seed(config, seed),
     );
     let mut report = LearnerReport::default();
-    let mut by_episode: BTreeMap<u32, Transitions> = BTreeMap::new();
+    let mut pending: BTreeMap<u32, Pending> = BTreeMap::new();
     let mut ended: BTreeMap<u32, (u32, Instant)> = BTreeMap::new();
+    let mut done: BTreeSet<u32> = BTreeSet::new();
+    let mut version = 0u64;
+
+    // Resume from the learner's own log and model file.
+    let log_path = run_dir.join(LEARNER_LOG);
+    if log_path.exists() {
+        let (data, log) = read_log_with_dims(&log_path, ds, da).map_err(log_error)?;
+        if let Ok(Some(previous)) =
+            super::supervisor::read_json::<LearnerReport>(&run_dir.join("learner-summary.json"))
+        {
+            report = previous;
+        }
+        report.resumed += 1;
+        done.extend(log.episode_ends.iter().map(|(ep, _)| *ep));
+        let mut complete: BTreeMap<u32, Transitions> = BTreeMap::new();
+        for (i, step) in log.steps.iter().enumerate() {
+            let ep = data.episode(i);
+            if done.contains(&ep) {
+                complete
+                    .entry(ep)
+                    .or_insert_with(|| Transitions::new(ds, da))
+                    .push_in_episode(ep, data.state(i), data.action(i), data.next_state(i))
+                    .map_err(|e| StackError::file(&log_path, e))?;
+            } else {
+                pending.entry(ep).or_default().insert(
+                    *step,
+                    (
+                        data.state(i).to_vec(),
+                        data.action(i).to_vec(),
+                        data.next_state(i).to_vec(),
+                    ),
+                );
+            }
+        }
+        for t in complete.values() {
+            learner.add(t)?;
+        }
+        println!(
+            "learner: resumed from {} ({} transitions of {} complete episodes, {} pending; {} torn bytes dropped)",
+            log_path.display(),
+            learner.data().len(),
+            done.len(),
+            pending.values().map(|p| p.len()).sum::<usize>(),
+            log.torn_tail_bytes
+        );
+    }
+    let model_path = run_dir.join("model.json");
+    if model_path.exists() {
+        match LearnedModel::load_json(&model_path) {
+            Ok(model) => {
+                version = model.version;
+                let body = model.to_json_bytes();
+                let header = ModelHeader::for_body(model.version, MODEL_FORMAT_JSON, &body)
+                    .with_dims(ds as u32, da as u32);
+                publisher.publish(header, &body)?;
+                println!(
+                    "learner: loaded model version {version} from {} and published it",
+                    model_path.display()
+                );
+            }
+            Err(e) => eprintln!("learner: ignoring {}: {e}", model_path.display()),
+        }
+    }
+    // Episodes the plant ended while this learner was down.
+    if let Some((_, plant_log)) = read_plant_log(run_dir, ds, da)? {
+        for (ep, n) in plant_log.episode_ends {
+            if !done.contains(&ep) {
+                ended.entry(ep).or_insert((n, Instant::now()));
+            }
+        }
+    }
+    let mut log = TransitionLog::create_or_append(&log_path, ds, da).map_err(log_error)?;
+
     let mut inbox: Vec<TransitionMsg> = Vec::with_capacity(1024);
     println!("learner: listening on `{}`", node.names().transitions);
     while !stop.load(Ordering::Relaxed) {
@@ -94,73 +214,115 @@ pub fn run_learner(
         let (_, bad) = subscriber.drain_transitions(&mut inbox)?;
         report.transitions_refused += bad;
         for msg in &inbox {
-            let entry = by_episode
-                .entry(msg.episode)
-                .or_insert_with(|| Transitions::new(task.state_dim(), task.action_dim()));
-            match entry.push_in_episode(msg.episode, msg.state(), msg.action(), msg.next_state()) {
-                Ok(()) => report.transitions_received += 1,
-                Err(e) => {
-                    report.transitions_refused += 1;
-                    eprintln!(
-                        "learner: refused a transition of episode {}: {e}",
-                        msg.episode
-                    );
-                }
+            let (s, a, n) = (msg.state(), msg.action(), msg.next_state());
+            let valid = s.len() == ds
+                && n.len() == ds
+                && a.len() == da
+                && s.iter().chain(a).chain(n).all(|x| x.is_finite());
+            if !valid {
+                report.transitions_refused += 1;
+                eprintln!(
+                    "learner: refused a transition of episode {} (wrong length or not finite)",
+                    msg.episode
+                );
+                continue;
             }
+            if done.contains(&msg.episode) {
+                continue; // already learned from (a duplicate)
+            }
+            let entry = pending.entry(msg.episode).or_default();
+            if entry.contains_key(&msg.step) {
+                continue;
+            }
+            log.append(msg.episode, msg.step, s, a, n)
+                .map_err(log_error)?;
+            entry.insert(msg.step, (s.to_vec(), a.to_vec(), n.to_vec()));
+            report.transitions_received += 1;
         }
         while let Some(event) = subscriber.try_receive_episode_event()? {
-            if event.kind() == Some(EpisodeKind::End) {
+            if event.kind() == Some(EpisodeKind::End) && !done.contains(&event.episode) {
                 ended.insert(event.episode, (event.transitions, Instant::now()));
             }
         }
-        // An episode is complete when all its transitions are in (or after a grace period).
-        let complete: Vec<u32> = ended
-            .iter()
-            .filter(|(ep, (n, at))| {
-                by_episode.get(ep).map_or(0, |t| t.len()) >= *n as usize
-                    || at.elapsed() > Duration::from_secs(2)
-            })
-            .map(|(ep, _)| *ep)
-            .collect();
+        // An episode is complete when all its transitions are in, from the wire or the plant's
+        // log (or after a grace period).
+        let mut complete = Vec::new();
+        let mut plant_log = None;
+        for (ep, (n, at)) in &ended {
+            let have = pending.get(ep).map_or(0, |t| t.len());
+            if have < *n as usize {
+                if plant_log.is_none() {
+                    plant_log = read_plant_log(run_dir, ds, da)?;
+                }
+                if let Some((data, plant)) = &plant_log {
+                    let entry = pending.entry(*ep).or_default();
+                    for (i, step) in plant.steps.iter().enumerate() {
+                        if data.episode(i) == *ep && !entry.contains_key(step) {
+                            let (s, a, n) = (data.state(i), data.action(i), data.next_state(i));
+                            log.append(*ep, *step, s, a, n).map_err(log_error)?;
+                            entry.insert(*step, (s.to_vec(), a.to_vec(), n.to_vec()));
+                            report.transitions_recovered += 1;
+                        }
+                    }
+                }
+            }
+            let have = pending.get(ep).map_or(0, |t| t.len());
+            if have >= *n as usize || at.elapsed() > Duration::from_secs(2) {
+                complete.push(*ep);
+            }
+        }
         for ep in complete {
             ended.remove(&ep);
-            let data = by_episode
-                .remove(&ep)
-                .unwrap_or_else(|| Transitions::new(task.state_dim(), task.action_dim()));
+            let mut data = Transitions::new(ds, da);
+            let steps = pending.remove(&ep).unwrap_or_default();
+            for (s, a, n) in steps.values() {
+                data.push_in_episode(ep, s, a, n)
+                    .map_err(crate::learn::LearnError::from)?;
+            }
             learner.add(&data)?;
             let csv = run_dir.join("transitions.csv");
             learner
                 .data()
                 .write_csv(&csv)
                 .map_err(|e| StackError::file(&csv, e))?;
+            report.transitions_in_data_set = learner.data().len();
             let next = ep as usize + 1;
-            if next >= config.episodes.count || next < config.episodes.random {
-                continue;
+            if next < config.episodes.count && next >= config.episodes.random {
+                println!(
+                    "learner: learning from {} transitions after episode {next} …",
+                    learner.data().len()
+                );
+                let (mut model, stats) = learner.learn()?;
+                // A restarted learner numbers on from the model it reloaded.
+                version += 1;
+                model.version = version;
+                let path = run_dir.join("model.json");
+                model
+                    .save_json(&path)
+                    .map_err(|e| StackError::file(&path, e))?;
+                let body = model.to_json_bytes();
+                let header = ModelHeader::for_body(model.version, MODEL_FORMAT_JSON, &body)
+                    .with_dims(ds as u32, da as u32)
+                    .with_episode(ep);
+                publisher.publish(header, &body)?;
+                println!(
+                    "learner: published model version {} ({} support points, {} VI sweeps, {:.2} s)",
+                    model.version, stats.support_points, stats.vi_sweeps, stats.seconds
+                );
+                report
+                    .steps
+                    .push(LearnerStep::new(next, model.version, &stats));
             }
-            println!(
-                "learner: learning from {} transitions after episode {next} …",
-                learner.data().len()
-            );
-            let (model, stats) = learner.learn()?;
-            let path = run_dir.join("model.json");
-            model
-                .save_json(&path)
-                .map_err(|e| StackError::file(&path, e))?;
-            let body = model.to_json_bytes();
-            let header = ModelHeader::for_body(model.version, MODEL_FORMAT_JSON, &body)
-                .with_dims(task.state_dim() as u32, task.action_dim() as u32)
-                .with_episode(ep);
-            publisher.publish(header, &body)?;
-            println!(
-                "learner: published model version {} ({} support points, {} VI sweeps, {:.2} s)",
-                model.version, stats.support_points, stats.vi_sweeps, stats.seconds
-            );
-            report
-                .steps
-                .push(LearnerStep::new(next, model.version, &stats));
+            // The episode is learned from: mark it so a restart does not learn from it again.
+            log.append_episode_end(ep, steps.len() as u32)
+                .map_err(log_error)?;
+            log.sync().map_err(log_error)?;
+            done.insert(ep);
             write_json(&run_dir.join("learner-summary.json"), &report)?;
         }
     }
+    log.sync().map_err(log_error)?;
+    report.transitions_in_data_set = learner.data().len();
     write_json(&run_dir.join("learner-summary.json"), &report)?;
     Ok(report)
 }

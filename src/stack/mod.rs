@@ -9,7 +9,7 @@ pub mod policy_server;
 pub mod process;
 pub mod supervisor;
 
-pub use config::{PeerPolicy, StackConfig};
+pub use config::{PeerPolicy, RestartConfig, RestartPolicy, StackConfig};
 
 use thiserror::Error;
 

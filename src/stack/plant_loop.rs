@@ -28,6 +28,12 @@ pub struct PlantReport {
     pub overruns: u64,
     /// Whether every episode ran (false when stopped early).
     pub completed: bool,
+    /// Transitions published over the run (all of them are in `plant-transitions.log`).
+    #[serde(default)]
+    pub transitions_published: usize,
+    /// Times this plant started on an existing log (restarts).
+    #[serde(default)]
+    pub resumed: usize,
 }
 
 /// One episode as the plant saw it.
@@ -167,12 +173,63 @@ pub fn run_plant(
         roundtrip: LatencySummary::default(),
         overruns: 0,
         completed: false,
+        transitions_published: 0,
+        resumed: 0,
     };
     let mut published = 0usize;
     let mut last_report = Instant::now();
     let mut model_version = 0u64;
 
-    'episodes: for episode in 0..config.episodes.count {
+    // A restarted plant resumes after the last episode of its log; an episode cut short by
+    // the crash is ended (as far as it got) and the next one starts.
+    let log_path = run_dir.join(super::learner_service::PLANT_LOG);
+    let mut first_episode = 0usize;
+    if log_path.exists() {
+        let (data, log) = crate::data::log::read_log_with_dims(&log_path, ds, da)
+            .map_err(super::learner_service::log_error)?;
+        if let Ok(Some(previous)) =
+            super::supervisor::read_json::<PlantReport>(&run_dir.join("plant-summary.json"))
+        {
+            report = previous;
+        }
+        report.resumed += 1;
+        report.completed = false;
+        published = data.len();
+        let last_ended = log.episode_ends.iter().map(|(ep, _)| *ep).max();
+        let last_seen = data.episodes().iter().copied().max();
+        let mut log_file = crate::data::log::TransitionLog::create_or_append(&log_path, ds, da)
+            .map_err(super::learner_service::log_error)?;
+        if let Some(cut) = last_seen.filter(|ep| last_ended.is_none_or(|e| *ep > e)) {
+            let steps = data.episodes().iter().filter(|e| **e == cut).count() as u32;
+            log_file
+                .append_episode_end(cut, steps)
+                .map_err(super::learner_service::log_error)?;
+            log_file.sync().map_err(super::learner_service::log_error)?;
+            let end = EpisodeEvent::end(cut, steps, 0, 0.0)
+                .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
+            transitions.send_episode_event(&end)?;
+            eprintln!(
+                "plant: episode {} was cut short after {steps} transitions; ended it",
+                cut + 1
+            );
+        }
+        first_episode = [last_ended, last_seen]
+            .into_iter()
+            .flatten()
+            .max()
+            .map_or(0, |e| e as usize + 1);
+        println!(
+            "plant: resuming at episode {} ({published} transitions in {}; {} torn bytes dropped)",
+            first_episode + 1,
+            log_path.display(),
+            log.torn_tail_bytes
+        );
+    }
+    let mut log = crate::data::log::TransitionLog::create_or_append(&log_path, ds, da)
+        .map_err(super::learner_service::log_error)?;
+    let mut stopped = false;
+
+    'episodes: for episode in first_episode..config.episodes.count {
         if episode >= config.episodes.random {
             let wanted = (episode - config.episodes.random + 1) as u64;
             model_version = wait_for_model(&models, wanted, config.stack.peer_timeout_s, stop)?;
@@ -201,6 +258,7 @@ pub fn run_plant(
         for tick in 0..ticks {
             if stop.load(Ordering::Relaxed) {
                 plant.apply(&safe)?;
+                stopped = true;
                 break 'episodes;
             }
             if tick % task.decision_every == 0 {
@@ -242,6 +300,9 @@ pub fn run_plant(
                 )
                 .map_err(|e| StackError::Peer(format!("transition not sendable: {e}")))?
                 .with_model_version(model_version);
+                // Logged first: what the plant published is in its log even if it dies now.
+                log.append(episode as u32, step, &state, &action, &next)
+                    .map_err(super::learner_service::log_error)?;
                 transitions.send_transition(&msg)?;
                 published += 1;
                 state.copy_from_slice(&next);
@@ -249,7 +310,7 @@ pub fn run_plant(
             }
             let due = start + period * (tick as u32 + 1);
             let now = Instant::now();
-            if now < due {
+            if now < due && !spec.self_paced {
                 std::thread::sleep(due - now);
             } else if now > due + period {
                 report.overruns += 1;
@@ -285,12 +346,19 @@ pub fn run_plant(
                 .map_or("-".into(), |e| format!("{e:.4} m")),
             misses
         );
+        log.append_episode_end(episode as u32, step)
+            .map_err(super::learner_service::log_error)?;
+        log.sync().map_err(super::learner_service::log_error)?;
         let end = EpisodeEvent::end(episode as u32, step, misses as u32, episode_return)
             .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
         transitions.send_episode_event(&end)?;
         report.episodes.push(row);
+        report.transitions_published = published;
+        // Kept current, so a restarted plant carries the earlier episodes on.
+        write_json(&run_dir.join("plant-summary.json"), &report)?;
     }
-    report.completed = report.episodes.len() == config.episodes.count;
+    report.transitions_published = published;
+    report.completed = !stopped;
     report.roundtrip = recorder.summary();
     println!("plant: round trip over the run: {}", report.roundtrip);
     let hgrm = run_dir.join("plant-roundtrip.hgrm");

@@ -151,6 +151,23 @@ pub fn run_stack(
     stop: &AtomicBool,
 ) -> Result<RunSummary, StackError> {
     std::fs::create_dir_all(run_dir).map_err(|e| StackError::file(run_dir, e))?;
+    // A fresh run: the files a restarted process resumes from belong to an earlier run.
+    for name in [
+        super::learner_service::PLANT_LOG,
+        super::learner_service::LEARNER_LOG,
+        "model.json",
+        "plant-summary.json",
+        "learner-summary.json",
+        "policy-summary.json",
+        "summary.json",
+    ] {
+        let path = run_dir.join(name);
+        match std::fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(StackError::file(&path, e)),
+        }
+    }
     let mut args = vec![
         "--config".to_string(),
         config_path.display().to_string(),
@@ -216,7 +233,9 @@ pub fn run_stack(
     }
 }
 
-fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Option<T>, StackError> {
+pub(crate) fn read_json<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+) -> Result<Option<T>, StackError> {
     match std::fs::read(path) {
         Ok(bytes) => serde_json::from_slice(&bytes)
             .map(Some)

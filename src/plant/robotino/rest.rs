@@ -585,6 +585,7 @@ impl RobotinoRest {
             action_lo: vec![-lim; 3],
             action_hi: vec![lim; 3],
             tick_seconds: tick,
+            self_paced: config.realtime,
             state_names: ["x", "y", "theta", "vx", "vy", "omega"]
                 .iter()
                 .map(|s| s.to_string())

@@ -247,6 +247,7 @@ impl RobotinoSim {
             action_lo: vec![-lim; 3],
             action_hi: vec![lim; 3],
             tick_seconds: tick,
+            self_paced: false,
             state_names: ["x", "y", "theta", "vx", "vy", "omega"]
                 .iter()
                 .map(|s| s.to_string())
