@@ -82,3 +82,39 @@ fn q_gradient_and_action_search_do_not_allocate() {
     assert!(sink.is_finite());
     assert_eq!(n, 0, "{n} allocations on the hot path");
 }
+
+#[test]
+fn the_controller_does_not_allocate_once_a_model_is_installed() {
+    use pvi::policy::{ActionSource, Controller, ControllerConfig};
+    for multi_start in [false, true] {
+        let model = robot_model(30, 250, 12);
+        let action_box = model.policy.as_ref().unwrap().action_box.clone();
+        let config = ControllerConfig {
+            multi_start,
+            ..Default::default()
+        };
+        let mut controller = Controller::new(3, action_box, config, 1);
+        controller.set_model(model).unwrap();
+        let mut action = [0.0; 3];
+        let mut sources_ok = true;
+        let n = allocations_during(|| {
+            for i in 0..300 {
+                if i % 100 == 0 {
+                    controller.reset_episode();
+                }
+                let s = [(i % 100) as f64 / 100.0, 0.02, -0.01];
+                let d = controller.act(&s, &mut action);
+                sources_ok &=
+                    d.source == ActionSource::Policy && action.iter().all(|a| a.is_finite());
+            }
+            // Invalid states take the safe path, also without allocating.
+            let d = controller.act(&[f64::NAN, 0.0, 0.0], &mut action);
+            sources_ok &= d.source == ActionSource::Safe && action == [0.0; 3];
+        });
+        assert!(sources_ok, "multi_start {multi_start}");
+        assert_eq!(
+            n, 0,
+            "{n} allocations in Controller::act (multi_start {multi_start})"
+        );
+    }
+}
