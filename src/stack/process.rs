@@ -55,6 +55,31 @@ impl ProcessArgs {
     }
 }
 
+/// The `main` of a stack binary: quiets iceoryx2's default-config warning, loads the setup,
+/// installs the stop flag, runs `body`, and turns its outcome into an exit code with the
+/// error (prefixed by `name`) on stderr. `body` returns whether the process finished its job.
+pub fn process_main(
+    name: &str,
+    args: &ProcessArgs,
+    body: impl FnOnce(&ProcessSetup, &AtomicBool) -> Result<bool, String>,
+) -> std::process::ExitCode {
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let result = args
+        .setup()
+        .and_then(|setup| stop_on_signals().and_then(|stop| body(&setup, &stop)));
+    match result {
+        Ok(true) => std::process::ExitCode::SUCCESS,
+        Ok(false) => {
+            eprintln!("{name}: stopped before the end of the run");
+            std::process::ExitCode::FAILURE
+        }
+        Err(message) => {
+            eprintln!("{name}: {message}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 /// A flag that SIGTERM and SIGINT raise.
 pub fn stop_on_signals() -> Result<Arc<AtomicBool>, String> {
     let flag = Arc::new(AtomicBool::new(false));
