@@ -8,7 +8,7 @@
 
 use hdrhistogram::Histogram;
 use pvi::gp::{fit, FitOptions};
-use pvi::policy::{ActionSearch, QWorkspace, SearchConfig};
+use pvi::policy::{ActionSearch, QWorkspace};
 use pvi::synthetic::robot_model;
 use pvi::value::ValueFunction;
 use pvi::vi::{value_iteration, ViConfig};
@@ -94,12 +94,22 @@ fn main() {
     }
 
     // Warm start as the policy server does it: from the last action of a trajectory of nearby states.
-    let mut search = ActionSearch::new(
-        &model.dynamics,
-        policy.action_box.clone(),
-        SearchConfig::default(),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    // The policy server's settings (`ControllerConfig::default().search`); `--initial-step X`
+    // overrides the first step of the climb.
+    let mut warm_config = pvi::policy::ControllerConfig::default().search;
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "--initial-step") {
+        warm_config.initial_step = args
+            .get(i + 1)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(warm_config.initial_step);
+    }
+    println!(
+        "warm search: initial step {}, gradient tolerance {}",
+        warm_config.initial_step, warm_config.gradient_tolerance
+    );
+    let mut search = ActionSearch::new(&model.dynamics, policy.action_box.clone(), warm_config)
+        .unwrap_or_else(|e| panic!("{e}"));
     let mut h = histogram();
     let mut evals = histogram();
     let mut action = [0.0; 3];

@@ -10,15 +10,35 @@
 //! - `pubsub`: two publish-subscribe services plus wake events (bare iceoryx2);
 //! - `reqresp`: iceoryx2 request-response (client / server / active request) plus wake events.
 //!
-//! The server's work is a closure `FnMut(&ActionQuery) -> ActionReply` ([`bare_compute`] by
-//! default; `--compute-ns N` busy-waits N ns per query); a real policy computation can be
-//! plugged into [`run_server`] and compared with the bare floor in the same run.
+//! The states follow a plausible robot trajectory (x sweeping 0 → 1 m over 1000 queries, small
+//! y and θ, episode after episode; `step` and `episode` are set in the query).
+//!
+//! The server's work is a closure `FnMut(&ActionQuery) -> ActionReply` given to [`run_server`]:
+//!
+//! - `echo` ([`bare_compute`], the default): the state is sent back as the action;
+//! - `busy:N` (`--compute-ns N`): busy-waits N ns, then echoes;
+//! - `policy` (`--policy`): the real policy computation, as the policy server does it
+//!   ([`policy_compute`]): a [`Controller`] holding `pvi::synthetic::robot_model(30, 250, 1)`
+//!   answers with `Controller::act` (reset at step 0 of each trajectory) and `ActionReply::new`;
+//!   `--multi-start` uses `ControllerConfig::multi_start = true` (screens the warm and spread
+//!   starts, as the robot task configuration does).
+//!
+//! With `--policy` every transport/strategy pair is run twice in the same invocation, once with
+//! `echo` (the bare floor, same payload and trajectory) and once with the policy, and a table
+//! shows how far the policy's round trip is above the floor, the server-side compute
+//! distribution (`compute_ns` as filled in by the server) and the rest of the round trip
+//! (round trip − compute, per query). Without `--transports`/`--strategies`, `--policy` runs
+//! the blackboard transport with `block`, `spinthenblock` and `busyspin`.
 //!
 //! ```text
 //! cargo bench --bench ipc_roundtrip -- [--queries N] [--rate-hz HZ] [--warmup N]
 //!     [--transports board,pubsub,reqresp] [--strategies busyspin,spinthenblock,block]
-//!     [--spin-ns NS] [--compute-ns NS]
+//!     [--spin-ns NS] [--compute-ns NS] [--policy] [--multi-start] [--no-in-process]
 //! ```
+//!
+//! With `--policy`, the policy computation is also timed in the bench process without IPC
+//! (back to back, and paced at the query rate), to separate the search's own spread from the
+//! effects of the transport and the wake-ups (`--no-in-process` skips this).
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::process::{Child, Command, Stdio};
@@ -38,9 +58,11 @@ use iceoryx2::prelude::ServiceName;
 use pvi::ipc::services::{open_wake_listener, open_wake_notifier};
 use pvi::ipc::wait::{wait_until, Svc, DEFAULT_SPIN_NS};
 use pvi::ipc::{
-    ActionQuery, ActionReply, IpcConfig, IpcError, IpcNode, PolicyClientPort, PolicyServerPort,
-    ReplyStatus, WaitStrategy,
+    ActionQuery, ActionReply, IpcConfig, IpcError, IpcNode, PayloadError, PolicyClientPort,
+    PolicyServerPort, ReplyStatus, WaitStrategy, MAX_ACTION_DIM,
 };
+use pvi::policy::{ActionSource, Controller, ControllerConfig, Decision};
+use pvi::synthetic::WHEEL_RPM_LIMIT;
 
 type BoxError = Box<dyn std::error::Error>;
 
@@ -71,11 +93,68 @@ impl Transport {
     }
 }
 
-/// The bare server computation: echoes the first state components as the action.
+/// What the server does with a query.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Work {
+    /// Send the state back as the action ([`bare_compute`]): the bare floor.
+    Echo,
+    /// Busy-wait this many nanoseconds, then echo ([`spinning_compute`]).
+    Busy(u64),
+    /// The real policy computation ([`policy_compute`]) on the robot-sized synthetic model.
+    Policy {
+        /// `ControllerConfig::multi_start`.
+        multi_start: bool,
+    },
+}
+
+impl Work {
+    /// Short name, also the child's `--work` argument.
+    fn name(self) -> String {
+        match self {
+            Self::Echo => "echo".to_string(),
+            Self::Busy(ns) => format!("busy:{ns}"),
+            Self::Policy { multi_start: false } => "policy".to_string(),
+            Self::Policy { multi_start: true } => "policy-ms".to_string(),
+        }
+    }
+
+    fn parse(s: &str) -> Result<Self, BoxError> {
+        Ok(match s {
+            "echo" => Self::Echo,
+            "policy" => Self::Policy { multi_start: false },
+            "policy-ms" => Self::Policy { multi_start: true },
+            other => match other.strip_prefix("busy:") {
+                Some(ns) => Self::Busy(ns.parse()?),
+                None => {
+                    return Err(format!(
+                        "unknown work {other:?} (echo, busy:NS, policy, policy-ms)"
+                    )
+                    .into())
+                }
+            },
+        })
+    }
+}
+
+/// Queries per trajectory (x goes from 0 to 1 m over one trajectory, then starts again).
+const TRAJECTORY_STEPS: u64 = 1000;
+
+/// The `i`-th query of the plant: a pose along the trajectory, with episode and step set
+/// (`seq` is filled in by the caller).
+fn trajectory_query(i: u64) -> Result<ActionQuery, PayloadError> {
+    let step = i % TRAJECTORY_STEPS;
+    let episode = i / TRAJECTORY_STEPS;
+    let u = step as f64 / (TRAJECTORY_STEPS - 1) as f64;
+    let phase = 2.0 * std::f64::consts::PI * u;
+    let state = [u, 0.03 * phase.sin(), 0.05 * (0.5 * phase).sin()];
+    Ok(ActionQuery::new(0, &state)?.with_position(episode as u32, step as u32))
+}
+
+/// The bare server computation: echoes the state (up to the action capacity) as the action.
 fn bare_compute(q: &ActionQuery) -> ActionReply {
     let s = q.state();
-    let a = [s[0], s.get(1).copied().unwrap_or(0.0)];
-    ActionReply::new(q.seq, &a, ReplyStatus::Ok, 1).unwrap_or_else(|_| fallback_reply(q.seq))
+    let a = &s[..s.len().min(MAX_ACTION_DIM)];
+    ActionReply::new(q.seq, a, ReplyStatus::Ok, 1).unwrap_or_else(|_| fallback_reply(q.seq))
 }
 
 /// The reply sent when a computation produced nothing usable.
@@ -94,6 +173,81 @@ fn spinning_compute(ns: u64) -> impl FnMut(&ActionQuery) -> ActionReply {
             std::hint::spin_loop();
         }
         bare_compute(q)
+    }
+}
+
+/// The real policy computation, as `pvi::stack::policy_server` answers a query: a
+/// [`Controller`] with the robot-sized synthetic model (30 transitions, 6 GP inputs, 250
+/// support points; 3-D pose, 3 wheel speeds in ±3000 rpm), reset at step 0 of a trajectory,
+/// then `Controller::act` and `ActionReply::new`.
+struct PolicyWork {
+    controller: Controller,
+    action: Vec<f64>,
+    version: u64,
+}
+
+impl PolicyWork {
+    /// Builds the model (a GP fit: done before the server reports ready) and the controller.
+    fn new(multi_start: bool) -> Result<Self, BoxError> {
+        let model = pvi::synthetic::robot_model(30, 250, 1);
+        let version = model.version;
+        let action_box = model
+            .policy
+            .as_ref()
+            .ok_or("the synthetic model has no policy")?
+            .action_box
+            .clone();
+        let action = vec![0.0; action_box.dim()];
+        let config = ControllerConfig {
+            multi_start,
+            ..Default::default()
+        };
+        let mut controller = Controller::new(3, action_box, config, 7);
+        controller.set_model(model)?;
+        Ok(Self {
+            controller,
+            action,
+            version,
+        })
+    }
+
+    /// The reply to `q`, and how the controller got it.
+    fn answer(&mut self, q: &ActionQuery) -> (ActionReply, Decision) {
+        if q.step == 0 {
+            self.controller.reset_episode();
+        }
+        let decision = self.controller.act(q.state(), &mut self.action);
+        let status = match decision.source {
+            ActionSource::Policy => ReplyStatus::Ok,
+            ActionSource::Exploration => ReplyStatus::Exploring,
+            ActionSource::Safe => ReplyStatus::FallbackSafe,
+        };
+        let reply = ActionReply::new(q.seq, &self.action, status, self.version)
+            .unwrap_or_else(|_| fallback_reply(q.seq));
+        (reply, decision)
+    }
+}
+
+/// The server's closure for [`Work::Policy`] (see [`PolicyWork`]).
+fn policy_compute(multi_start: bool) -> Result<impl FnMut(&ActionQuery) -> ActionReply, BoxError> {
+    let mut work = PolicyWork::new(multi_start)?;
+    Ok(move |q: &ActionQuery| work.answer(q).0)
+}
+
+/// Whether a reply is what `work` must produce: status `Ok`, and for the policy a finite
+/// 3-D action within the wheel-speed box.
+fn reply_ok(work: Work, r: &ActionReply) -> bool {
+    if r.status() != Some(ReplyStatus::Ok) {
+        return false;
+    }
+    match work {
+        Work::Echo | Work::Busy(_) => true,
+        Work::Policy { .. } => {
+            r.action().len() == 3
+                && r.action()
+                    .iter()
+                    .all(|a| a.is_finite() && a.abs() <= WHEEL_RPM_LIMIT)
+        }
     }
 }
 
@@ -399,26 +553,18 @@ fn child_main(args: &Args) -> Result<(), BoxError> {
         println!("READY");
         let _ = std::io::stdout().flush();
     };
-    let served = if args.compute_ns > 0 {
-        run_server(
-            &node,
-            args.child_transport,
-            args.child_strategy,
-            &stop,
-            ready,
-            spinning_compute(args.compute_ns),
-        )?
-    } else {
-        run_server(
-            &node,
-            args.child_transport,
-            args.child_strategy,
-            &stop,
-            ready,
-            bare_compute,
-        )?
+    let (t, w) = (args.child_transport, args.child_strategy);
+    let served = match args.child_work {
+        Work::Echo => run_server(&node, t, w, &stop, ready, bare_compute)?,
+        Work::Busy(ns) => run_server(&node, t, w, &stop, ready, spinning_compute(ns))?,
+        Work::Policy { multi_start } => {
+            let compute = policy_compute(multi_start)?;
+            run_server(&node, t, w, &stop, ready, compute)?
+        }
     };
-    eprintln!("child served {served} queries");
+    if args.verbose {
+        eprintln!("child served {served} queries");
+    }
     Ok(())
 }
 
@@ -432,10 +578,15 @@ struct Args {
     rate_hz: f64,
     transports: Vec<Transport>,
     strategies: Vec<WaitStrategy>,
-    compute_ns: u64,
+    /// What the server does, in this order, for every transport and strategy.
+    works: Vec<Work>,
     prefix: String,
+    verbose: bool,
+    /// Also time the policy computation in this process, without IPC.
+    in_process: bool,
     child_transport: Transport,
     child_strategy: WaitStrategy,
+    child_work: Work,
 }
 
 fn parse_args() -> Result<Args, BoxError> {
@@ -444,16 +595,22 @@ fn parse_args() -> Result<Args, BoxError> {
         queries: 20_000,
         warmup: 500,
         rate_hz: 1000.0,
-        transports: vec![Transport::Board, Transport::PubSub, Transport::ReqResp],
+        transports: Vec::new(),
         strategies: Vec::new(),
-        compute_ns: 0,
+        works: Vec::new(),
         prefix: String::new(),
+        verbose: false,
+        in_process: true,
         child_transport: Transport::Board,
         child_strategy: WaitStrategy::Block,
+        child_work: Work::Echo,
     };
     let mut spin_ns = DEFAULT_SPIN_NS;
-    let mut strategy_names: Vec<String> =
-        vec!["busyspin".into(), "spinthenblock".into(), "block".into()];
+    let mut compute_ns = 0u64;
+    let mut policy = false;
+    let mut multi_start = false;
+    let mut transports: Option<Vec<Transport>> = None;
+    let mut strategy_names: Option<Vec<String>> = None;
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
         let mut val = || it.next().ok_or_else(|| format!("{arg} needs a value"));
@@ -462,23 +619,61 @@ fn parse_args() -> Result<Args, BoxError> {
             "--queries" => a.queries = val()?.parse()?,
             "--warmup" => a.warmup = val()?.parse()?,
             "--rate-hz" => a.rate_hz = val()?.parse()?,
-            "--compute-ns" => a.compute_ns = val()?.parse()?,
+            "--compute-ns" => compute_ns = val()?.parse()?,
+            "--policy" => policy = true,
+            "--multi-start" => {
+                policy = true;
+                multi_start = true;
+            }
             "--spin-ns" => spin_ns = val()?.parse()?,
+            "--verbose" => a.verbose = true,
+            "--no-in-process" => a.in_process = false,
             "--prefix" => a.prefix = val()?,
             "--transport" => a.child_transport = Transport::parse(&val()?)?,
             "--strategy" => a.child_strategy = val()?.parse()?,
+            "--work" => a.child_work = Work::parse(&val()?)?,
             "--transports" => {
-                a.transports = val()?
-                    .split(',')
-                    .map(Transport::parse)
-                    .collect::<Result<_, _>>()?
+                transports = Some(
+                    val()?
+                        .split(',')
+                        .map(Transport::parse)
+                        .collect::<Result<_, _>>()?,
+                )
             }
-            "--strategies" => strategy_names = val()?.split(',').map(str::to_string).collect(),
+            "--strategies" => {
+                strategy_names = Some(val()?.split(',').map(str::to_string).collect())
+            }
             // Passed by `cargo bench`.
             "--bench" => {}
             other => return Err(format!("unknown argument {other:?}").into()),
         }
     }
+    if policy && compute_ns > 0 {
+        return Err("--compute-ns and --policy/--multi-start exclude each other".into());
+    }
+    a.works = if policy {
+        vec![Work::Echo, Work::Policy { multi_start }]
+    } else if compute_ns > 0 {
+        vec![Work::Busy(compute_ns)]
+    } else {
+        vec![Work::Echo]
+    };
+    // The policy comparison concentrates on the stack's own transport.
+    a.transports = transports.unwrap_or_else(|| {
+        if policy {
+            vec![Transport::Board]
+        } else {
+            vec![Transport::Board, Transport::PubSub, Transport::ReqResp]
+        }
+    });
+    let strategy_names = strategy_names.unwrap_or_else(|| {
+        let names: &[&str] = if policy {
+            &["block", "spinthenblock", "busyspin"]
+        } else {
+            &["busyspin", "spinthenblock", "block"]
+        };
+        names.iter().map(|s| s.to_string()).collect()
+    });
     for s in strategy_names {
         let parsed: WaitStrategy = if s == "spinthenblock" {
             WaitStrategy::SpinThenBlock { spin_ns }
@@ -507,19 +702,31 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
 const CLOCK_TICKS_PER_S: f64 = 100.0;
 
 struct Outcome {
+    transport: Transport,
+    wait: WaitStrategy,
+    work: Work,
+    /// Round trip of every answered query.
     rtt: Histogram<u64>,
+    /// Server compute time (`compute_ns`) of every answered query.
     compute: Histogram<u64>,
+    /// Round trip − compute of every answered query: the transport and the wake-ups.
+    rest: Histogram<u64>,
     lateness: Histogram<u64>,
     misses: u64,
+    /// Replies that are not what the work must produce (see [`reply_ok`]).
+    bad: u64,
     parent_cpu: Option<f64>,
     child_cpu: Option<f64>,
+    /// 1-minute load average at the end of the case.
+    load1: String,
 }
 
 fn spawn_child(
     prefix: &str,
     transport: Transport,
     wait: WaitStrategy,
-    compute_ns: u64,
+    work: Work,
+    verbose: bool,
 ) -> Result<Child, BoxError> {
     // `/proc/self/exe` still names this binary if `cargo` re-links the file meanwhile (the
     // target directory is shared); elsewhere fall back to the path.
@@ -529,18 +736,22 @@ fn spawn_child(
     } else {
         std::env::current_exe()?
     };
-    let mut child = Command::new(exe)
-        .args([
-            "--child",
-            "--prefix",
-            prefix,
-            "--transport",
-            transport.name(),
-            "--strategy",
-            &wait.to_string(),
-            "--compute-ns",
-            &compute_ns.to_string(),
-        ])
+    let mut cmd = Command::new(exe);
+    cmd.args([
+        "--child",
+        "--prefix",
+        prefix,
+        "--transport",
+        transport.name(),
+        "--strategy",
+        &wait.to_string(),
+        "--work",
+        &work.name(),
+    ]);
+    if verbose {
+        cmd.arg("--verbose");
+    }
+    let mut child = cmd
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -574,31 +785,37 @@ fn stop_child(mut child: Child) {
     }
 }
 
+fn histogram() -> Result<Histogram<u64>, BoxError> {
+    Ok(Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?)
+}
+
 fn run_case(
     args: &Args,
     run: usize,
     transport: Transport,
     wait: WaitStrategy,
+    work: Work,
 ) -> Result<Outcome, BoxError> {
     let prefix = format!("pvi-bench/{}-{run}", std::process::id());
     let cfg = IpcConfig::with_prefix(prefix.clone()).with_wait(wait);
     let node = IpcNode::new(&cfg, "bench-plant")?;
     // The plant side first, so the child finds the services; then the server.
     let mut plant = PlantSide::new(&node, transport, wait)?;
-    let child = spawn_child(&prefix, transport, wait, args.compute_ns)?;
+    let child = spawn_child(&prefix, transport, wait, work, args.verbose)?;
     let child_pid = child.id();
     let period = Duration::from_secs_f64(1.0 / args.rate_hz);
-    let state = [0.1, -0.2, 0.3, 0.0];
     let mut seq = 1u64;
-    let next_query = |seq: &mut u64| -> Result<ActionQuery, BoxError> {
-        *seq += 1;
-        Ok(ActionQuery::new(*seq, &state)?)
+    let mut next_query = |i: u64| -> Result<ActionQuery, BoxError> {
+        seq += 1;
+        let mut q = trajectory_query(i)?;
+        q.seq = seq;
+        Ok(q)
     };
 
     // Connection: until the server answers.
     let t_connect = Instant::now();
     loop {
-        let q = next_query(&mut seq)?;
+        let q = next_query(0)?;
         if plant
             .round_trip(q, Instant::now() + Duration::from_millis(20))?
             .is_some()
@@ -611,10 +828,12 @@ fn run_case(
         }
     }
 
-    let mut rtt = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
-    let mut compute = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
-    let mut lateness = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
+    let mut rtt = histogram()?;
+    let mut compute = histogram()?;
+    let mut rest = histogram()?;
+    let mut lateness = histogram()?;
     let mut misses = 0u64;
+    let mut bad = 0u64;
     let parent_cpu0 = cpu_ticks(std::process::id());
     let child_cpu0 = cpu_ticks(child_pid);
     let total = args.warmup + args.queries;
@@ -629,7 +848,7 @@ fn run_case(
         if i == args.warmup {
             measured_start = Instant::now();
         }
-        let q = next_query(&mut seq)?;
+        let q = next_query(i)?;
         let t0 = Instant::now();
         // The reply is due within one period of sending.
         let reply = plant.round_trip(q, t0 + period)?;
@@ -642,6 +861,10 @@ fn run_case(
             Some(r) => {
                 rtt.record(dt.max(1))?;
                 compute.record(r.compute_ns.max(1))?;
+                rest.record(dt.saturating_sub(r.compute_ns).max(1))?;
+                if !reply_ok(work, &r) {
+                    bad += 1;
+                }
             }
             None => misses += 1,
         }
@@ -655,12 +878,22 @@ fn run_case(
     let child_cpu = cpu(child_cpu0, cpu_ticks(child_pid));
     stop_child(child);
     Ok(Outcome {
+        transport,
+        wait,
+        work,
         rtt,
         compute,
+        rest,
         lateness,
         misses,
+        bad,
         parent_cpu,
         child_cpu,
+        load1: loadavg()
+            .split_whitespace()
+            .next()
+            .unwrap_or("?")
+            .to_string(),
     })
 }
 
@@ -673,6 +906,197 @@ fn loadavg() -> String {
 
 fn us(ns: u64) -> f64 {
     ns as f64 / 1000.0
+}
+
+/// p50, p90, p99, p99.9 and max of `h` in µs, as table cells.
+fn quantiles_us(h: &Histogram<u64>) -> String {
+    if h.is_empty() {
+        return format!("{:>8} {:>8} {:>8} {:>9} {:>8}", "-", "-", "-", "-", "-");
+    }
+    format!(
+        "{:>8.1} {:>8.1} {:>8.1} {:>9.1} {:>8.1}",
+        us(h.value_at_quantile(0.5)),
+        us(h.value_at_quantile(0.9)),
+        us(h.value_at_quantile(0.99)),
+        us(h.value_at_quantile(0.999)),
+        us(h.max())
+    )
+}
+
+fn print_case(o: &Outcome) {
+    let pct = |x: Option<f64>| x.map_or("?".to_string(), |v| format!("{:.0}%", v * 100.0));
+    let srv_p50 = if o.compute.is_empty() {
+        "-".to_string()
+    } else {
+        format!("{:.1}", us(o.compute.value_at_quantile(0.5)))
+    };
+    println!(
+        "{:<8} {:<20} {:<9} {:>7} {:>5} {:>4} {} {:>8} {:>9.1} {:>7} {:>7} {:>5}",
+        o.transport.name(),
+        o.wait.to_string(),
+        o.work.name(),
+        o.rtt.len(),
+        o.misses,
+        o.bad,
+        quantiles_us(&o.rtt),
+        srv_p50,
+        us(o.lateness.value_at_quantile(0.99)),
+        pct(o.parent_cpu),
+        pct(o.child_cpu),
+        o.load1,
+    );
+}
+
+/// Side-by-side table of every non-floor work against the first work (the floor) of the same
+/// transport and strategy.
+fn print_comparison(outcomes: &[Outcome], floor: Work) {
+    println!();
+    println!("round trip above the bare floor (echo, same transport, strategy, payload, trajectory), µs:");
+    println!(
+        "{:<8} {:<20} {:<9} {:>8} {:>8} {:>8} {:>9} {:>8} {:>9} {:>9} {:>5}",
+        "transp", "strategy", "work", "p50", "p90", "p99", "p99.9", "max", "Δp50", "Δp99", "miss"
+    );
+    for o in outcomes.iter().filter(|o| o.work == floor) {
+        let delta = |x: &Outcome, q: f64| {
+            if x.rtt.is_empty() || o.rtt.is_empty() {
+                "-".to_string()
+            } else {
+                format!(
+                    "{:+.1}",
+                    us(x.rtt.value_at_quantile(q)) - us(o.rtt.value_at_quantile(q))
+                )
+            }
+        };
+        let same = outcomes
+            .iter()
+            .filter(|x| x.transport == o.transport && x.wait == o.wait);
+        for x in same {
+            let (d50, d99) = if x.work == floor {
+                ("floor".to_string(), "floor".to_string())
+            } else {
+                (delta(x, 0.5), delta(x, 0.99))
+            };
+            println!(
+                "{:<8} {:<20} {:<9} {} {:>9} {:>9} {:>5}",
+                x.transport.name(),
+                x.wait.to_string(),
+                x.work.name(),
+                quantiles_us(&x.rtt),
+                d50,
+                d99,
+                x.misses
+            );
+        }
+    }
+    println!();
+    println!("server compute (compute_ns filled in by the server) and the rest of the round trip");
+    println!("(round trip − compute of the same query: transport + wake-ups), µs:");
+    println!(
+        "{:<8} {:<20} {:<9} {:<7} {:>8} {:>8} {:>8} {:>9} {:>8}",
+        "transp", "strategy", "work", "part", "p50", "p90", "p99", "p99.9", "max"
+    );
+    for x in outcomes.iter().filter(|x| x.work != floor) {
+        for (part, h) in [("compute", &x.compute), ("rest", &x.rest)] {
+            println!(
+                "{:<8} {:<20} {:<9} {:<7} {}",
+                x.transport.name(),
+                x.wait.to_string(),
+                x.work.name(),
+                part,
+                quantiles_us(h)
+            );
+        }
+    }
+}
+
+/// The policy computation timed in this process, without IPC.
+struct InProcess {
+    label: &'static str,
+    compute: Histogram<u64>,
+    evaluations: Histogram<u64>,
+    bad: u64,
+}
+
+/// Times [`PolicyWork::answer`] in this process over the same trajectory as the plant sends
+/// (warm-up, then `queries`): `paced` sleeps until each tick like the plant does (the server
+/// core idles between queries, as with a blocking server), otherwise back to back (hot caches,
+/// no idling).
+fn run_in_process(args: &Args, multi_start: bool, paced: bool) -> Result<InProcess, BoxError> {
+    let mut work = PolicyWork::new(multi_start)?;
+    let mut compute = histogram()?;
+    let mut evaluations = Histogram::<u64>::new_with_bounds(1, 1_000_000, 3)?;
+    let mut bad = 0;
+    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
+    let start = Instant::now();
+    for i in 0..args.warmup + args.queries {
+        if paced {
+            let tick = start + period.mul_f64(i as f64);
+            let now = Instant::now();
+            if tick > now {
+                std::thread::sleep(tick - now);
+            }
+        }
+        let mut q = trajectory_query(i)?;
+        q.seq = i + 1;
+        let t0 = Instant::now();
+        let (reply, decision) = work.answer(&q);
+        let dt = t0.elapsed().as_nanos() as u64;
+        std::hint::black_box(&reply);
+        if i < args.warmup {
+            continue;
+        }
+        compute.record(dt.max(1))?;
+        evaluations.record((decision.evaluations as u64).max(1))?;
+        if !reply_ok(Work::Policy { multi_start }, &reply) {
+            bad += 1;
+        }
+    }
+    Ok(InProcess {
+        label: if paced { "paced" } else { "hot" },
+        compute,
+        evaluations,
+        bad,
+    })
+}
+
+fn print_in_process(work: Work, rate_hz: f64, results: &[InProcess]) {
+    println!();
+    println!(
+        "{} compute in this process without IPC (same model, controller config, trajectory), µs;",
+        work.name()
+    );
+    println!(
+        "hot = back to back, paced = sleeping until each tick at {rate_hz} Hz like the plant; \
+         ev = Q evaluations per query:"
+    );
+    println!(
+        "{:<9} {:<6} {:>8} {:>8} {:>8} {:>9} {:>8} {:>6} {:>6} {:>6} {:>6} {:>4}",
+        "work",
+        "mode",
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "max",
+        "ev p50",
+        "ev p90",
+        "ev p99",
+        "ev max",
+        "bad"
+    );
+    for r in results {
+        println!(
+            "{:<9} {:<6} {} {:>6} {:>6} {:>6} {:>6} {:>4}",
+            work.name(),
+            r.label,
+            quantiles_us(&r.compute),
+            r.evaluations.value_at_quantile(0.5),
+            r.evaluations.value_at_quantile(0.9),
+            r.evaluations.value_at_quantile(0.99),
+            r.evaluations.max(),
+            r.bad
+        );
+    }
 }
 
 fn main() {
@@ -695,27 +1119,32 @@ fn main() {
         Ok(_) => {}
         Err(e) => eprintln!("stale-node cleanup failed: {e}"),
     }
+    let work_names: Vec<String> = args.works.iter().map(|w| w.name()).collect();
     println!(
-        "ipc_roundtrip: {} queries at {} Hz (+{} warm-up) per case, server compute {}, {} CPUs",
+        "ipc_roundtrip: {} queries at {} Hz (+{} warm-up) per case, server work {}, {} CPUs",
         args.queries,
         args.rate_hz,
         args.warmup,
-        if args.compute_ns > 0 {
-            format!("busy {} ns", args.compute_ns)
-        } else {
-            "bare echo".to_string()
-        },
+        work_names.join(" then "),
         std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(0)
     );
+    if args.works.iter().any(|w| matches!(w, Work::Policy { .. })) {
+        println!(
+            "policy: robot_model(30, 250, 1) (30 transitions, 6 GP inputs, 250 support points), \
+             Controller::act, reset at step 0 of every {TRAJECTORY_STEPS}-query trajectory"
+        );
+    }
     println!("load average at start: {}", loadavg());
     println!(
-        "{:<8} {:<20} {:>7} {:>5} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>9} {:>7} {:>7}",
+        "{:<8} {:<20} {:<9} {:>7} {:>5} {:>4} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>9} {:>7} {:>7} {:>5}",
         "transp",
         "strategy",
+        "work",
         "count",
         "miss",
+        "bad",
         "p50 µs",
         "p90 µs",
         "p99 µs",
@@ -724,39 +1153,31 @@ fn main() {
         "srv p50",
         "late p99",
         "cpu plt",
-        "cpu srv"
+        "cpu srv",
+        "load1"
     );
     let mut run = 0;
     let mut failed = false;
+    let mut outcomes = Vec::new();
     for &t in &args.transports {
         for &w in &args.strategies {
-            run += 1;
-            match run_case(&args, run, t, w) {
-                Ok(o) => {
-                    let h = &o.rtt;
-                    let pct = |x: Option<f64>| {
-                        x.map_or("?".to_string(), |v| format!("{:.0}%", v * 100.0))
-                    };
-                    println!(
-                        "{:<8} {:<20} {:>7} {:>5} {:>8.1} {:>8.1} {:>8.1} {:>9.1} {:>8.1} {:>8.1} {:>9.1} {:>7} {:>7}",
-                        t.name(),
-                        w.to_string(),
-                        h.len(),
-                        o.misses,
-                        us(h.value_at_quantile(0.5)),
-                        us(h.value_at_quantile(0.9)),
-                        us(h.value_at_quantile(0.99)),
-                        us(h.value_at_quantile(0.999)),
-                        us(h.max()),
-                        us(o.compute.value_at_quantile(0.5)),
-                        us(o.lateness.value_at_quantile(0.99)),
-                        pct(o.parent_cpu),
-                        pct(o.child_cpu),
-                    );
-                }
-                Err(e) => {
-                    failed = true;
-                    println!("{:<8} {:<20} failed: {e}", t.name(), w.to_string());
+            for &work in &args.works {
+                run += 1;
+                match run_case(&args, run, t, w, work) {
+                    Ok(o) => {
+                        print_case(&o);
+                        failed |= o.bad > 0;
+                        outcomes.push(o);
+                    }
+                    Err(e) => {
+                        failed = true;
+                        println!(
+                            "{:<8} {:<20} {:<9} failed: {e}",
+                            t.name(),
+                            w.to_string(),
+                            work.name()
+                        );
+                    }
                 }
             }
         }
@@ -764,9 +1185,36 @@ fn main() {
     println!("load average at end: {}", loadavg());
     println!(
         "round trip = send query .. reply read, on the plant side; miss = no reply within one period;\n\
+         bad = reply not Ok (or, for the policy, an action not finite / outside ±{WHEEL_RPM_LIMIT} rpm);\n\
          srv p50 = server compute time; late p99 = how late the plant woke for its tick;\n\
-         cpu = CPU time / wall time of the plant and of the server process during the measured run"
+         cpu = CPU time / wall time of the plant and of the server process during the measured run;\n\
+         load1 = 1-minute load average at the end of the case"
     );
+    if args.works.len() > 1 {
+        print_comparison(&outcomes, args.works[0]);
+    }
+    if args.in_process {
+        for &work in &args.works {
+            let Work::Policy { multi_start } = work else {
+                continue;
+            };
+            let mut results = Vec::new();
+            for paced in [false, true] {
+                match run_in_process(&args, multi_start, paced) {
+                    Ok(r) => {
+                        failed |= r.bad > 0;
+                        results.push(r);
+                    }
+                    Err(e) => {
+                        failed = true;
+                        println!("{} in process failed: {e}", work.name());
+                    }
+                }
+            }
+            print_in_process(work, args.rate_hz, &results);
+            println!("load average after the in-process runs: {}", loadavg());
+        }
+    }
     if failed {
         std::process::exit(1);
     }

@@ -1,3 +1,4 @@
 //! Transitions and their file formats.
 
+pub mod log;
 pub mod transitions;

@@ -78,6 +78,9 @@ pub struct SearchConfig {
     pub halton_starts: usize,
     /// How many of the best screened starts [`ActionSearch::search`] refines.
     pub refine_best: usize,
+    /// Largest first step (normalised action units, the box is [−1, 1]); small for warm starts
+    /// near the optimum, larger to leave a poor start quickly.
+    pub initial_step: f64,
 }
 
 impl Default for SearchConfig {
@@ -88,6 +91,7 @@ impl Default for SearchConfig {
             corner_starts: true,
             halton_starts: 8,
             refine_best: 2,
+            initial_step: 0.5,
         }
     }
 }
@@ -175,7 +179,7 @@ impl ActionSearch {
                 max_iterations: config.max_iterations,
                 gradient_tolerance: config.gradient_tolerance,
                 value_tolerance: 1e-12,
-                initial_step: 0.5,
+                initial_step: config.initial_step,
                 max_backtracks: 20,
             },
             config,

@@ -116,3 +116,22 @@ impl StackConfig {
             .map_err(|e| ValidationError::new("ipc.prefix", e.to_string()))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_restart_table_parses_and_the_backoff_doubles() {
+        let c: StackConfig = toml::from_str(
+            "[restart]\npolicy = \"on-failure\"\nmax_restarts = 2\nbackoff_ms = 150\n",
+        )
+        .unwrap();
+        assert_eq!(c.restart.policy, RestartPolicy::OnFailure);
+        assert_eq!(c.restart.max_restarts, 2);
+        let waits: Vec<u128> = (1..=3).map(|n| c.restart.backoff(n).as_millis()).collect();
+        assert_eq!(waits, vec![150, 300, 600]);
+        assert_eq!(StackConfig::default().restart.policy, RestartPolicy::Never);
+        assert!(toml::from_str::<StackConfig>("[restart]\npolicy = \"always\"\n").is_err());
+    }
+}

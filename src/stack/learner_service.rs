@@ -203,6 +203,7 @@ pub fn run_learner(
     let mut log = TransitionLog::create_or_append(&log_path, ds, da).map_err(log_error)?;
 
     let mut inbox: Vec<TransitionMsg> = Vec::with_capacity(1024);
+    let mut last_scan = Instant::now();
     println!("learner: listening on `{}`", node.names().transitions);
     while !stop.load(Ordering::Relaxed) {
         match subscriber.wait(Some(Instant::now() + Duration::from_millis(100))) {
@@ -238,6 +239,18 @@ pub fn run_learner(
                 .map_err(log_error)?;
             entry.insert(msg.step, (s.to_vec(), a.to_vec(), n.to_vec()));
             report.transitions_received += 1;
+        }
+        // Episode ends the wire did not bring (the learner was down, or the plant restarted)
+        // are in the plant's log.
+        if last_scan.elapsed() > Duration::from_millis(500) {
+            last_scan = Instant::now();
+            if let Some((_, plant_log)) = read_plant_log(run_dir, ds, da)? {
+                for (ep, n) in plant_log.episode_ends {
+                    if !done.contains(&ep) {
+                        ended.entry(ep).or_insert((n, Instant::now()));
+                    }
+                }
+            }
         }
         while let Some(event) = subscriber.try_receive_episode_event()? {
             if event.kind() == Some(EpisodeKind::End) && !done.contains(&event.episode) {

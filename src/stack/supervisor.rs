@@ -5,7 +5,7 @@
 use super::learner_service::LearnerReport;
 use super::plant_loop::PlantReport;
 use super::policy_server::PolicyReport;
-use super::{write_json, StackError};
+use super::{write_json, RestartPolicy, StackError};
 use crate::latency::LatencySummary;
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, BufReader};
@@ -57,12 +57,54 @@ pub struct RunSummary {
     pub compute: LatencySummary,
     /// Whether every episode ran.
     pub completed: bool,
+    /// Restarts of each child by the supervisor.
+    #[serde(default)]
+    pub restarts: Restarts,
+    /// Transitions the plant published (all in `plant-transitions.log`).
+    #[serde(default)]
+    pub transitions_published: usize,
+    /// Transitions in the learner's data set at the end.
+    #[serde(default)]
+    pub transitions_in_learner: usize,
+}
+
+/// Restarts per child.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Restarts {
+    /// The plant's.
+    pub plant: u32,
+    /// The learner's.
+    pub learner: u32,
+    /// The policy server's.
+    pub policy: u32,
+}
+
+impl Restarts {
+    fn of(&mut self, name: &str) -> &mut u32 {
+        match name {
+            "plant" => &mut self.plant,
+            "learner" => &mut self.learner,
+            _ => &mut self.policy,
+        }
+    }
+}
+
+/// How a child ended, for the log: "status 1", "signal 9".
+fn describe(status: std::process::ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("status {code}"),
+        (None, Some(signal)) => format!("signal {signal}"),
+        _ => status.to_string(),
+    }
 }
 
 struct Supervised {
     name: &'static str,
     child: Child,
     forwarders: Vec<std::thread::JoinHandle<()>>,
+    /// Set while the child is dead and waiting for its restart.
+    restart_at: Option<Instant>,
 }
 
 fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervised, StackError> {
@@ -88,10 +130,12 @@ fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervis
             }
         }));
     }
+    println!("pvi run: started {name} pid {}", child.id());
     Ok(Supervised {
         name,
         child,
         forwarders,
+        restart_at: None,
     })
 }
 
@@ -122,6 +166,44 @@ fn stop_child(s: &mut Supervised, grace: Duration) {
     let _ = s.child.wait();
     for f in s.forwarders.drain(..) {
         let _ = f.join();
+    }
+}
+
+/// Writes `pids.json` (`{"policy": pid, "learner": pid, "plant": pid}`; 0 while a child is
+/// waiting for its restart) into the run folder.
+fn write_pids(run_dir: &Path, children: &[Supervised]) -> Result<(), StackError> {
+    let pids: std::collections::BTreeMap<&str, u32> = children
+        .iter()
+        .map(|c| {
+            (
+                c.name,
+                if c.restart_at.is_some() {
+                    0
+                } else {
+                    c.child.id()
+                },
+            )
+        })
+        .collect();
+    write_json(&run_dir.join("pids.json"), &pids)
+}
+
+/// Waits until the learner's summary counts every transition the plant published (or `limit`).
+fn wait_for_learner(run_dir: &Path, limit: Duration) {
+    let until = Instant::now() + limit;
+    while Instant::now() < until {
+        let plant: Option<PlantReport> = read_json(&run_dir.join("plant-summary.json"))
+            .ok()
+            .flatten();
+        let learner: Option<LearnerReport> = read_json(&run_dir.join("learner-summary.json"))
+            .ok()
+            .flatten();
+        if let (Some(p), Some(l)) = (plant, learner) {
+            if l.transitions_in_data_set >= p.transitions_published {
+                return;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
     }
 }
 
@@ -184,11 +266,20 @@ pub fn run_stack(
         args.push("--set".into());
         args.push(o.clone());
     }
-    let mut children = vec![
-        spawn("policy", &sibling("policy")?, &args)?,
-        spawn("learner", &sibling("learner")?, &args)?,
+    let config: crate::learn::RunConfig =
+        crate::config::load(config_path, overrides).map_err(|e| StackError::Peer(e.to_string()))?;
+    let restart = config.stack.restart.clone();
+    let programs = [
+        ("policy", sibling("policy")?),
+        ("learner", sibling("learner")?),
+        ("plant", sibling("plant")?),
     ];
-    children.push(spawn("plant", &sibling("plant")?, &args)?);
+    let mut children = Vec::new();
+    for (name, program) in &programs {
+        children.push(spawn(name, program, &args)?);
+    }
+    write_pids(run_dir, &children)?;
+    let mut restarts = Restarts::default();
     let mut failure = None;
     loop {
         if stop.load(Ordering::Relaxed) {
@@ -196,25 +287,64 @@ pub fn run_stack(
             break;
         }
         let mut plant_done = false;
+        let mut respawned = false;
         for c in children.iter_mut() {
-            if let Ok(Some(status)) = c.child.try_wait() {
-                if c.name == "plant" {
-                    plant_done = true;
-                    if !status.success() {
-                        failure = Some(format!("plant exited with {status}"));
-                    }
-                } else {
-                    failure = Some(format!(
-                        "{} exited with {status} before the plant finished",
-                        c.name
-                    ));
+            if let Some(at) = c.restart_at {
+                if Instant::now() >= at {
+                    let program = &programs
+                        .iter()
+                        .find(|(n, _)| *n == c.name)
+                        .unwrap_or(&programs[0])
+                        .1;
+                    *c = spawn(c.name, program, &args)?;
+                    respawned = true;
                 }
+                continue;
             }
+            let Ok(Some(status)) = c.child.try_wait() else {
+                continue;
+            };
+            if c.name == "plant" && status.success() {
+                plant_done = true;
+                continue;
+            }
+            let count = restarts.of(c.name);
+            if restart.policy == RestartPolicy::OnFailure && *count < restart.max_restarts {
+                *count += 1;
+                let wait = restart.backoff(*count);
+                println!(
+                    "pvi run: {} exited with {}; restart {}/{} in {} ms",
+                    c.name,
+                    describe(status),
+                    count,
+                    restart.max_restarts,
+                    wait.as_millis()
+                );
+                for f in c.forwarders.drain(..) {
+                    let _ = f.join();
+                }
+                c.restart_at = Some(Instant::now() + wait);
+            } else if c.name == "plant" {
+                failure = Some(format!("plant exited with {}", describe(status)));
+            } else {
+                failure = Some(format!(
+                    "{} exited with {} before the plant finished",
+                    c.name,
+                    describe(status)
+                ));
+            }
+        }
+        if respawned {
+            write_pids(run_dir, &children)?;
         }
         if plant_done || failure.is_some() {
             break;
         }
         std::thread::sleep(Duration::from_millis(50));
+    }
+    if failure.is_none() {
+        // Let the learner take in the last episode before it is stopped.
+        wait_for_learner(run_dir, Duration::from_secs(10));
     }
     // The plant first (it stops the robot), then the others.
     for name in ["plant", "learner", "policy"] {
@@ -222,7 +352,8 @@ pub fn run_stack(
             stop_child(c, Duration::from_secs(10));
         }
     }
-    let summary = summarise(run_dir)?;
+    let mut summary = summarise(run_dir)?;
+    summary.restarts = restarts;
     write_json(&run_dir.join("summary.json"), &summary)?;
     match failure {
         Some(reason) => Err(StackError::Peer(format!(
@@ -250,6 +381,7 @@ pub fn summarise(run_dir: &Path) -> Result<RunSummary, StackError> {
     let plant: Option<PlantReport> = read_json(&run_dir.join("plant-summary.json"))?;
     let policy: Option<PolicyReport> = read_json(&run_dir.join("policy-summary.json"))?;
     let learner: Option<LearnerReport> = read_json(&run_dir.join("learner-summary.json"))?;
+    let learner_in = learner.as_ref().map_or(0, |l| l.transitions_in_data_set);
     let steps = learner.map(|l| l.steps).unwrap_or_default();
     let episodes = plant
         .as_ref()
@@ -283,6 +415,9 @@ pub fn summarise(run_dir: &Path) -> Result<RunSummary, StackError> {
         compute_p99_ns: compute.p99_ns,
         roundtrip,
         compute,
+        transitions_published: plant.as_ref().map_or(0, |p| p.transitions_published),
+        transitions_in_learner: learner_in,
+        restarts: Restarts::default(),
         completed: plant.is_some_and(|p| p.completed),
     })
 }

@@ -1,0 +1,284 @@
+//! Faults under `pvi run` with `stack.restart.policy = "on-failure"`: a child killed with
+//! SIGKILL mid-episode is restarted, picks up where it was (model file, transitions logs) and
+//! the run completes with every transition the plant published in the learner's data set.
+//!
+//! The policy and plant cases are `#[ignore]`d: a restarted policy server (or plant) cannot
+//! take the writer entry of the reply (query) blackboard its killed predecessor held
+//! (iceoryx2 0.10, eclipse-iceoryx/iceoryx2#2008). Run them with `--ignored` once `src/ipc`
+//! works around it.
+
+use pvi::data::log::read_log;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("pvi-faults-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn config() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml")
+}
+
+fn json(path: &Path) -> Option<serde_json::Value> {
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+}
+
+fn kill(pid: i32, signal: i32) {
+    if pid > 0 {
+        // SAFETY: kill(2) has no memory-safety preconditions.
+        unsafe {
+            libc::kill(pid, signal);
+        }
+    }
+}
+
+/// A `pvi run` that is killed, with its children, when dropped.
+struct Run {
+    dir: PathBuf,
+    child: Option<Child>,
+}
+
+impl Run {
+    fn start(name: &str) -> Self {
+        let dir = scratch(name);
+        let out = std::fs::File::create(dir.join("stdout.txt")).unwrap();
+        let err = std::fs::File::create(dir.join("stderr.txt")).unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_pvi"))
+            .args(["run", "--config"])
+            .arg(config())
+            .args(["--seed", "0", "--run-dir"])
+            .arg(&dir)
+            .args(["--set", "episodes.count=3"])
+            .args(["--set", "stack.restart.policy=on-failure"])
+            .args(["--set", "stack.restart.backoff_ms=1000"])
+            .args(["--set", "stack.peer_timeout_s=60"])
+            .args([
+                "--set",
+                &format!("stack.ipc.prefix=pvi-fault-{name}-{}", std::process::id()),
+            ])
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap();
+        Run {
+            dir,
+            child: Some(child),
+        }
+    }
+
+    fn output(&self) -> String {
+        let out = std::fs::read_to_string(self.dir.join("stdout.txt")).unwrap_or_default();
+        let err = std::fs::read_to_string(self.dir.join("stderr.txt")).unwrap_or_default();
+        format!("stdout:\n{out}\nstderr:\n{err}")
+    }
+
+    fn pid(&self, name: &str) -> i32 {
+        json(&self.dir.join("pids.json"))
+            .and_then(|p| p[name].as_i64())
+            .unwrap_or(0) as i32
+    }
+
+    /// Polls `cond` every 20 ms until it holds; panics with the run's output after `limit`.
+    fn wait_until(&mut self, what: &str, limit: Duration, mut cond: impl FnMut(&Path) -> bool) {
+        let until = Instant::now() + limit;
+        while !cond(&self.dir) {
+            if let Some(status) = self.child.as_mut().unwrap().try_wait().unwrap() {
+                panic!("pvi run ended ({status}) before {what}\n{}", self.output());
+            }
+            assert!(
+                Instant::now() < until,
+                "timed out waiting for {what}\n{}",
+                self.output()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits for `pvi run` to finish; its exit status.
+    fn finish(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let until = Instant::now() + limit;
+        loop {
+            if let Some(status) = self.child.as_mut().unwrap().try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                Instant::now() < until,
+                "pvi run did not finish in {limit:?}\n{}",
+                self.output()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Waits for `name` to run, in episode 2 (index 1) with 1 to 4 of its 8 transitions
+    /// published, and after model version 1 is on disk; then SIGKILLs it. Its pid.
+    fn kill_mid_episode_2(&mut self, name: &str) -> i32 {
+        self.wait_until(
+            "the plant in the middle of episode 2",
+            Duration::from_secs(90),
+            |dir| {
+                dir.join("model.json").exists()
+                    && read_log(&dir.join("plant-transitions.log")).is_ok_and(|(data, _)| {
+                        let n = data.episodes().iter().filter(|e| **e == 1).count();
+                        (1..=4).contains(&n)
+                    })
+            },
+        );
+        let pid = self.pid(name);
+        assert!(pid > 0, "no pid for {name}\n{}", self.output());
+        kill(pid, libc::SIGKILL);
+        pid
+    }
+
+    fn summary(&self) -> serde_json::Value {
+        json(&self.dir.join("summary.json"))
+            .unwrap_or_else(|| panic!("no summary.json\n{}", self.output()))
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        for name in ["plant", "learner", "policy"] {
+            kill(self.pid(name), libc::SIGKILL);
+        }
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        // Keep the folder of a failed test for a look; remove it otherwise.
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+/// The checks every faulted run must pass: completed, and the learner has what the plant sent.
+fn check_accounts(run: &Run, published: std::ops::RangeInclusive<u64>) -> serde_json::Value {
+    let summary = run.summary();
+    let out = run.output();
+    assert!(summary["completed"].as_bool().unwrap(), "{summary}\n{out}");
+    let sent = summary["transitions_published"].as_u64().unwrap();
+    assert!(published.contains(&sent), "{sent} published: {summary}");
+    assert_eq!(
+        summary["transitions_in_learner"].as_u64().unwrap(),
+        sent,
+        "{summary}\n{out}"
+    );
+    // The plant's log holds exactly what it published; the learner's CSV what it learned from.
+    let (data, report) = read_log(&run.dir.join("plant-transitions.log")).unwrap();
+    assert_eq!(data.len() as u64, sent);
+    assert_eq!(report.torn_tail_bytes, 0);
+    let csv = pvi::data::transitions::read_csv(&run.dir.join("transitions.csv")).unwrap();
+    assert_eq!(csv.len() as u64, sent);
+    assert!(!out.contains("panicked"), "{out}");
+    summary
+}
+
+#[test]
+#[ignore = "iceoryx2 0.10 bug (eclipse-iceoryx/iceoryx2#2008): a SIGKILLed blackboard writer leaves its entry handle, so a restarted policy/plant fails with HandleAlreadyExists; needs a fix in src/ipc"]
+fn a_killed_policy_server_is_restarted_and_reloads_the_model() {
+    let mut run = Run::start("policy");
+    let old = run.kill_mid_episode_2("policy");
+    run.wait_until("a new policy pid", Duration::from_secs(30), |dir| {
+        json(&dir.join("pids.json"))
+            .and_then(|p| p["policy"].as_i64())
+            .is_some_and(|p| p > 0 && p as i32 != old)
+    });
+    let status = run.finish(Duration::from_secs(120));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    assert!(
+        out.contains("pvi run: policy exited with signal 9; restart 1/3 in 1000 ms"),
+        "{out}"
+    );
+    assert!(
+        out.contains("[policy] policy: loaded model version 1"),
+        "{out}"
+    );
+    let summary = check_accounts(&run, 24..=24);
+    assert_eq!(summary["restarts"]["policy"].as_u64(), Some(1), "{summary}");
+    assert_eq!(summary["restarts"]["learner"].as_u64(), Some(0));
+    // The policy was down for over a decision interval of episode 2: the plant applied the
+    // safe action there.
+    let plant = json(&run.dir.join("plant-summary.json")).unwrap();
+    assert!(
+        plant["episodes"][1]["deadline_misses"].as_u64().unwrap() > 0,
+        "{plant}"
+    );
+    assert!(summary["deadline_misses"].as_u64().unwrap() > 0);
+    assert_eq!(summary["episodes"].as_array().unwrap().len(), 3);
+}
+
+#[test]
+fn a_killed_learner_is_restarted_and_recovers_what_it_missed() {
+    let mut run = Run::start("learner");
+    run.kill_mid_episode_2("learner");
+    let status = run.finish(Duration::from_secs(120));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    assert!(
+        out.contains("pvi run: learner exited with signal 9; restart 1/3 in 1000 ms"),
+        "{out}"
+    );
+    assert!(out.contains("[learner] learner: resumed from"), "{out}");
+    assert!(
+        out.contains("[learner] learner: loaded model version 1"),
+        "{out}"
+    );
+    let summary = check_accounts(&run, 24..=24);
+    assert_eq!(
+        summary["restarts"]["learner"].as_u64(),
+        Some(1),
+        "{summary}"
+    );
+    let learner = json(&run.dir.join("learner-summary.json")).unwrap();
+    assert_eq!(learner["resumed"].as_u64(), Some(1), "{learner}");
+    // Down for over 1 s of a 4 s episode: some of episode 2 came from the plant's log.
+    assert!(
+        learner["transitions_recovered"].as_u64().unwrap() > 0,
+        "{learner}"
+    );
+    // The restarted learner numbered on: version 2 after episode 2.
+    let model = pvi::model::LearnedModel::load_json(&run.dir.join("model.json")).unwrap();
+    assert_eq!(model.version, 2);
+    assert_eq!(summary["episodes"].as_array().unwrap().len(), 3);
+}
+
+#[test]
+#[ignore = "iceoryx2 0.10 bug (eclipse-iceoryx/iceoryx2#2008): a SIGKILLed blackboard writer leaves its entry handle, so a restarted policy/plant fails with HandleAlreadyExists; needs a fix in src/ipc"]
+fn a_killed_plant_is_restarted_and_runs_the_remaining_episodes() {
+    let mut run = Run::start("plant");
+    run.kill_mid_episode_2("plant");
+    let status = run.finish(Duration::from_secs(120));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    assert!(
+        out.contains("pvi run: plant exited with signal 9; restart 1/3 in 1000 ms"),
+        "{out}"
+    );
+    assert!(
+        out.contains("[plant] plant: resuming at episode 3"),
+        "{out}"
+    );
+    // Episode 2 was cut after 1 to 4 transitions (one more may have been logged as it died).
+    let summary = check_accounts(&run, 17..=21);
+    assert_eq!(summary["restarts"]["plant"].as_u64(), Some(1), "{summary}");
+    let (_, report) = read_log(&run.dir.join("plant-transitions.log")).unwrap();
+    let ended: Vec<u32> = report.episode_ends.iter().map(|(e, _)| *e).collect();
+    assert_eq!(ended, vec![0, 1, 2]);
+    // Episodes 1 and 3 ran to the end; 2 was cut short.
+    let rows: Vec<u64> = summary["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["episode"].as_u64().unwrap())
+        .collect();
+    assert_eq!(rows, vec![1, 3], "{summary}");
+    let model = pvi::model::LearnedModel::load_json(&run.dir.join("model.json")).unwrap();
+    assert_eq!(model.version, 2, "a model was learned from the cut episode");
+}
