@@ -320,14 +320,8 @@ impl DynamicsModel {
             mean[j] = s[j] + prior + mu;
             var[j] = v;
         }
-        if let Some([px, py, pt]) = self.planar_pose {
-            let (sin, cos) = s[pt].sin_cos();
-            let (dx, dy) = (mean[px] - s[px], mean[py] - s[py]);
-            mean[px] = s[px] + cos * dx - sin * dy;
-            mean[py] = s[py] + sin * dx + cos * dy;
-            let (vx, vy) = (var[px], var[py]);
-            var[px] = cos * cos * vx + sin * sin * vy;
-            var[py] = sin * sin * vx + cos * cos * vy;
+        if let Some(pose) = self.planar_pose {
+            rotate_to_world(pose, s, mean, var);
         }
     }
 
@@ -368,16 +362,10 @@ impl DynamicsModel {
             mean[j] = s[j] + prior + mu;
             var[j] = v;
         }
-        if let Some([px, py, pt]) = self.planar_pose {
-            // Rotate the heading-frame prediction (and its action gradients) to the world; the
-            // variance keeps the diagonal of the rotated covariance.
+        if let Some(pose @ [px, py, pt]) = self.planar_pose {
+            // The action gradients rotate like the mean and the variance.
+            rotate_to_world(pose, s, mean, var);
             let (sin, cos) = s[pt].sin_cos();
-            let (dx, dy) = (mean[px] - s[px], mean[py] - s[py]);
-            mean[px] = s[px] + cos * dx - sin * dy;
-            mean[py] = s[py] + sin * dx + cos * dy;
-            let (vx, vy) = (var[px], var[py]);
-            var[px] = cos * cos * vx + sin * sin * vy;
-            var[py] = sin * sin * vx + cos * cos * vy;
             for c in 0..da {
                 let (gx, gy) = (d_mean[px * da + c], d_mean[py * da + c]);
                 d_mean[px * da + c] = cos * gx - sin * gy;
@@ -388,6 +376,18 @@ impl DynamicsModel {
             }
         }
     }
+}
+
+/// Rotates a heading-frame prediction of the position change to the world frame; the variance
+/// keeps the diagonal of the rotated covariance.
+fn rotate_to_world([px, py, pt]: [usize; 3], s: &[f64], mean: &mut [f64], var: &mut [f64]) {
+    let (sin, cos) = s[pt].sin_cos();
+    let (dx, dy) = (mean[px] - s[px], mean[py] - s[py]);
+    mean[px] = s[px] + cos * dx - sin * dy;
+    mean[py] = s[py] + sin * dx + cos * dy;
+    let (vx, vy) = (var[px], var[py]);
+    var[px] = cos * cos * vx + sin * sin * vy;
+    var[py] = sin * sin * vx + cos * cos * vy;
 }
 
 /// The change of state entry `j` from `s` to `next`; with a planar pose, the position change
