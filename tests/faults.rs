@@ -2,10 +2,11 @@
 //! SIGKILL mid-episode is restarted, picks up where it was (model file, transitions logs) and
 //! the run completes with every transition the plant published in the learner's data set.
 //!
-//! The policy and plant cases are `#[ignore]`d: a restarted policy server (or plant) cannot
-//! take the writer entry of the reply (query) blackboard its killed predecessor held
-//! (iceoryx2 0.10, eclipse-iceoryx/iceoryx2#2008). Run them with `--ignored` once `src/ipc`
-//! works around it.
+//! A killed blackboard writer's entry handle stays registered (iceoryx2 0.10) while any port
+//! holds the service: the plant therefore lets go of the policy services after two unanswered
+//! decisions, so a restarted policy server can create them afresh. The plant case is still
+//! `#[ignore]`d: the policy server does not yet let go of the query board when the plant dies,
+//! so a restarted plant cannot take the writer entry; run it with `--ignored` once it does.
 
 use pvi::data::log::read_log;
 use std::path::{Path, PathBuf};
@@ -180,7 +181,6 @@ fn check_accounts(run: &Run, published: std::ops::RangeInclusive<u64>) -> serde_
 }
 
 #[test]
-#[ignore = "iceoryx2 0.10 bug (eclipse-iceoryx/iceoryx2#2008): a SIGKILLed blackboard writer leaves its entry handle, so a restarted policy/plant fails with HandleAlreadyExists; needs a fix in src/ipc"]
 fn a_killed_policy_server_is_restarted_and_reloads_the_model() {
     let mut run = Run::start("policy");
     let old = run.kill_mid_episode_2("policy");
@@ -250,7 +250,7 @@ fn a_killed_learner_is_restarted_and_recovers_what_it_missed() {
 }
 
 #[test]
-#[ignore = "iceoryx2 0.10 bug (eclipse-iceoryx/iceoryx2#2008): a SIGKILLed blackboard writer leaves its entry handle, so a restarted policy/plant fails with HandleAlreadyExists; needs a fix in src/ipc"]
+#[ignore = "a SIGKILLed plant's query-board writer handle stays registered while the policy server holds the board: a restarted plant fails with HandleAlreadyExists until the server lets go of the board on a dead plant"]
 fn a_killed_plant_is_restarted_and_runs_the_remaining_episodes() {
     let mut run = Run::start("plant");
     run.kill_mid_episode_2("plant");

@@ -148,7 +148,8 @@ pub fn run_plant(
         eprintln!("plant: removed the resources of {removed} dead iceoryx2 node(s)");
     }
     let node = IpcNode::new(ipc, "plant")?;
-    let mut client = connect_policy(&node, config, stop)?;
+    let mut client = Some(connect_policy(&node, config, stop)?);
+    let mut consecutive_misses = 0u32;
     let transitions = node.transition_publisher()?;
     let models = node.model_subscriber()?;
     let task = config.task();
@@ -236,21 +237,15 @@ pub fn run_plant(
         }
         transitions.send_episode_event(&EpisodeEvent::start(episode as u32))?;
         plant.reset()?;
+        plant.observe(&mut observation)?;
+        task.state_of(&observation, &mut state);
         if model_version > 0 {
             // The robot is at rest: wait (without a deadline miss) until the policy server
             // answers with the new model, so no decision meets a server busy installing it.
-            plant.observe(&mut observation)?;
-            task.state_of(&observation, &mut state);
-            wait_for_policy_model(
-                &mut client,
-                &state,
-                model_version,
-                config.stack.peer_timeout_s,
-                stop,
-            )?;
+            if let Some(c) = client.as_mut() {
+                wait_for_policy_model(c, ds, model_version, config.stack.peer_timeout_s, stop)?;
+            }
         }
-        plant.observe(&mut observation)?;
-        task.state_of(&observation, &mut state);
         let (mut episode_return, mut misses, mut reached) = (0.0, 0u64, false);
         let mut step = 0u32;
         let start = Instant::now();
@@ -266,17 +261,26 @@ pub fn run_plant(
                     .map_err(|e| StackError::Peer(format!("state not sendable: {e}")))?
                     .with_position(episode as u32, step);
                 let sent = Instant::now();
-                client.send(query)?;
                 report.queries += 1;
-                match client.wait_reply(sent + deadline)? {
+                let reply = match client.as_mut() {
+                    Some(c) => {
+                        c.send(query)?;
+                        c.wait_reply(sent + deadline)?
+                    }
+                    None => None,
+                };
+                match reply {
                     Some(reply) if reply.action().len() == da => {
                         recorder.record(sent.elapsed().as_nanos() as u64);
                         action.copy_from_slice(reply.action());
                         model_version = reply.model_version;
+                        consecutive_misses = 0;
                     }
                     _ => {
                         action.copy_from_slice(&safe);
                         misses += 1;
+                        consecutive_misses += 1;
+                        reconnect_policy(&node, ipc, &mut client, consecutive_misses);
                     }
                 }
                 plant.apply(&action)?;
@@ -373,23 +377,47 @@ pub fn run_plant(
     Ok(report)
 }
 
+/// Decisions in a row without an answer after which the plant lets go of the policy services.
+const RECONNECT_AFTER_MISSES: u32 = 2;
+
+/// After [`RECONNECT_AFTER_MISSES`] unanswered decisions, drops the policy ports so that the
+/// services of a dead server can be removed and a restarted server can create them afresh (a
+/// killed blackboard writer's handle stays registered while any port holds the service); then,
+/// at every further unanswered decision, cleans up dead nodes and opens new ports. The control
+/// loop keeps running with the safe action meanwhile.
+fn reconnect_policy(
+    node: &IpcNode,
+    ipc: &crate::ipc::IpcConfig,
+    client: &mut Option<PolicyClientPort>,
+    misses: u32,
+) {
+    if misses < RECONNECT_AFTER_MISSES {
+        return;
+    }
+    if client.take().is_some() {
+        eprintln!(
+            "plant: no answer from the policy server for {misses} decisions; applying the safe action and reconnecting"
+        );
+        return;
+    }
+    let _ = cleanup_stale_nodes(ipc);
+    if let Ok(port) = node.policy_client() {
+        *client = Some(port);
+    }
+}
+
 /// Sends probe queries until a reply computed with model `version` (or newer) arrives.
 fn wait_for_policy_model(
     client: &mut PolicyClientPort,
-    state: &[f64],
+    state_dim: usize,
     version: u64,
     timeout_s: f64,
     stop: &AtomicBool,
 ) -> Result<(), StackError> {
     let started = Instant::now();
     loop {
-        let query = crate::ipc::ActionQuery::new(0, state)
-            .map_err(|e| StackError::Peer(format!("state not sendable: {e}")))?;
-        client.send(query)?;
-        if let Some(reply) = client.wait_reply(Instant::now() + Duration::from_millis(50))? {
-            if reply.model_version >= version {
-                return Ok(());
-            }
+        if probe(client, state_dim, Duration::from_millis(50))?.is_some_and(|v| v >= version) {
+            return Ok(());
         }
         if stop.load(Ordering::Relaxed) {
             return Err(StackError::Peer(
