@@ -19,4 +19,24 @@ pub use kinematics::{
     OmniDriveGeometry, OmniDriveKinematics,
 };
 pub use rest::{RobotinoRest, RobotinoRestConfig};
+
+use crate::plant::PlantError;
+
+/// A wheel-speed action (rpm) checked for three finite entries and clamped to
+/// `±motor_limit_rpm`: what both the simulator and the bridge apply.
+pub fn checked_wheel_speeds(action: &[f64], motor_limit_rpm: f64) -> Result<[f64; 3], PlantError> {
+    if action.len() != 3 {
+        return Err(PlantError::InvalidAction(format!(
+            "robotino action must have 3 wheel speeds, got {} entries",
+            action.len()
+        )));
+    }
+    if let Some(i) = action.iter().position(|a| !a.is_finite()) {
+        return Err(PlantError::InvalidAction(format!(
+            "robotino wheel speed {i} is not finite: {}",
+            action[i]
+        )));
+    }
+    Ok([0, 1, 2].map(|i| action[i].clamp(-motor_limit_rpm, motor_limit_rpm)))
+}
 pub use sim::{BodyRampConfig, RobotinoSim, RobotinoSimConfig};

@@ -285,19 +285,7 @@ pub fn body_command_from_wheel_speeds(
     motor_limit_rpm: f64,
     action: &[f64],
 ) -> Result<[f64; 3], PlantError> {
-    if action.len() != 3 {
-        return Err(PlantError::InvalidAction(format!(
-            "robotino action must have 3 wheel speeds, got {} entries",
-            action.len()
-        )));
-    }
-    if let Some(i) = action.iter().position(|a| !a.is_finite()) {
-        return Err(PlantError::InvalidAction(format!(
-            "robotino wheel speed {i} is not finite: {}",
-            action[i]
-        )));
-    }
-    let rpm = [0, 1, 2].map(|i| action[i].clamp(-motor_limit_rpm, motor_limit_rpm));
+    let rpm = super::checked_wheel_speeds(action, motor_limit_rpm)?;
     let (vx, vy, w) = kin.body_from_wheel_speeds(rpm);
     Ok([vx, vy, w])
 }

@@ -424,22 +424,7 @@ impl Plant for RobotinoSim {
 
     /// Holds the three motor speeds in rpm (clamped to `±motor_limit_rpm`) as the command.
     fn apply(&mut self, action: &[f64]) -> Result<(), PlantError> {
-        if action.len() != 3 {
-            return Err(PlantError::InvalidAction(format!(
-                "robotino action must have 3 wheel speeds, got {} entries",
-                action.len()
-            )));
-        }
-        if let Some(i) = action.iter().position(|a| !a.is_finite()) {
-            return Err(PlantError::InvalidAction(format!(
-                "robotino wheel speed {i} is not finite: {}",
-                action[i]
-            )));
-        }
-        let lim = self.config.motor_limit_rpm;
-        for (c, &a) in self.command.iter_mut().zip(action) {
-            *c = a.clamp(-lim, lim);
-        }
+        self.command = super::checked_wheel_speeds(action, self.config.motor_limit_rpm)?;
         Ok(())
     }
 
