@@ -231,7 +231,7 @@ fn learn(
         .write_csv(&run_dir.join("transitions.csv"))
         .map_err(|e| e.to_string())?;
     let episodes = serde_json::to_vec_pretty(&outcome.rows).map_err(|e| e.to_string())?;
-    pvi::model::write_atomically(&run_dir.join("episodes.json"), &episodes)
+    pvi::durable::write_atomically(&run_dir.join("episodes.json"), &episodes)
         .map_err(|e| format!("{}: {e}", run_dir.display()))?;
     println!("run folder: {}", run_dir.display());
     Ok(())

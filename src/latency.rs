@@ -124,7 +124,7 @@ impl LatencyRecorder {
 
     /// Writes the `.hgrm` file of [`Self::percentile_distribution`], atomically.
     pub fn write_hgrm(&self, path: &Path) -> std::io::Result<()> {
-        crate::model::write_atomically(path, self.percentile_distribution().as_bytes())
+        crate::durable::write_atomically(path, self.percentile_distribution().as_bytes())
     }
 
     /// Writes every closed interval (and the open one) as an HdrHistogram interval log, atomically.
@@ -143,7 +143,7 @@ impl LatencyRecorder {
                     .map_err(|e| std::io::Error::other(e.to_string()))?;
             }
         }
-        crate::model::write_atomically(path, &buf)
+        crate::durable::write_atomically(path, &buf)
     }
 }
 

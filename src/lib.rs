@@ -10,7 +10,8 @@
 //! - [`policy`]: the action value `Q(s, a)`, its gradient, and the box-constrained action search.
 //! - [`vi`]: value iteration over the support points.
 //! - [`model`]: the learned model as a versioned, validated file.
-//! - [`data`]: transitions and their CSV format.
+//! - [`data`]: transitions, their CSV format and the checksummed transition log.
+//! - [`durable`]: crash-safe (atomic) file writes for models, summaries and histograms.
 //! - [`learn`]: tasks, episodes, the learner and the in-process learning run.
 //! - [`plant`]: the plant interface and its backends (simulators, hardware bridges).
 //! - [`stack`]: the plant loop, learner service, policy server and supervisor of the three-process stack.
@@ -21,6 +22,7 @@
 
 pub mod config;
 pub mod data;
+pub mod durable;
 pub mod dynamics;
 pub mod expectation;
 pub mod gp;

@@ -11,7 +11,6 @@ use crate::gp::{Gp, GpHyperparameters};
 use crate::policy::{ActionBox, ActionValue};
 use crate::value::ValueFunction;
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -242,7 +241,7 @@ impl LearnedModel {
     /// Saves the model as JSON, atomically (temporary file, fsync, rename).
     pub fn save_json(&self, path: &Path) -> Result<(), ModelError> {
         let bytes = self.to_json_bytes();
-        write_atomically(path, &bytes).map_err(|source| ModelError::Io {
+        crate::durable::write_atomically(path, &bytes).map_err(|source| ModelError::Io {
             path: path.to_path_buf(),
             source,
         })
@@ -517,27 +516,4 @@ fn flatten(rows: &[Vec<f64>], width: usize, field: &str) -> Result<Vec<f64>, (St
         out.extend_from_slice(row);
     }
     Ok(out)
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same folder, fsynced and renamed.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path)?;
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
 }

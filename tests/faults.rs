@@ -4,9 +4,8 @@
 //!
 //! A killed blackboard writer's entry handle stays registered (iceoryx2 0.10) while any port
 //! holds the service: the plant therefore lets go of the policy services after two unanswered
-//! decisions, so a restarted policy server can create them afresh. The plant case is still
-//! `#[ignore]`d: the policy server does not yet let go of the query board when the plant dies,
-//! so a restarted plant cannot take the writer entry; run it with `--ignored` once it does.
+//! decisions, and the policy server lets go of them when it finds the plant's node dead, so a
+//! restarted process can create them afresh.
 
 use pvi::data::log::read_log;
 use std::path::{Path, PathBuf};
@@ -250,7 +249,6 @@ fn a_killed_learner_is_restarted_and_recovers_what_it_missed() {
 }
 
 #[test]
-#[ignore = "a SIGKILLed plant's query-board writer handle stays registered while the policy server holds the board: a restarted plant fails with HandleAlreadyExists until the server lets go of the board on a dead plant"]
 fn a_killed_plant_is_restarted_and_runs_the_remaining_episodes() {
     let mut run = Run::start("plant");
     run.kill_mid_episode_2("plant");
@@ -281,4 +279,16 @@ fn a_killed_plant_is_restarted_and_runs_the_remaining_episodes() {
     assert_eq!(rows, vec![1, 3], "{summary}");
     let model = pvi::model::LearnedModel::load_json(&run.dir.join("model.json")).unwrap();
     assert_eq!(model.version, 2, "a model was learned from the cut episode");
+    // The policy server and the learner noticed (dead-node detection) and kept their state:
+    // the policy server kept model 1 for the restarted plant, the learner its transitions.
+    assert!(out.contains("[policy] policy: lost the plant"), "{out}");
+    assert!(out.contains("[learner] learner: lost the plant"), "{out}");
+    let policy = json(&run.dir.join("policy-summary.json")).unwrap();
+    assert_eq!(policy["plant_losses"].as_u64(), Some(1), "{policy}");
+    assert_eq!(policy["models_installed"].as_u64(), Some(2), "{policy}");
+    let learner = json(&run.dir.join("learner-summary.json")).unwrap();
+    assert_eq!(learner["plant_losses"].as_u64(), Some(1), "{learner}");
+    assert_eq!(learner["resumed"].as_u64(), Some(0), "{learner}");
+    assert_eq!(summary["restarts"]["policy"].as_u64(), Some(0));
+    assert_eq!(summary["restarts"]["learner"].as_u64(), Some(0));
 }

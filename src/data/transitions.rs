@@ -33,7 +33,7 @@
 use std::collections::BTreeMap;
 use std::fmt;
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Write};
+use std::io::{BufReader, Read, Write};
 use std::path::Path;
 
 /// Extra column names accepted by the CSV reader besides `s*`, `a*` and `n*`:
@@ -449,17 +449,13 @@ impl Transitions {
         h
     }
 
-    /// Writes the set as CSV to `path` (created or truncated); see the module docs for the format.
+    /// Writes the set as CSV to `path`, atomically (a crash leaves the old file or the new one);
+    /// see the module docs for the format.
     pub fn write_csv(&self, path: &Path) -> Result<(), TransitionsError> {
         let name = path.display().to_string();
-        let file = File::create(path).map_err(|source| TransitionsError::Io {
-            file: name.clone(),
-            op: "create",
-            source,
-        })?;
-        let mut w = BufWriter::new(file);
-        self.to_csv_writer(&mut w, &name)?;
-        w.flush().map_err(|source| TransitionsError::Io {
+        let mut bytes = Vec::new();
+        self.to_csv_writer(&mut bytes, &name)?;
+        crate::durable::write_atomically(path, &bytes).map_err(|source| TransitionsError::Io {
             file: name,
             op: "write",
             source,

@@ -6,6 +6,7 @@
 //!   (policy server and client, transition stream, model distribution).
 //! - [`wait`]: how a receiver waits for data (busy spin, spin then block, block).
 //! - [`cleanup_stale_nodes`]: removal of resources left behind by processes that died.
+//! - [`peers`]: dead-node detection (is the process a port talks to still attached?).
 //!
 //! # Action queries
 //!
@@ -41,6 +42,7 @@
 pub mod cleanup;
 pub mod error;
 pub mod messages;
+pub mod peers;
 pub mod services;
 pub mod wait;
 
@@ -50,6 +52,7 @@ pub use messages::{
     ActionQuery, ActionReply, EpisodeEvent, EpisodeKind, ModelHeader, PayloadError, ReplyStatus,
     TransitionMsg, MAX_ACTION_DIM, MAX_STATE_DIM, TRANSITION_FALLBACK, TRANSITION_TERMINAL,
 };
+pub use peers::{PeerEvent, PeerId, PeerWatch, Peers};
 pub use services::{
     IpcNode, ModelPublisher, ModelSample, ModelSubscriber, PolicyClientPort, PolicyServerPort,
     ServiceNames, TransitionPublisher, TransitionSubscriber,

@@ -24,6 +24,7 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::node::{Node, NodeBuilder};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -40,6 +41,7 @@ use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOp
 
 use super::error::IpcError;
 use super::messages::{ActionQuery, ActionReply, EpisodeEvent, ModelHeader, TransitionMsg};
+use super::peers::{peers_of, Peers};
 use super::wait::{wait_until, WaitStrategy};
 use super::IpcConfig;
 
@@ -388,10 +390,12 @@ impl IpcNode {
         Ok(PolicyServerPort {
             query,
             reply,
+            own_node: *self.node.id(),
             query_listener: open_listener(&self.node, &n.policy_query_wake, wait)?,
             reply_wake: Wake::open(&self.node, &n.policy_reply_wake)?,
             _query_reader: query_reader,
             _reply_writer: reply_writer,
+            query_board,
             wait,
             names: n.clone(),
             last_seq: 0,
@@ -492,6 +496,7 @@ impl IpcNode {
             history = 0
         );
         Ok(TransitionSubscriber {
+            own_node: *self.node.id(),
             transition_sub: transitions
                 .subscriber_builder()
                 .buffer_size(buffer)
@@ -503,6 +508,7 @@ impl IpcNode {
                 .create()
                 .map_err(|e| port_err(&n.episodes, "subscriber", e))?,
             listener: open_listener(&self.node, &n.learner_wake, self.config.wait)?,
+            transitions,
             wait: self.config.wait,
             names: n.clone(),
         })
@@ -630,6 +636,8 @@ pub struct PolicyServerPort {
     reply_wake: Wake,
     _query_reader: Reader<Svc, u64>,
     _reply_writer: Writer<Svc, u64>,
+    query_board: Board,
+    own_node: UniqueNodeId,
     wait: WaitStrategy,
     names: ServiceNames,
     last_seq: u64,
@@ -738,6 +746,12 @@ impl PolicyServerPort {
     /// The port's wait strategy.
     pub fn wait_strategy(&self) -> WaitStrategy {
         self.wait
+    }
+
+    /// The other nodes attached to the query board: the plant, when one is connected (dead-node
+    /// detection; lists shared memory, so not for the query path).
+    pub fn clients(&self) -> Result<Peers, IpcError> {
+        peers_of(&self.query_board, &self.own_node)
     }
 }
 
@@ -937,6 +951,9 @@ pub struct TransitionSubscriber {
     transition_sub: Subscriber<Svc, TransitionMsg, ()>,
     episode_sub: Subscriber<Svc, EpisodeEvent, ()>,
     listener: Option<Listener<Svc>>,
+    transitions:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, TransitionMsg, ()>,
+    own_node: UniqueNodeId,
     wait: WaitStrategy,
     names: ServiceNames,
 }
@@ -951,6 +968,12 @@ impl std::fmt::Debug for TransitionSubscriber {
 }
 
 impl TransitionSubscriber {
+    /// The other nodes attached to the transition service: the plant, when one is connected
+    /// (dead-node detection).
+    pub fn publishers(&self) -> Result<Peers, IpcError> {
+        peers_of(&self.transitions, &self.own_node)
+    }
+
     /// The oldest queued transition, if any; an invalid one is an error (and is consumed).
     pub fn try_receive_transition(&self) -> Result<Option<TransitionMsg>, IpcError> {
         match self.transition_sub.receive() {

@@ -6,7 +6,8 @@ use super::{write_json, StackError};
 use crate::data::log::{read_log_with_dims, LogError, LogReadReport, TransitionLog};
 use crate::data::transitions::Transitions;
 use crate::ipc::{
-    cleanup_stale_nodes, EpisodeKind, IpcNode, ModelHeader, ModelPublisher, TransitionMsg,
+    cleanup_stale_nodes, EpisodeKind, IpcNode, ModelHeader, ModelPublisher, PeerEvent, PeerWatch,
+    TransitionMsg,
 };
 use crate::learn::{LearnStats, Learner, RunConfig};
 use crate::model::LearnedModel;
@@ -68,6 +69,9 @@ pub struct LearnerReport {
     /// Times this learner started on an existing log (restarts).
     #[serde(default)]
     pub resumed: usize,
+    /// Times the plant's process was found gone (dead-node detection on the transition service).
+    #[serde(default)]
+    pub plant_losses: usize,
     /// The learning steps.
     pub steps: Vec<LearnerStep>,
 }
@@ -204,6 +208,8 @@ pub fn run_learner(
 
     let mut inbox: Vec<TransitionMsg> = Vec::with_capacity(1024);
     let mut last_scan = Instant::now();
+    let mut plant = PeerWatch::new();
+    let mut last_check = Instant::now();
     println!("learner: listening on `{}`", node.names().transitions);
     while !stop.load(Ordering::Relaxed) {
         match subscriber.wait(Some(Instant::now() + Duration::from_millis(100))) {
@@ -239,6 +245,29 @@ pub fn run_learner(
                 .map_err(log_error)?;
             entry.insert(msg.step, (s.to_vec(), a.to_vec(), n.to_vec()));
             report.transitions_received += 1;
+        }
+        if !inbox.is_empty() {
+            plant.saw_traffic();
+        }
+        if last_check.elapsed() > Duration::from_millis(200) {
+            last_check = Instant::now();
+            // Listing can fail while another process removes a node; the next check tries again.
+            let publishers = subscriber.publishers().unwrap_or_default();
+            match plant.update(&publishers) {
+                PeerEvent::Lost { died } => {
+                    report.plant_losses += 1;
+                    let cut: usize = pending.values().map(|p| p.len()).sum();
+                    eprintln!(
+                        "learner: lost the plant ({}); keeping {} transitions and {cut} of unfinished episodes, waiting for a plant",
+                        if died { "its node is dead" } else { "no live node publishes" },
+                        learner.data().len()
+                    );
+                }
+                PeerEvent::Arrived(_) if report.plant_losses > 0 => {
+                    println!("learner: a plant is publishing again");
+                }
+                PeerEvent::Arrived(_) | PeerEvent::Unchanged => {}
+            }
         }
         // Episode ends the wire did not bring (the learner was down, or the plant restarted)
         // are in the plant's log.

@@ -58,5 +58,5 @@ pub fn write_json<T: serde::Serialize>(
     value: &T,
 ) -> Result<(), StackError> {
     let bytes = serde_json::to_vec_pretty(value).map_err(|e| StackError::file(path, e))?;
-    crate::model::write_atomically(path, &bytes).map_err(|e| StackError::file(path, e))
+    crate::durable::write_atomically(path, &bytes).map_err(|e| StackError::file(path, e))
 }

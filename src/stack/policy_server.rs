@@ -3,7 +3,9 @@
 //! queries, and records the compute time of every query in an HDR histogram.
 
 use super::{write_json, StackError};
-use crate::ipc::{cleanup_stale_nodes, ActionReply, IpcNode, ReplyStatus};
+use crate::ipc::{
+    cleanup_stale_nodes, ActionReply, IpcNode, PeerEvent, PeerWatch, PolicyServerPort, ReplyStatus,
+};
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::RunConfig;
 use crate::model::LearnedModel;
@@ -12,6 +14,34 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// How long the server waits for a query before it looks after other things (models, the plant).
+const IDLE_WAIT: Duration = Duration::from_millis(50);
+/// How often, at most, an idle server checks that its plant is still alive.
+const PLANT_CHECK_EVERY: Duration = Duration::from_millis(200);
+
+/// Checks the nodes on the query board; whether the plant was lost (then reported and counted).
+fn watch_plant(port: &PolicyServerPort, plant: &mut PeerWatch, report: &mut PolicyReport) -> bool {
+    // Listing can fail while another process removes a node; the next check tries again.
+    let Ok(clients) = port.clients() else {
+        return false;
+    };
+    match plant.update(&clients) {
+        PeerEvent::Lost { died } => {
+            report.plant_losses += 1;
+            let how = if died {
+                "its node is dead"
+            } else {
+                "no live node on the query board"
+            };
+            eprintln!(
+                "policy: lost the plant ({how}); keeping model and state, reopening the query board for a restarted plant"
+            );
+            true
+        }
+        PeerEvent::Arrived(_) | PeerEvent::Unchanged => false,
+    }
+}
 
 /// What the policy server reports when it stops (`policy-summary.json`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -30,6 +60,9 @@ pub struct PolicyReport {
     pub models_installed: u64,
     /// Models refused (corrupt or not matching the task), with the reason of the last one.
     pub models_refused: u64,
+    /// Times the plant's process was found gone (dead-node detection) and the boards reopened.
+    #[serde(default)]
+    pub plant_losses: u64,
     /// Compute time of every query, ns.
     pub compute: LatencySummary,
 }
@@ -48,7 +81,9 @@ pub fn run_policy_server(
         eprintln!("policy: removed the resources of {removed} dead iceoryx2 node(s)");
     }
     let node = IpcNode::new(ipc, "policy")?;
-    let mut server = node.policy_server()?;
+    let mut server = Some(node.policy_server()?);
+    let mut plant = PeerWatch::new();
+    let mut last_check = Instant::now();
     let models = node.model_subscriber()?;
     let task = config.task();
     let mut controller = Controller::new(
@@ -65,6 +100,7 @@ pub fn run_policy_server(
         invalid_queries: 0,
         models_installed: 0,
         models_refused: 0,
+        plant_losses: 0,
         compute: LatencySummary::default(),
     };
     let mut version = 0u64;
@@ -93,7 +129,7 @@ pub fn run_policy_server(
     println!(
         "policy: serving on `{}` ({:?} wait)",
         node.names().policy_query,
-        server.wait_strategy()
+        ipc.wait
     );
     let mut recorder = LatencyRecorder::new();
     let mut action = vec![0.0; task.action_dim()];
@@ -128,9 +164,36 @@ pub fn run_policy_server(
     };
     while !stop.load(Ordering::Relaxed) {
         install(&mut controller, &mut version, &mut report)?;
-        let query = match server.wait_query(Some(Instant::now() + Duration::from_millis(50))) {
-            Ok(Some(query)) => query,
-            Ok(None) => continue,
+        let Some(port) = server.as_mut() else {
+            // Reopening after a lost plant: retry until the boards can be taken again.
+            match node.policy_server() {
+                Ok(port) => {
+                    server = Some(port);
+                    println!("policy: serving again on `{}`", node.names().policy_query);
+                }
+                Err(_) => std::thread::sleep(IDLE_WAIT),
+            }
+            continue;
+        };
+        let query = match port.wait_query(Some(Instant::now() + IDLE_WAIT)) {
+            Ok(Some(query)) => {
+                plant.saw_traffic();
+                query
+            }
+            Ok(None) => {
+                if last_check.elapsed() >= PLANT_CHECK_EVERY {
+                    last_check = Instant::now();
+                    if watch_plant(port, &mut plant, &mut report) {
+                        // The plant died: let go of the boards (a dead writer's entry stays
+                        // registered while any port holds them) so that a restarted plant
+                        // finds them new; the model and the controller are kept.
+                        report.skipped_queries += port.skipped_queries();
+                        server = None;
+                        let _ = cleanup_stale_nodes(ipc);
+                    }
+                }
+                continue;
+            }
             Err(crate::ipc::IpcError::Payload { .. }) => {
                 report.invalid_queries += 1;
                 continue;
@@ -146,7 +209,7 @@ pub fn run_policy_server(
             task.action_box.safe_action(&mut action);
             let reply = ActionReply::new(query.seq, &action, ReplyStatus::FallbackSafe, version)
                 .unwrap_or(ActionReply::EMPTY);
-            server.send_reply(&reply)?;
+            port.send_reply(&reply)?;
             continue;
         }
         let t0 = Instant::now();
@@ -166,7 +229,7 @@ pub fn run_policy_server(
         reply.seq = query.seq;
         let compute_ns = t0.elapsed().as_nanos() as u64;
         reply.compute_ns = compute_ns;
-        server.send_reply(&reply)?;
+        port.send_reply(&reply)?;
         recorder.record(compute_ns);
         report.queries += 1;
         match decision.source {
@@ -182,7 +245,7 @@ pub fn run_policy_server(
             last_report = Instant::now();
         }
     }
-    report.skipped_queries = server.skipped_queries();
+    report.skipped_queries += server.as_ref().map_or(0, |p| p.skipped_queries());
     report.compute = recorder.summary();
     println!("policy: compute over the run: {}", report.compute);
     let hgrm = run_dir.join("policy-compute.hgrm");
