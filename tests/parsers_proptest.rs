@@ -942,13 +942,11 @@ fn gap_value_weights_overflow() {
     check_single_edit(&json_path(&["policy", "value", "values", "0"]), 1e308);
 }
 
-/// Diagnostic, not a property: tries every edit of [`model_field_edits`] (and a few more
-/// magnitudes) on every numeric leaf and array of one model and prints, grouped by field
-/// (indices as `[i]`), the edits that are accepted but give a non-finite `Q` or `V`.
-/// Run with `cargo test --release --test parsers_proptest -- --ignored --nocapture scan`.
+/// Exhaustive over one model: every edit of [`model_field_edits`] (and a few more magnitudes) on
+/// every numeric leaf and array is either refused by the loader or gives a finite `Q` and `V`.
+/// On failure it lists, grouped by field (indices as `[i]`), the accepted edits that do not.
 #[test]
-#[ignore = "diagnostic scan; prints the validation gaps model_field_edits can hit"]
-fn scan_model_field_edits() {
+fn every_accepted_single_field_edit_predicts_finitely() {
     use std::collections::BTreeMap;
     let base: serde_json::Value = serde_json::from_slice(&base_models()[0]).unwrap();
     let (mut numbers, mut arrays) = (Vec::new(), Vec::new());
@@ -1050,7 +1048,20 @@ fn scan_model_field_edits() {
         "{total} edits: {accepted} accepted, {refused} refused ({parse_refusals} by the JSON \
          parser, which names a position, not the field; e.g. {parse_example})"
     );
-    for (field, (labels, hits, example)) in &gaps {
-        println!("GAP {field}: {hits} edits, values {labels:?}\n    e.g. {example}");
-    }
+    let report: Vec<String> = gaps
+        .iter()
+        .map(|(field, (labels, hits, example))| {
+            format!("{field}: {hits} edits, values {labels:?}; e.g. {example}")
+        })
+        .collect();
+    assert!(
+        report.is_empty(),
+        "accepted model edits with a non-finite Q or V:\n{}",
+        report.join("\n")
+    );
+    // The scan did exercise both sides of the loader.
+    assert!(
+        accepted > 0 && refused > 0,
+        "{accepted} accepted, {refused} refused"
+    );
 }

@@ -208,3 +208,33 @@ fn model_round_trips_through_json_and_refuses_damage() {
     assert!(err.contains("half.json") && err.contains("line"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_search_whose_q_is_not_finite_falls_back_to_the_safe_action() {
+    let model = robot_model(30, 250, 5);
+    let policy = model.policy.as_ref().unwrap();
+    let mut q = model.action_value().unwrap();
+    // A discount no validated model can carry: every Q value is NaN.
+    q.gamma = f64::NAN;
+    let mut ws = QWorkspace::new(&model.dynamics);
+    assert!(q
+        .eval(&[0.1, 0.0, 0.0], &[100.0, 0.0, 0.0], &mut ws)
+        .is_nan());
+    let mut search = ActionSearch::new(
+        &model.dynamics,
+        policy.action_box.clone(),
+        SearchConfig::default(),
+    )
+    .unwrap();
+    let mut safe = [f64::NAN; 3];
+    policy.action_box.safe_action(&mut safe);
+    let s = [0.1, 0.0, 0.0];
+    let mut a = [1.0; 3];
+    let outcome = search.search(&q, &s, &[&[500.0, 0.0, 0.0]], &mut a);
+    assert!(outcome.fell_back_to_safe);
+    assert_eq!(a, safe);
+    let mut b = [1.0; 3];
+    let outcome = search.refine(&q, &s, &[500.0, 0.0, 0.0], &mut b);
+    assert!(outcome.fell_back_to_safe);
+    assert_eq!(b, safe);
+}

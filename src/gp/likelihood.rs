@@ -175,3 +175,53 @@ pub(crate) fn cholesky_with_jitter(
     }
     Err(GpError::NotPositiveDefinite { jitter: last })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gp::{Gp, GpHyperparameters, GpWorkspace};
+
+    /// `K` of three copies of one point: rank one, so its plain Cholesky fails.
+    fn singular() -> DMatrix<f64> {
+        DMatrix::from_element(3, 3, 4.0)
+    }
+
+    #[test]
+    fn a_singular_kernel_matrix_is_factorised_with_the_smallest_jitter_that_works() {
+        assert!(Cholesky::new(singular()).is_none(), "the oracle must fail");
+        let chol = cholesky_with_jitter(&singular(), 0.0, 4.0).unwrap();
+        let l = chol.l();
+        let rebuilt = &l * l.transpose();
+        // The first non-zero step, 1e-10 σf², on the diagonal and nothing else.
+        let expected = singular() + DMatrix::identity(3, 3) * (1e-10 * 4.0);
+        assert!((rebuilt - expected).abs().max() < 1e-12);
+    }
+
+    #[test]
+    fn a_matrix_no_jitter_can_rescue_is_an_error_naming_the_largest_jitter() {
+        let mut bad = singular();
+        bad[(0, 0)] = -1.0;
+        match cholesky_with_jitter(&bad, 0.0, 4.0) {
+            Err(GpError::NotPositiveDefinite { jitter }) => assert_eq!(jitter, 1e-5 * 4.0),
+            other => panic!("expected NotPositiveDefinite, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_noise_free_gp_on_repeated_inputs_predicts_their_mean() {
+        // Closed form for n copies of x with K = σf² 11ᵀ + εI: m(x) = σf² n ȳ / (σf² n + ε) ≈ ȳ.
+        let hyper = GpHyperparameters {
+            lengthscales: vec![0.7],
+            signal_std: 2.0,
+            noise_std: 0.0,
+        };
+        let gp = Gp::new(&[0.3, 0.3, 0.3], 1, &[1.0, 3.0, 2.0], hyper).unwrap();
+        let mut ws = GpWorkspace::new(3, 1);
+        let (mean, var) = gp.predict(&[0.3], &mut ws);
+        assert!((mean - 2.0).abs() < 1e-6, "mean {mean}");
+        assert!(
+            var.is_finite() && var >= 0.0 && var < 1e-6,
+            "variance {var}"
+        );
+    }
+}
