@@ -219,9 +219,6 @@ mod tests {
         let mut ws = GpWorkspace::new(3, 1);
         let (mean, var) = gp.predict(&[0.3], &mut ws);
         assert!((mean - 2.0).abs() < 1e-6, "mean {mean}");
-        assert!(
-            var.is_finite() && var >= 0.0 && var < 1e-6,
-            "variance {var}"
-        );
+        assert!((0.0..1e-6).contains(&var), "variance {var}");
     }
 }
