@@ -5,6 +5,7 @@ use pvi::data::transitions::read_csv;
 use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
 use pvi::learn::{RunConfig, RunEvent};
 use pvi::model::LearnedModel;
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -203,7 +204,10 @@ fn learn(
             episode,
             transitions,
         } => {
-            eprint!("  learning for episode {episode} from {transitions} transitions ...\r");
+            // A progress line only for a person watching; logs get the table alone.
+            if std::io::stderr().is_terminal() {
+                eprint!("  learning for episode {episode} from {transitions} transitions ...\r");
+            }
         }
         RunEvent::Episode(row) => {
             println!(

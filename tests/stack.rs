@@ -112,6 +112,37 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
     pvi::model::LearnedModel::load_json(&dir.join("model.json")).unwrap();
     let data = pvi::data::transitions::read_csv(&dir.join("transitions.csv")).unwrap();
     assert_eq!(data.len(), 40);
+
+    // Reproducible: the three processes, with their IPC, timing and JSON model transfer, give
+    // bit for bit the transitions of the in-process run `pvi learn` does with the same seed, up
+    // to the first episode with a deadline miss (a missed answer is replaced by the safe action,
+    // which the in-process run never needs: a loaded machine may cause one).
+    let run_config: pvi::learn::RunConfig =
+        pvi::config::load(&config("robotino.toml"), &[]).unwrap();
+    let in_process = pvi::learn::learn(&run_config, 0, |_| {}).unwrap();
+    assert_eq!(in_process.transitions.len(), data.len());
+    let plant: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("plant-summary.json")).unwrap()).unwrap();
+    let clean_episodes = plant["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .take_while(|e| e["deadline_misses"].as_u64() == Some(0))
+        .count();
+    if clean_episodes < 5 {
+        eprintln!(
+            "deadline miss in episode {}: compared {clean_episodes} episodes",
+            clean_episodes + 1
+        );
+    }
+    for i in 0..8 * clean_episodes {
+        let (a, b) = (&in_process.transitions, &data);
+        assert_eq!(
+            (a.episode(i), a.state(i), a.action(i), a.next_state(i)),
+            (b.episode(i), b.state(i), b.action(i), b.next_state(i)),
+            "transition {i} differs between the stack and the in-process run"
+        );
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -207,11 +207,9 @@ pub fn learn(
         task.state_dim(),
         task.action_box.clone(),
         config.policy.clone(),
-        seed ^ 0x5eed,
+        exploration_seed(seed),
     );
-    let mut learner_config = config.learner.clone();
-    learner_config.dynamics.seed = learner_config.dynamics.seed.wrapping_add(seed);
-    let mut learner = Learner::new(task.clone(), learner_config);
+    let mut learner = Learner::new(task.clone(), learner_config_for_seed(config, seed));
     let mut rows = Vec::new();
     let mut stats = None;
     for episode in 0..config.episodes.count {
