@@ -1,10 +1,12 @@
-//! `pvi`: the front command. Subcommands fit models offline and (later) run the learner.
+//! `pvi`: the front command: fit dynamics offline, learn in one process, run the three-process
+//! stack, and run multi-seed experiments.
 
 use clap::{Parser, Subcommand};
 use pvi::data::transitions::read_csv;
 use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
 use pvi::learn::{RunConfig, RunEvent};
 use pvi::model::LearnedModel;
+use pvi::stack::process::ProcessArgs;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -37,36 +39,12 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
-    /// Learn a task in one process (Algorithm 1) and write the run folder.
-    Learn {
-        /// Run config (TOML), e.g. config/robotino.toml.
-        #[arg(long)]
-        config: PathBuf,
-        /// Seed (overrides episodes.seed).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Override a config key: `--set learner.vi.gamma=0.5` (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        overrides: Vec<String>,
-        /// Run folder (default runs/<timestamp>).
-        #[arg(long)]
-        run_dir: Option<PathBuf>,
-    },
-    /// Run the three-process stack (policy server, learner, plant) over iceoryx2 and summarise.
-    Run {
-        /// Run config (TOML).
-        #[arg(long, default_value = "config/robotino.toml")]
-        config: PathBuf,
-        /// Seed (overrides episodes.seed).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Override a config key (repeatable), passed to all three processes.
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        overrides: Vec<String>,
-        /// Run folder shared by the three (default runs/<timestamp>).
-        #[arg(long)]
-        run_dir: Option<PathBuf>,
-    },
+    /// Learn a task in one process (Algorithm 1) and write the run folder (default
+    /// runs/learn-<unix seconds>).
+    Learn(ProcessArgs),
+    /// Run the three-process stack (policy server, learner, plant) over iceoryx2 and summarise
+    /// into the run folder (default runs/run-<unix seconds>).
+    Run(ProcessArgs),
     /// Learn a task for several seeds and summarise (success rate, errors, episodes to success).
     Experiment {
         /// Run config (TOML).
@@ -96,18 +74,8 @@ fn main() -> ExitCode {
             restarts,
             seed,
         } => fit(&transitions, &out, restarts, seed),
-        Command::Learn {
-            config,
-            seed,
-            overrides,
-            run_dir,
-        } => learn(&config, seed, &overrides, run_dir),
-        Command::Run {
-            config,
-            seed,
-            overrides,
-            run_dir,
-        } => run(&config, seed, &overrides, run_dir),
+        Command::Learn(args) => learn(&args.config, args.seed, &args.overrides, args.run_dir),
+        Command::Run(args) => run(&args.config, args.seed, &args.overrides, args.run_dir),
         Command::Experiment {
             config,
             seeds,

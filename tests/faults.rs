@@ -196,7 +196,8 @@ fn a_killed_policy_server_is_restarted_and_reloads_the_model() {
         "{out}"
     );
     assert!(
-        out.contains("[policy] policy: loaded model version 1"),
+        out.contains("[policy] policy: installed model version 1 from")
+            && out.contains("model.json"),
         "{out}"
     );
     let summary = check_accounts(&run, 24..=24);

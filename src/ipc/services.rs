@@ -32,7 +32,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::reader::{EntryHandle, Reader};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::writer::{EntryHandleMut, Writer};
+use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer};
 use iceoryx2::prelude::{
     AllocationStrategy, NodeName, ServiceName, SignalHandlingMode, ZeroCopySend,
 };
@@ -373,20 +373,12 @@ impl IpcNode {
         let n = &self.names;
         let query_board = open_board(&self.node, &n.policy_query, ActionQuery::EMPTY)?;
         let reply_board = open_board(&self.node, &n.policy_reply, ActionReply::EMPTY)?;
-        let query_reader = query_board
-            .reader_builder()
-            .create()
-            .map_err(|e| port_err(&n.policy_query, "reader", e))?;
-        let query = query_reader
-            .entry::<ActionQuery>(&BOARD_KEY)
-            .map_err(|e| port_err(&n.policy_query, "reader entry", e))?;
-        let reply_writer = reply_board
-            .writer_builder()
-            .create()
-            .map_err(|e| port_err(&n.policy_reply, "writer (one policy server per stack)", e))?;
-        let reply = reply_writer
-            .entry::<ActionReply>(&BOARD_KEY)
-            .map_err(|e| port_err(&n.policy_reply, "writer entry", e))?;
+        let (query_reader, query) = board_reader(&query_board, &n.policy_query)?;
+        let (reply_writer, reply) = board_writer(
+            &reply_board,
+            &n.policy_reply,
+            "writer (one policy server per stack)",
+        )?;
         Ok(PolicyServerPort {
             query,
             reply,
@@ -396,6 +388,7 @@ impl IpcNode {
             _query_reader: query_reader,
             _reply_writer: reply_writer,
             query_board,
+            reply_board,
             wait,
             names: n.clone(),
             last_seq: 0,
@@ -413,20 +406,12 @@ impl IpcNode {
         let n = &self.names;
         let query_board = open_board(&self.node, &n.policy_query, ActionQuery::EMPTY)?;
         let reply_board = open_board(&self.node, &n.policy_reply, ActionReply::EMPTY)?;
-        let query_writer = query_board
-            .writer_builder()
-            .create()
-            .map_err(|e| port_err(&n.policy_query, "writer (one plant per stack)", e))?;
-        let query = query_writer
-            .entry::<ActionQuery>(&BOARD_KEY)
-            .map_err(|e| port_err(&n.policy_query, "writer entry", e))?;
-        let reply_reader = reply_board
-            .reader_builder()
-            .create()
-            .map_err(|e| port_err(&n.policy_reply, "reader", e))?;
-        let reply = reply_reader
-            .entry::<ActionReply>(&BOARD_KEY)
-            .map_err(|e| port_err(&n.policy_reply, "reader entry", e))?;
+        let (query_writer, query) = board_writer(
+            &query_board,
+            &n.policy_query,
+            "writer (one plant per stack)",
+        )?;
+        let (reply_reader, reply) = board_reader(&reply_board, &n.policy_reply)?;
         Ok(PolicyClientPort {
             query,
             reply,
@@ -604,6 +589,42 @@ fn open_board<V: ZeroCopySend + Copy + 'static>(
     }
 }
 
+/// A board's reader port and its handle on the entry (the port must outlive the handle's use).
+type BoardReader<V> = (Reader<Svc, u64>, EntryHandle<Svc, u64, V>);
+/// A board's writer port and its handle on the entry.
+type BoardWriter<V> = (Writer<Svc, u64>, EntryHandleMut<Svc, u64, V>);
+
+/// A reader of `board` and its handle on the single entry.
+fn board_reader<V: ZeroCopySend + Copy + 'static>(
+    board: &Board,
+    service: &str,
+) -> Result<BoardReader<V>, IpcError> {
+    let reader = board
+        .reader_builder()
+        .create()
+        .map_err(|e| port_err(service, "reader", e))?;
+    let entry = reader
+        .entry::<V>(&BOARD_KEY)
+        .map_err(|e| port_err(service, "reader entry", e))?;
+    Ok((reader, entry))
+}
+
+/// The writer of `board` (`role` names who may hold it in errors) and its handle on the entry.
+fn board_writer<V: ZeroCopySend + Copy + 'static>(
+    board: &Board,
+    service: &str,
+    role: &'static str,
+) -> Result<BoardWriter<V>, IpcError> {
+    let writer = board
+        .writer_builder()
+        .create()
+        .map_err(|e| port_err(service, role, e))?;
+    let entry = writer
+        .entry::<V>(&BOARD_KEY)
+        .map_err(|e| port_err(service, "writer entry", e))?;
+    Ok((writer, entry))
+}
+
 /// First sequence number of a client session: derived from the clock so that a reply left on
 /// the board by a previous session can never match a query of this one.
 fn session_seq_start() -> u64 {
@@ -637,6 +658,7 @@ pub struct PolicyServerPort {
     _query_reader: Reader<Svc, u64>,
     _reply_writer: Writer<Svc, u64>,
     query_board: Board,
+    reply_board: Board,
     own_node: UniqueNodeId,
     wait: WaitStrategy,
     names: ServiceNames,
@@ -752,6 +774,29 @@ impl PolicyServerPort {
     /// detection; lists shared memory, so not for the query path).
     pub fn clients(&self) -> Result<Peers, IpcError> {
         peers_of(&self.query_board, &self.own_node)
+    }
+
+    /// Whether a plant could take the query board's writer entry now. It cannot when a killed
+    /// plant's entry handle is still registered (iceoryx2 0.10 does not release it with the dead
+    /// node's resources); only a new board clears that. Takes and releases the writer for a
+    /// moment: call it only while no plant is attached. A writer already held by someone counts
+    /// as writable (a plant has the board).
+    pub fn query_board_is_writable(&self) -> bool {
+        let Ok(writer) = self.query_board.writer_builder().create() else {
+            return true;
+        };
+        !matches!(
+            writer.entry::<ActionQuery>(&BOARD_KEY),
+            Err(EntryHandleMutError::HandleAlreadyExists)
+        )
+    }
+
+    /// Removes what dead nodes left on the query and reply boards (waiting up to `timeout` for a
+    /// process already doing it), so that a board this port lets go of can disappear.
+    pub fn clean_up_dead_clients(&self, timeout: Duration) {
+        use iceoryx2::service::port_factory::PortFactory;
+        self.query_board.blocking_cleanup_dead_nodes(timeout);
+        self.reply_board.blocking_cleanup_dead_nodes(timeout);
     }
 }
 

@@ -20,26 +20,96 @@ const IDLE_WAIT: Duration = Duration::from_millis(50);
 /// How often, at most, an idle server checks that its plant is still alive.
 const PLANT_CHECK_EVERY: Duration = Duration::from_millis(200);
 
-/// Checks the nodes on the query board; whether the plant was lost (then reported and counted).
-fn watch_plant(port: &PolicyServerPort, plant: &mut PeerWatch, report: &mut PolicyReport) -> bool {
-    // Listing can fail while another process removes a node; the next check tries again.
-    let Ok(clients) = port.clients() else {
-        return false;
-    };
-    match plant.update(&clients) {
-        PeerEvent::Lost { died } => {
-            report.plant_losses += 1;
-            let how = if died {
-                "its node is dead"
-            } else {
-                "no live node on the query board"
-            };
-            eprintln!(
-                "policy: lost the plant ({how}); keeping model and state, reopening the query board for a restarted plant"
-            );
-            true
+/// How long a server that lost its plant waits for another process cleaning up the dead node.
+const CLEANUP_WAIT: Duration = Duration::from_millis(500);
+
+/// Follows the plant on the query board: notices when it is lost, and whether the board is fit
+/// for the plant that comes next.
+#[derive(Debug, Default)]
+struct PlantTracker {
+    watch: PeerWatch,
+    /// A plant was lost and none has sent a query since.
+    awaiting_restart: bool,
+}
+
+impl PlantTracker {
+    /// A query arrived: a plant is connected.
+    fn saw_query(&mut self) {
+        self.watch.saw_traffic();
+        self.awaiting_restart = false;
+    }
+
+    /// Checks the nodes on the query board; whether the server must let go of the boards and
+    /// reopen them (the plant died, or the board still holds a dead plant's writer entry).
+    fn must_reopen(&mut self, port: &PolicyServerPort, report: &mut PolicyReport) -> bool {
+        // Listing can fail while another process removes a node; the next check tries again.
+        let Ok(clients) = port.clients() else {
+            return false;
+        };
+        match self.watch.update(&clients) {
+            PeerEvent::Lost { died } => {
+                if self.awaiting_restart {
+                    // A restarted plant attached but never got to query: try a fresh board.
+                    eprintln!(
+                        "policy: the plant left before its first query; reopening the query board"
+                    );
+                } else {
+                    report.plant_losses += 1;
+                    let how = if died {
+                        "its node is dead"
+                    } else {
+                        "no live node on the query board"
+                    };
+                    eprintln!(
+                        "policy: lost the plant ({how}); keeping model and state, reopening the query board for a restarted plant"
+                    );
+                }
+                self.awaiting_restart = true;
+                true
+            }
+            PeerEvent::Arrived(_) => false,
+            // The board reopened after a loss may still be the old one (another process held it
+            // while this server let go): a restarted plant could not write to it.
+            PeerEvent::Unchanged if self.awaiting_restart && clients.alive.is_empty() => {
+                let stuck = !port.query_board_is_writable();
+                if stuck {
+                    eprintln!(
+                        "policy: the query board still holds the dead plant's entry; reopening it"
+                    );
+                }
+                stuck
+            }
+            PeerEvent::Unchanged => false,
         }
-        PeerEvent::Arrived(_) | PeerEvent::Unchanged => false,
+    }
+}
+
+/// Puts `model` (version `claimed`, from `source`) into the controller, or refuses it with the
+/// reason; counts either outcome in `report` and, when installed, sets `version`.
+fn install_model(
+    controller: &mut Controller,
+    model: Result<LearnedModel, String>,
+    claimed: u64,
+    source: &str,
+    version: &mut u64,
+    report: &mut PolicyReport,
+) {
+    let result = model.and_then(|model| {
+        if model.policy.is_none() {
+            return Err("it has dynamics but no policy (value function)".to_string());
+        }
+        controller.set_model(model).map_err(|e| e.to_string())
+    });
+    match result {
+        Ok(()) => {
+            *version = claimed;
+            report.models_installed += 1;
+            println!("policy: installed model version {claimed} from {source}");
+        }
+        Err(e) => {
+            report.models_refused += 1;
+            eprintln!("policy: refused model version {claimed} from {source}: {e}");
+        }
     }
 }
 
@@ -82,7 +152,7 @@ pub fn run_policy_server(
     }
     let node = IpcNode::new(ipc, "policy")?;
     let mut server = Some(node.policy_server()?);
-    let mut plant = PeerWatch::new();
+    let mut plant = PlantTracker::default();
     let mut last_check = Instant::now();
     let models = node.model_subscriber()?;
     let task = config.task();
@@ -107,24 +177,17 @@ pub fn run_policy_server(
     // A restarted server picks up the latest model from disk until the learner publishes.
     let on_disk = run_dir.join("model.json");
     if on_disk.exists() {
-        match LearnedModel::load_json(&on_disk) {
-            Ok(model) if model.policy.is_some() => {
-                let v = model.version;
-                match controller.set_model(model) {
-                    Ok(()) => {
-                        version = v;
-                        report.models_installed += 1;
-                        println!(
-                            "policy: loaded model version {v} from {}",
-                            on_disk.display()
-                        );
-                    }
-                    Err(e) => eprintln!("policy: ignoring {}: {e}", on_disk.display()),
-                }
-            }
-            Ok(_) => {}
-            Err(e) => eprintln!("policy: ignoring {}: {e}", on_disk.display()),
-        }
+        let model = LearnedModel::load_json(&on_disk).map_err(|e| e.to_string());
+        let claimed = model.as_ref().map_or(0, |m| m.version);
+        let source = on_disk.display().to_string();
+        install_model(
+            &mut controller,
+            model,
+            claimed,
+            &source,
+            &mut version,
+            &mut report,
+        );
     }
     println!(
         "policy: serving on `{}` ({:?} wait)",
@@ -146,20 +209,16 @@ pub fn run_policy_server(
         if header.version <= *version {
             return Ok(());
         }
-        let result = LearnedModel::from_json_bytes(sample.body(), &node.names().model)
-            .map_err(|e| e.to_string())
-            .and_then(|model| controller.set_model(model).map_err(|e| e.to_string()));
-        match result {
-            Ok(()) => {
-                *version = header.version;
-                report.models_installed += 1;
-                println!("policy: installed model version {version}");
-            }
-            Err(e) => {
-                report.models_refused += 1;
-                eprintln!("policy: refused model version {}: {e}", header.version);
-            }
-        }
+        let model = LearnedModel::from_json_bytes(sample.body(), &node.names().model)
+            .map_err(|e| e.to_string());
+        install_model(
+            controller,
+            model,
+            header.version,
+            "the learner",
+            version,
+            report,
+        );
         Ok(())
     };
     while !stop.load(Ordering::Relaxed) {
@@ -177,16 +236,17 @@ pub fn run_policy_server(
         };
         let query = match port.wait_query(Some(Instant::now() + IDLE_WAIT)) {
             Ok(Some(query)) => {
-                plant.saw_traffic();
+                plant.saw_query();
                 query
             }
             Ok(None) => {
                 if last_check.elapsed() >= PLANT_CHECK_EVERY {
                     last_check = Instant::now();
-                    if watch_plant(port, &mut plant, &mut report) {
-                        // The plant died: let go of the boards (a dead writer's entry stays
-                        // registered while any port holds them) so that a restarted plant
-                        // finds them new; the model and the controller are kept.
+                    if plant.must_reopen(port, &mut report) {
+                        // Let go of the boards (a dead writer's entry stays registered while
+                        // any port holds them) so that a restarted plant finds them new; the
+                        // model and the controller are kept.
+                        port.clean_up_dead_clients(CLEANUP_WAIT);
                         report.skipped_queries += port.skipped_queries();
                         server = None;
                         let _ = cleanup_stale_nodes(ipc);

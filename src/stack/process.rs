@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-/// The command line of `plant`, `learner` and `policy`.
+/// The command line of `plant`, `learner`, `policy`, `pvi learn` and `pvi run`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ProcessArgs {
     /// Run config (TOML), e.g. config/robotino.toml.
@@ -18,7 +18,8 @@ pub struct ProcessArgs {
     /// Override a config key: `--set stack.ipc.prefix=bench` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
-    /// Run folder shared by the three processes (default runs/stack-<service prefix>).
+    /// Run folder (for `plant`, `learner` and `policy`, which must share it: default
+    /// runs/stack-<service prefix>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
 }

@@ -1,0 +1,132 @@
+//! A SIGKILLed plant leaves its writer entry of the query board taken (iceoryx2 0.10 does not
+//! release it with the dead node's resources): the policy server sees the plant die
+//! (`PeerWatch`), finds the board unwritable, and only a board it lets go of and reopens takes
+//! a new plant. Its own test binary: the nodes it creates clean dead nodes as a side effect,
+//! which would disturb `tests/ipc_stale.rs`.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use pvi::ipc::{
+    ActionReply, IpcConfig, IpcNode, PeerEvent, PeerWatch, PolicyServerPort, ReplyStatus,
+    WaitStrategy,
+};
+
+const CHILD_ENV: &str = "PVI_IPC_DEAD_PLANT_PREFIX";
+
+/// Child role (only when started by the test below): a plant that queries once, then waits to
+/// be killed.
+#[test]
+fn dead_plant_child_entry() {
+    let Ok(prefix) = std::env::var(CHILD_ENV) else {
+        return;
+    };
+    let cfg = IpcConfig::with_prefix(prefix).with_wait(WaitStrategy::Block);
+    let node = IpcNode::new(&cfg, "dead-plant-child").expect("child node");
+    let mut client = node.policy_client().expect("child client");
+    client.send_query(&[1.0, 2.0]).expect("child query");
+    println!("PVI_CHILD_READY");
+    std::thread::sleep(Duration::from_secs(60));
+}
+
+/// Polls `watch` on the server's board until `event` matches, for up to 5 s.
+fn wait_for(
+    server: &PolicyServerPort,
+    watch: &mut PeerWatch,
+    what: &str,
+    event: impl Fn(PeerEvent) -> bool,
+) {
+    let t0 = Instant::now();
+    loop {
+        let clients = server.clients().expect("list clients");
+        if event(watch.update(&clients)) {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "{what}: clients {clients:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn a_killed_plant_blocks_the_query_board_until_the_server_reopens_it() {
+    let prefix = format!("pvi-dead-plant-test/{}", std::process::id());
+    let cfg = IpcConfig::with_prefix(prefix.clone()).with_wait(WaitStrategy::Block);
+    let node = IpcNode::new(&cfg, "dead-plant-server").expect("node");
+    let server = node.policy_server().expect("server");
+    let mut watch = PeerWatch::new();
+    assert!(
+        server.query_board_is_writable(),
+        "a new board takes a plant"
+    );
+
+    let mut child = Command::new(std::env::current_exe().expect("test binary"))
+        .args([
+            "dead_plant_child_entry",
+            "--exact",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env(CHILD_ENV, &prefix)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn child");
+    let stdout = child.stdout.take().expect("child stdout");
+    let ready = BufReader::new(stdout)
+        .lines()
+        .any(|l| l.is_ok_and(|l| l.contains("PVI_CHILD_READY")));
+    assert!(ready, "child became ready");
+    wait_for(&server, &mut watch, "the plant attached", |e| {
+        matches!(e, PeerEvent::Arrived(_))
+    });
+
+    child.kill().expect("SIGKILL child");
+    child.wait().expect("reap child");
+    wait_for(&server, &mut watch, "the plant's death noticed", |e| {
+        matches!(e, PeerEvent::Lost { .. })
+    });
+
+    // With the dead node's resources removed, its entry handle is still taken: the server's
+    // check and a real plant agree that the board cannot be written.
+    server.clean_up_dead_clients(Duration::from_millis(500));
+    assert_eq!(server.clients().expect("list").dead, 0);
+    assert!(!server.query_board_is_writable());
+    let plant_node = IpcNode::new(&cfg, "dead-plant-successor").expect("node");
+    let refused = plant_node
+        .policy_client()
+        .expect_err("a plant cannot take the old board");
+    assert!(
+        refused.to_string().contains("HandleAlreadyExists"),
+        "{refused}"
+    );
+
+    // Let go and reopen: the board is new, and a restarted plant completes a round trip.
+    drop(server);
+    let mut server = node.policy_server().expect("reopened server");
+    assert!(server.query_board_is_writable());
+    let mut client = plant_node
+        .policy_client()
+        .expect("a plant on the new board");
+    let seq = client.send_query(&[3.0]).expect("send");
+    let q = server
+        .wait_query(Some(Instant::now() + Duration::from_secs(1)))
+        .expect("wait query")
+        .expect("query");
+    assert_eq!(q.seq, seq);
+    let reply = ActionReply::new(q.seq, &[0.5], ReplyStatus::Ok, 1).expect("reply");
+    server.send_reply(&reply).expect("send reply");
+    let r = client
+        .wait_reply(Instant::now() + Duration::from_secs(1))
+        .expect("wait reply")
+        .expect("reply");
+    assert_eq!(r.action(), &[0.5]);
+    // The server's watch, reset by the loss, follows the new plant.
+    assert!(matches!(
+        watch.update(&server.clients().expect("list")),
+        PeerEvent::Arrived(_)
+    ));
+}
