@@ -99,6 +99,8 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
         policy["queries"].as_u64().unwrap()
     );
     assert!(policy["queries"].as_u64().unwrap() >= queries - misses);
+    // A plant that finishes its run is not a lost plant.
+    assert_eq!(policy["plant_losses"].as_u64(), Some(0), "{policy}");
     assert!(
         summary["roundtrip_p50_ns"].as_u64().unwrap() > 0
             && summary["compute_p99_ns"].as_u64().unwrap() > 0

@@ -254,6 +254,9 @@ pub fn run_learner(
             // Listing can fail while another process removes a node; the next check tries again.
             let publishers = subscriber.publishers().unwrap_or_default();
             match plant.update(&publishers) {
+                PeerEvent::Lost { .. } if done.len() >= config.episodes.count => {
+                    println!("learner: the plant finished the run and left");
+                }
                 PeerEvent::Lost { died } => {
                     report.plant_losses += 1;
                     let cut: usize = pending.values().map(|p| p.len()).sum();

@@ -4,7 +4,8 @@
 
 use super::{write_json, StackError};
 use crate::ipc::{
-    cleanup_stale_nodes, ActionReply, IpcNode, PeerEvent, PeerWatch, PolicyServerPort, ReplyStatus,
+    cleanup_stale_nodes, ActionQuery, ActionReply, IpcNode, PeerEvent, PeerWatch, PolicyServerPort,
+    ReplyStatus,
 };
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::RunConfig;
@@ -25,18 +26,33 @@ const CLEANUP_WAIT: Duration = Duration::from_millis(500);
 
 /// Follows the plant on the query board: notices when it is lost, and whether the board is fit
 /// for the plant that comes next.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct PlantTracker {
     watch: PeerWatch,
     /// A plant was lost and none has sent a query since.
     awaiting_restart: bool,
+    /// `(episode, step)` of the run's last decision.
+    last_decision: (u32, u32),
+    /// The last query was the run's last decision: a plant leaving now has finished.
+    finished: bool,
 }
 
 impl PlantTracker {
+    /// A tracker for a run whose last decision is `(episode, step)`.
+    fn new(last_decision: (u32, u32)) -> Self {
+        Self {
+            watch: PeerWatch::new(),
+            awaiting_restart: false,
+            last_decision,
+            finished: false,
+        }
+    }
+
     /// A query arrived: a plant is connected.
-    fn saw_query(&mut self) {
+    fn saw_query(&mut self, query: &ActionQuery) {
         self.watch.saw_traffic();
         self.awaiting_restart = false;
+        self.finished = (query.episode, query.step) == self.last_decision;
     }
 
     /// Checks the nodes on the query board; whether the server must let go of the boards and
@@ -47,6 +63,11 @@ impl PlantTracker {
             return false;
         };
         match self.watch.update(&clients) {
+            PeerEvent::Lost { .. } if self.finished => {
+                println!("policy: the plant finished the run and left");
+                self.finished = false;
+                true
+            }
             PeerEvent::Lost { died } => {
                 if self.awaiting_restart {
                     // A restarted plant attached but never got to query: try a fresh board.
@@ -152,10 +173,14 @@ pub fn run_policy_server(
     }
     let node = IpcNode::new(ipc, "policy")?;
     let mut server = Some(node.policy_server()?);
-    let mut plant = PlantTracker::default();
     let mut last_check = Instant::now();
     let models = node.model_subscriber()?;
     let task = config.task();
+    let last_decision = (
+        u32::try_from(config.episodes.count.saturating_sub(1)).unwrap_or(u32::MAX),
+        u32::try_from(task.decisions.saturating_sub(1)).unwrap_or(u32::MAX),
+    );
+    let mut plant = PlantTracker::new(last_decision);
     let mut controller = Controller::new(
         task.state_dim(),
         task.action_box.clone(),
@@ -236,7 +261,7 @@ pub fn run_policy_server(
         };
         let query = match port.wait_query(Some(Instant::now() + IDLE_WAIT)) {
             Ok(Some(query)) => {
-                plant.saw_query();
+                plant.saw_query(&query);
                 query
             }
             Ok(None) => {
