@@ -4,14 +4,13 @@
 //! a new plant. Its own test binary: the nodes it creates clean dead nodes as a side effect,
 //! which would disturb `tests/ipc_stale.rs`.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use pvi::ipc::{
-    ActionReply, IpcConfig, IpcNode, PeerEvent, PeerWatch, PolicyServerPort, ReplyStatus,
-    WaitStrategy,
-};
+use pvi::ipc::{IpcConfig, IpcNode, PeerEvent, PeerWatch, PolicyServerPort, WaitStrategy};
+
+#[path = "common/ipc_child.rs"]
+mod ipc_child;
+use ipc_child::{assert_round_trip, spawn_ready_child, READY};
 
 const CHILD_ENV: &str = "PVI_IPC_DEAD_PLANT_PREFIX";
 
@@ -26,7 +25,7 @@ fn dead_plant_child_entry() {
     let node = IpcNode::new(&cfg, "dead-plant-child").expect("child node");
     let mut client = node.policy_client().expect("child client");
     client.send_query(&[1.0, 2.0]).expect("child query");
-    println!("PVI_CHILD_READY");
+    println!("{READY}");
     std::thread::sleep(Duration::from_secs(60));
 }
 
@@ -63,23 +62,7 @@ fn a_killed_plant_blocks_the_query_board_until_the_server_reopens_it() {
         "a new board takes a plant"
     );
 
-    let mut child = Command::new(std::env::current_exe().expect("test binary"))
-        .args([
-            "dead_plant_child_entry",
-            "--exact",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env(CHILD_ENV, &prefix)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn child");
-    let stdout = child.stdout.take().expect("child stdout");
-    let ready = BufReader::new(stdout)
-        .lines()
-        .any(|l| l.is_ok_and(|l| l.contains("PVI_CHILD_READY")));
-    assert!(ready, "child became ready");
+    let (mut child, _) = spawn_ready_child("dead_plant_child_entry", CHILD_ENV, &prefix);
     wait_for(&server, &mut watch, "the plant attached", |e| {
         matches!(e, PeerEvent::Arrived(_))
     });
@@ -111,19 +94,7 @@ fn a_killed_plant_blocks_the_query_board_until_the_server_reopens_it() {
     let mut client = plant_node
         .policy_client()
         .expect("a plant on the new board");
-    let seq = client.send_query(&[3.0]).expect("send");
-    let q = server
-        .wait_query(Some(Instant::now() + Duration::from_secs(1)))
-        .expect("wait query")
-        .expect("query");
-    assert_eq!(q.seq, seq);
-    let reply = ActionReply::new(q.seq, &[0.5], ReplyStatus::Ok, 1).expect("reply");
-    server.send_reply(&reply).expect("send reply");
-    let r = client
-        .wait_reply(Instant::now() + Duration::from_secs(1))
-        .expect("wait reply")
-        .expect("reply");
-    assert_eq!(r.action(), &[0.5]);
+    assert_round_trip(&mut client, &mut server);
     // The server's watch, reset by the loss, follows the new plant.
     assert!(matches!(
         watch.update(&server.clients().expect("list")),

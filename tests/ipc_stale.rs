@@ -2,12 +2,14 @@
 //! slot of the query blackboard); `cleanup_stale_nodes` finds and removes it, after which a new
 //! plant can take over the stack.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use pvi::ipc::cleanup::dead_node_names;
-use pvi::ipc::{cleanup_stale_nodes, ActionReply, IpcConfig, IpcNode, ReplyStatus, WaitStrategy};
+use pvi::ipc::{cleanup_stale_nodes, IpcConfig, IpcNode, WaitStrategy};
+
+#[path = "common/ipc_child.rs"]
+mod ipc_child;
+use ipc_child::{assert_round_trip, spawn_ready_child, READY};
 
 const CHILD_ENV: &str = "PVI_IPC_STALE_CHILD_PREFIX";
 
@@ -23,7 +25,7 @@ fn stale_child_entry() {
     let node = IpcNode::new(&cfg, &name).expect("child node");
     let mut client = node.policy_client().expect("child client");
     client.send_query(&[1.0, 2.0]).expect("child query");
-    println!("PVI_CHILD_READY {name}");
+    println!("{READY} {name}");
     std::thread::sleep(Duration::from_secs(60));
 }
 
@@ -32,29 +34,7 @@ fn killed_plant_is_cleaned_up() {
     let prefix = format!("pvi-stale-test/{}", std::process::id());
     let cfg = IpcConfig::with_prefix(prefix.clone()).with_wait(WaitStrategy::Block);
 
-    let mut child = Command::new(std::env::current_exe().expect("test binary"))
-        .args([
-            "stale_child_entry",
-            "--exact",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env(CHILD_ENV, &prefix)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn child");
-    let stdout = child.stdout.take().expect("child stdout");
-    let mut child_node = None;
-    for line in BufReader::new(stdout).lines() {
-        let line = line.expect("child output");
-        // The harness may print "test stale_child_entry ... " on the same line first.
-        if let Some((_, name)) = line.split_once("PVI_CHILD_READY ") {
-            child_node = Some(name.trim().to_string());
-            break;
-        }
-    }
-    let child_node = child_node.expect("child became ready");
+    let (mut child, child_node) = spawn_ready_child("stale_child_entry", CHILD_ENV, &prefix);
     child.kill().expect("SIGKILL child");
     child.wait().expect("reap child");
 
@@ -88,17 +68,5 @@ fn killed_plant_is_cleaned_up() {
     let node = IpcNode::new(&cfg, "stale-survivor").expect("node");
     let mut client = node.policy_client().expect("new plant after cleanup");
     let mut server = node.policy_server().expect("server");
-    let seq = client.send_query(&[3.0]).expect("send");
-    let q = server
-        .wait_query(Some(Instant::now() + Duration::from_secs(1)))
-        .expect("wait query")
-        .expect("query");
-    assert_eq!(q.seq, seq);
-    let reply = ActionReply::new(q.seq, &[0.5], ReplyStatus::Ok, 1).expect("reply");
-    server.send_reply(&reply).expect("send reply");
-    let r = client
-        .wait_reply(Instant::now() + Duration::from_secs(1))
-        .expect("wait reply")
-        .expect("reply");
-    assert_eq!(r.action(), &[0.5]);
+    assert_round_trip(&mut client, &mut server);
 }
