@@ -293,3 +293,147 @@ fn a_killed_plant_is_restarted_and_runs_the_remaining_episodes() {
     assert_eq!(summary["restarts"]["policy"].as_u64(), Some(0));
     assert_eq!(summary["restarts"]["learner"].as_u64(), Some(0));
 }
+
+/// Whether process `pid` has ended (gone, or a zombie nobody reaped yet).
+fn ended(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        // The state follows the parenthesised command name.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
+    }
+}
+
+#[test]
+fn a_killed_supervisor_takes_its_children_down_cleanly() {
+    let mut run = Run::start("supervisor");
+    run.wait_until("episode 2 under way", Duration::from_secs(90), |dir| {
+        dir.join("model.json").exists()
+            && read_log(&dir.join("plant-transitions.log"))
+                .is_ok_and(|(data, _)| data.episodes().iter().filter(|e| **e == 1).count() >= 1)
+    });
+    let pids: Vec<i32> = ["plant", "learner", "policy"]
+        .iter()
+        .map(|n| run.pid(n))
+        .collect();
+    assert!(pids.iter().all(|p| *p > 0), "{pids:?}");
+    let mut supervisor = run.child.take().unwrap();
+    supervisor.kill().unwrap();
+    supervisor.wait().unwrap();
+    // The children get SIGTERM from the kernel (parent-death signal) and stop.
+    let until = Instant::now() + Duration::from_secs(20);
+    while !pids.iter().all(|p| ended(*p)) {
+        assert!(Instant::now() < until, "children still running: {pids:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // They stopped cleanly, with their output gone: each wrote its closing summary (the policy
+    // server's is written only then), the plant's log ends on a whole record, and the plant
+    // reports the run as not completed.
+    for name in ["plant", "learner", "policy"] {
+        assert!(
+            json(&run.dir.join(format!("{name}-summary.json"))).is_some(),
+            "no {name}-summary.json"
+        );
+    }
+    assert!(run.dir.join("policy-compute.hgrm").exists());
+    let plant = json(&run.dir.join("plant-summary.json")).unwrap();
+    assert_eq!(plant["completed"].as_bool(), Some(false), "{plant}");
+    let (_, report) = read_log(&run.dir.join("plant-transitions.log")).unwrap();
+    assert_eq!(report.torn_tail_bytes, 0);
+}
+
+/// Starts `policy` (the real binary) on its own service prefix and run folder with its standard
+/// output on a pipe, reads that until the server is serving, then closes the pipe: from then on
+/// every write to standard output fails. `orphan`: started through a shell that exits when its
+/// standard input is closed, which leaves the server without its parent (as when `pvi run` is
+/// killed). The server's pid and the child to reap.
+fn policy_with_closed_output(dir: &Path, orphan: bool) -> (i32, Child) {
+    use std::io::{BufRead, BufReader};
+    let policy = PathBuf::from(env!("CARGO_BIN_EXE_pvi")).with_file_name("policy");
+    let prefix = format!(
+        "pvi-fault-output-{}-{}",
+        std::process::id(),
+        if orphan { "orphan" } else { "hangup" }
+    );
+    let args = [
+        "--config".to_string(),
+        config().display().to_string(),
+        "--run-dir".to_string(),
+        dir.display().to_string(),
+        "--set".to_string(),
+        format!("stack.ipc.prefix={prefix}"),
+    ];
+    let mut command = if orphan {
+        // `$0` is the program, `$@` its arguments; the shell prints the server's pid and exits
+        // when its standard input closes.
+        let mut c = Command::new("sh");
+        c.args(["-c", "\"$0\" \"$@\" </dev/null & echo \"pid $!\"; read _"])
+            .arg(&policy)
+            .args(&args);
+        c
+    } else {
+        let mut c = Command::new(&policy);
+        c.args(&args);
+        c
+    };
+    let mut child = command
+        .stdin(if orphan {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        })
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut pid = if orphan { 0 } else { child.id() as i32 };
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        if let Some(p) = line.strip_prefix("pid ") {
+            pid = p.trim().parse().unwrap();
+        }
+        if line.contains("policy: serving on") {
+            break;
+        }
+    }
+    drop(lines);
+    assert!(pid > 0);
+    (pid, child)
+}
+
+/// Waits up to 10 s for `pid` to end.
+fn wait_ended(pid: i32) {
+    let until = Instant::now() + Duration::from_secs(10);
+    while !ended(pid) {
+        assert!(Instant::now() < until, "process {pid} still running");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn a_process_whose_parent_died_stops_cleanly_without_its_output() {
+    let dir = scratch("orphan-output");
+    let (pid, mut shell) = policy_with_closed_output(&dir, true);
+    drop(shell.stdin.take());
+    shell.wait().unwrap();
+    // The parent-death signal `pvi run` arranges for its children.
+    kill(pid, libc::SIGTERM);
+    wait_ended(pid);
+    // It got to the end of its shutdown: the summary is written last.
+    assert!(dir.join("policy-compute.hgrm").exists());
+    assert!(json(&dir.join("policy-summary.json")).is_some());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_process_whose_terminal_hung_up_stops_cleanly_without_its_output() {
+    let dir = scratch("hangup-output");
+    let (pid, mut child) = policy_with_closed_output(&dir, false);
+    kill(pid, libc::SIGHUP);
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status}");
+    assert!(json(&dir.join("policy-summary.json")).is_some());
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -81,12 +81,66 @@ pub fn process_main(
     }
 }
 
-/// A flag that SIGTERM and SIGINT raise.
+/// A flag that SIGTERM, SIGINT and SIGHUP raise.
+///
+/// When the signal comes because the parent died (a child of `pvi run` gets SIGTERM then, see
+/// [`stop_with_parent`]) or the terminal hung up, the output is gone: standard output and error
+/// are pointed at
+/// `/dev/null` first, so that the messages of the clean shutdown cannot fail (`println!` panics
+/// on a closed pipe); the files of the run folder are written as usual.
 pub fn stop_on_signals() -> Result<Arc<AtomicBool>, String> {
     let flag = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+    // SAFETY: getppid has no preconditions.
+    let parent = unsafe { libc::getppid() };
+    // SAFETY: a C string literal; the descriptor stays open for the life of the process.
+    let null = unsafe { libc::open(c"/dev/null".as_ptr(), libc::O_WRONLY | libc::O_CLOEXEC) };
+    for signal in [
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGHUP,
+    ] {
+        if null >= 0 {
+            // SAFETY: the action only calls getppid and dup2, which are async-signal-safe.
+            unsafe {
+                signal_hook::low_level::register(signal, move || {
+                    // SIGHUP: the terminal is gone.
+                    if signal == libc::SIGHUP || libc::getppid() != parent {
+                        libc::dup2(null, libc::STDOUT_FILENO);
+                        libc::dup2(null, libc::STDERR_FILENO);
+                    }
+                })
+            }
+            .map_err(|e| format!("cannot handle signal {signal}: {e}"))?;
+        }
         signal_hook::flag::register(signal, Arc::clone(&flag))
             .map_err(|e| format!("cannot handle signal {signal}: {e}"))?;
     }
     Ok(flag)
+}
+
+/// Arranges for the child `command` will start to get SIGTERM when this process dies, however
+/// it dies (Linux; elsewhere a no-op), so that a killed `pvi run` does not leave a plant running.
+pub fn stop_with_parent(command: &mut std::process::Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: getpid has no preconditions.
+        let parent = unsafe { libc::getpid() };
+        // SAFETY: between fork and exec the closure calls only prctl, getppid and raise, which
+        // are async-signal-safe, and allocates nothing.
+        unsafe {
+            command.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent may have died before the prctl took effect.
+                if libc::getppid() != parent {
+                    libc::raise(libc::SIGTERM);
+                }
+                Ok(())
+            });
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = command;
 }

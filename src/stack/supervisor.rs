@@ -108,11 +108,14 @@ struct Supervised {
 }
 
 fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervised, StackError> {
-    let mut child = Command::new(program)
+    let mut command = Command::new(program);
+    command
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        .stderr(Stdio::piped());
+    super::process::stop_with_parent(&mut command);
+    let mut child = command
         .spawn()
         .map_err(|e| StackError::Peer(format!("cannot start {}: {e}", program.display())))?;
     let mut forwarders = Vec::new();
