@@ -979,3 +979,77 @@ fn the_stack_learns_through_the_bridge() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+const KILLED_BRIDGE_ENV: &str = "PVI_KILLED_BRIDGE_URL";
+
+/// Child role (only when started by the test below): a plant on the REST bridge driving
+/// forward at control rate until it is killed.
+#[test]
+fn killed_bridge_child_entry() {
+    let Ok(url) = std::env::var(KILLED_BRIDGE_ENV) else {
+        return;
+    };
+    let config = RobotinoRestConfig {
+        url,
+        realtime: true,
+        truth_path: Some("/data/truth".into()),
+        ..Default::default()
+    };
+    let mut plant = RobotinoRest::new(config).expect("bridge");
+    plant.reset().expect("reset");
+    let started = Instant::now();
+    let mut told = false;
+    loop {
+        drive(&mut plant, (0.2, 0.0, 0.0), 1);
+        if !told && started.elapsed() > Duration::from_millis(500) {
+            println!("PVI_CHILD_DRIVING");
+            told = true;
+        }
+    }
+}
+
+#[test]
+fn a_killed_plant_leaves_the_robot_to_its_watchdog_which_stops_it() {
+    let emu = Emulator::start(&["--seed", "1"]);
+    let mut child = Command::new(std::env::current_exe().expect("test binary"))
+        .args([
+            "killed_bridge_child_entry",
+            "--exact",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env(KILLED_BRIDGE_ENV, &emu.url)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn child");
+    let stdout = child.stdout.take().expect("child stdout");
+    let driving = BufReader::new(stdout)
+        .lines()
+        .any(|l| l.is_ok_and(|l| l.contains("PVI_CHILD_DRIVING")));
+    let speed = || {
+        let t = parse_odometry(&get(&format!("{}/data/truth", emu.url)).1).expect("truth");
+        t.velocity[0].hypot(t.velocity[1])
+    };
+    let moving = speed();
+    child.kill().expect("SIGKILL the plant");
+    let killed = Instant::now();
+    child.wait().expect("reap");
+    assert!(driving, "the child never drove");
+    assert!(moving > 0.1, "the robot was not moving: {moving} m/s");
+    // No command arrives any more: the robot's 200 ms rule stops it, then the motors spin down.
+    let mut still = f64::INFINITY;
+    while killed.elapsed() < Duration::from_secs(3) {
+        still = speed();
+        if still < 0.005 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let stopped_after = killed.elapsed();
+    assert!(
+        still < 0.005,
+        "still moving at {still} m/s 3 s after the kill"
+    );
+    eprintln!("robot at rest {stopped_after:?} after the plant was killed");
+}
