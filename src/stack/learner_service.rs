@@ -252,8 +252,10 @@ pub fn run_learner(
         if last_check.elapsed() > Duration::from_millis(200) {
             last_check = Instant::now();
             // Listing can fail while another process removes a node; the next check tries again.
-            let publishers = subscriber.publishers().unwrap_or_default();
-            match plant.update(&publishers) {
+            let event = subscriber
+                .publishers()
+                .map_or(PeerEvent::Unchanged, |publishers| plant.update(&publishers));
+            match event {
                 PeerEvent::Lost { .. } if done.len() >= config.episodes.count => {
                     println!("learner: the plant finished the run and left");
                 }
