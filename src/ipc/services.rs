@@ -791,8 +791,9 @@ impl PolicyServerPort {
         )
     }
 
-    /// Removes what dead nodes left on the query and reply boards (waiting up to `timeout` for a
-    /// process already doing it), so that a board this port lets go of can disappear.
+    /// Removes the resources of every dead node attached to the query or reply board (all of
+    /// them, not only its ports on these boards), waiting up to `timeout` for a process already
+    /// doing it, so that a board this port lets go of can disappear.
     pub fn clean_up_dead_clients(&self, timeout: Duration) {
         use iceoryx2::service::port_factory::PortFactory;
         self.query_board.blocking_cleanup_dead_nodes(timeout);

@@ -268,13 +268,13 @@ pub fn run_policy_server(
                 if last_check.elapsed() >= PLANT_CHECK_EVERY {
                     last_check = Instant::now();
                     if plant.must_reopen(port, &mut report) {
-                        // Let go of the boards (a dead writer's entry stays registered while
-                        // any port holds them) so that a restarted plant finds them new; the
-                        // model and the controller are kept.
+                        // Remove the dead plant's node (all of its resources) and let go of the
+                        // boards (a dead writer's entry stays registered while any port holds
+                        // them) so that a restarted plant finds them new; the model and the
+                        // controller are kept.
                         port.clean_up_dead_clients(CLEANUP_WAIT);
                         report.skipped_queries += port.skipped_queries();
                         server = None;
-                        let _ = cleanup_stale_nodes(ipc);
                     }
                 }
                 continue;

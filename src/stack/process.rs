@@ -85,9 +85,8 @@ pub fn process_main(
 ///
 /// When the signal comes because the parent died (a child of `pvi run` gets SIGTERM then, see
 /// [`stop_with_parent`]) or the terminal hung up, the output is gone: standard output and error
-/// are pointed at
-/// `/dev/null` first, so that the messages of the clean shutdown cannot fail (`println!` panics
-/// on a closed pipe); the files of the run folder are written as usual.
+/// are pointed at `/dev/null` first, so that the messages of the clean shutdown cannot fail
+/// (`println!` panics on a closed pipe); the files of the run folder are written as usual.
 pub fn stop_on_signals() -> Result<Arc<AtomicBool>, String> {
     let flag = Arc::new(AtomicBool::new(false));
     // SAFETY: getppid has no preconditions.
