@@ -74,8 +74,8 @@ fn main() -> ExitCode {
             restarts,
             seed,
         } => fit(&transitions, &out, restarts, seed),
-        Command::Learn(args) => learn(&args.config, args.seed, &args.overrides, args.run_dir),
-        Command::Run(args) => run(&args.config, args.seed, &args.overrides, args.run_dir),
+        Command::Learn(args) => learn(&args),
+        Command::Run(args) => run(&args),
         Command::Experiment {
             config,
             seeds,
@@ -145,16 +145,12 @@ fn fit(
     Ok(())
 }
 
-fn learn(
-    config_path: &std::path::Path,
-    seed: Option<u64>,
-    overrides: &[String],
-    run_dir: Option<PathBuf>,
-) -> Result<(), String> {
-    let config: RunConfig = pvi::config::load(config_path, overrides).map_err(|e| e.to_string())?;
-    let seed = seed.unwrap_or(config.episodes.seed);
-    let run_dir =
-        run_dir.unwrap_or_else(|| PathBuf::from("runs").join(format!("learn-{}", unix_seconds())));
+fn learn(args: &ProcessArgs) -> Result<(), String> {
+    let (config, seed) = args.load()?;
+    let run_dir = args
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("learn-{}", unix_seconds())));
     std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
     println!(
         "{:>7} {:>11} {:>7} {:>9} {:>10} {:>9} {:>12} {:>8}",
@@ -265,20 +261,17 @@ fn experiment(
     Ok(())
 }
 
-fn run(
-    config_path: &std::path::Path,
-    seed: Option<u64>,
-    overrides: &[String],
-    run_dir: Option<PathBuf>,
-) -> Result<(), String> {
+fn run(args: &ProcessArgs) -> Result<(), String> {
     // Validate here so a bad config fails once, not three times.
-    let config: RunConfig = pvi::config::load(config_path, overrides).map_err(|e| e.to_string())?;
-    let seed = seed.unwrap_or(config.episodes.seed);
-    let run_dir =
-        run_dir.unwrap_or_else(|| PathBuf::from("runs").join(format!("run-{}", unix_seconds())));
+    let (_, seed) = args.load()?;
+    let run_dir = args
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("run-{}", unix_seconds())));
     let stop = pvi::stack::process::stop_on_signals()?;
-    let summary = pvi::stack::supervisor::run_stack(config_path, seed, overrides, &run_dir, &stop)
-        .map_err(|e| e.to_string())?;
+    let summary =
+        pvi::stack::supervisor::run_stack(&args.config, seed, &args.overrides, &run_dir, &stop)
+            .map_err(|e| e.to_string())?;
     println!(
         "{:>7} {:>11} {:>9} {:>12} {:>8} {:>10}",
         "episode", "transitions", "return", "final err m", "success", "learner s"

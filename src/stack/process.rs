@@ -36,11 +36,18 @@ pub struct ProcessSetup {
 }
 
 impl ProcessArgs {
-    /// Loads and validates the config and creates the run folder.
-    pub fn setup(&self) -> Result<ProcessSetup, String> {
+    /// Loads and validates the config (with the overrides); returns it with the seed (`--seed`,
+    /// else `episodes.seed`).
+    pub fn load(&self) -> Result<(RunConfig, u64), String> {
         let config: RunConfig =
             crate::config::load(&self.config, &self.overrides).map_err(|e| e.to_string())?;
         let seed = self.seed.unwrap_or(config.episodes.seed);
+        Ok((config, seed))
+    }
+
+    /// Loads and validates the config and creates the run folder.
+    pub fn setup(&self) -> Result<ProcessSetup, String> {
+        let (config, seed) = self.load()?;
         let run_dir = self.run_dir.clone().unwrap_or_else(|| {
             PathBuf::from("runs").join(format!(
                 "stack-{}",
