@@ -20,7 +20,24 @@ pub use kinematics::{
 };
 pub use rest::{RobotinoRest, RobotinoRestConfig};
 
-use crate::plant::PlantError;
+use crate::plant::{PlantError, PlantSpec};
+
+/// What every Robotino backend presents: three wheel speeds within `±motor_limit_rpm` in, the
+/// odometry `[x, y, θ, vx, vy, ω]` out, one tick every `tick_seconds`.
+pub fn robotino_spec(motor_limit_rpm: f64, tick_seconds: f64, self_paced: bool) -> PlantSpec {
+    PlantSpec {
+        state_dim: 6,
+        action_dim: 3,
+        action_lo: vec![-motor_limit_rpm; 3],
+        action_hi: vec![motor_limit_rpm; 3],
+        tick_seconds,
+        self_paced,
+        state_names: ["x", "y", "theta", "vx", "vy", "omega"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+    }
+}
 
 /// A wheel-speed action (rpm) checked for three finite entries and clamped to
 /// `±motor_limit_rpm`: what both the simulator and the bridge apply.

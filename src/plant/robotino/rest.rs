@@ -565,20 +565,8 @@ impl RobotinoRest {
             .map_err(|e| PlantError::Backend(format!("invalid robotino-rest config: {e}")))?;
         let kin = OmniDriveKinematics::new(config.geometry)
             .map_err(|e| PlantError::Backend(format!("invalid robotino-rest config: {e}")))?;
-        let lim = config.motor_limit_rpm;
         let tick = 1.0 / config.control_hz;
-        let spec = PlantSpec {
-            state_dim: 6,
-            action_dim: 3,
-            action_lo: vec![-lim; 3],
-            action_hi: vec![lim; 3],
-            tick_seconds: tick,
-            self_paced: config.realtime,
-            state_names: ["x", "y", "theta", "vx", "vy", "omega"]
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
-        };
+        let spec = super::robotino_spec(config.motor_limit_rpm, tick, config.realtime);
         let http = Http::new(&config);
         http.post_command([0.0; 3]).map_err(PlantError::Backend)?;
         let now = Instant::now();

@@ -240,19 +240,7 @@ impl RobotinoSim {
         } else {
             (0.0, 0.0)
         };
-        let lim = config.motor_limit_rpm;
-        let spec = PlantSpec {
-            state_dim: 6,
-            action_dim: 3,
-            action_lo: vec![-lim; 3],
-            action_hi: vec![lim; 3],
-            tick_seconds: tick,
-            self_paced: false,
-            state_names: ["x", "y", "theta", "vx", "vy", "omega"]
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
-        };
+        let spec = super::robotino_spec(config.motor_limit_rpm, tick, false);
         let ramp_step = config.accel_limit_rpm_per_s / config.controller_hz;
         let body_step = config.body_ramp.map(|b| {
             let (lin, ang) = (b.linear_accel_mps2, b.angular_accel_radps2);
