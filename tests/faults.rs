@@ -323,9 +323,8 @@ fn a_killed_supervisor_takes_its_children_down_cleanly() {
     supervisor.wait().unwrap();
     // The children get SIGTERM from the kernel (parent-death signal) and stop.
     let until = Instant::now() + Duration::from_secs(20);
-    while !pids.iter().all(|p| ended(*p)) {
-        assert!(Instant::now() < until, "children still running: {pids:?}");
-        std::thread::sleep(Duration::from_millis(20));
+    for pid in &pids {
+        wait_ended(*pid, until);
     }
     // They stopped cleanly, with their output gone: each wrote its closing summary (the policy
     // server's is written only then), the plant's log ends on a whole record, and the plant
@@ -403,9 +402,8 @@ fn policy_with_closed_output(dir: &Path, orphan: bool) -> (i32, Child) {
     (pid, child)
 }
 
-/// Waits up to 10 s for `pid` to end.
-fn wait_ended(pid: i32) {
-    let until = Instant::now() + Duration::from_secs(10);
+/// Waits until `until` for `pid` to end.
+fn wait_ended(pid: i32, until: Instant) {
     while !ended(pid) {
         assert!(Instant::now() < until, "process {pid} still running");
         std::thread::sleep(Duration::from_millis(10));
@@ -420,7 +418,7 @@ fn a_process_whose_parent_died_stops_cleanly_without_its_output() {
     shell.wait().unwrap();
     // The parent-death signal `pvi run` arranges for its children.
     kill(pid, libc::SIGTERM);
-    wait_ended(pid);
+    wait_ended(pid, Instant::now() + Duration::from_secs(10));
     // It got to the end of its shutdown: the summary is written last.
     assert!(dir.join("policy-compute.hgrm").exists());
     assert!(json(&dir.join("policy-summary.json")).is_some());
