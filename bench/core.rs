@@ -44,8 +44,9 @@ fn main() {
         .as_ref()
         .unwrap_or_else(|| panic!("synthetic model has a policy"));
     let q = model
-        .action_value()
+        .action_value(0)
         .unwrap_or_else(|| panic!("synthetic model has a policy"));
+    let value = &policy.plan.stages()[0];
     let mut ws = QWorkspace::new(&model.dynamics);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let states: Vec<[f64; 3]> = (0..1024)
@@ -70,7 +71,7 @@ fn main() {
         "model: {} transitions, {} GP inputs, {} support points",
         model.dynamics.len(),
         6,
-        policy.value.len()
+        value.len()
     );
 
     let mut h = histogram();
@@ -114,11 +115,7 @@ fn main() {
     let mut evals = histogram();
     let mut action = [0.0; 3];
     let mut last = [0.0; 3];
-    last.copy_from_slice(
-        policy
-            .value
-            .action(policy.value.nearest_support(&[0.0, 0.0, 0.0])),
-    );
+    last.copy_from_slice(value.action(value.nearest_support(&[0.0, 0.0, 0.0])));
     for i in 0..samples {
         let k = i % 1000;
         let s = [k as f64 / 1000.0, 0.0, 0.0];
@@ -127,7 +124,7 @@ fn main() {
         h.record(t.elapsed().as_nanos() as u64).ok();
         evals.record(outcome.evaluations as u64).ok();
         if k == 999 {
-            last.copy_from_slice(policy.value.action(0));
+            last.copy_from_slice(value.action(0));
         } else {
             last = action;
         }
@@ -145,8 +142,8 @@ fn main() {
     for i in 0..samples {
         let s = states[i % 1024];
         let t = Instant::now();
-        let nearest = policy.value.nearest_support(&s);
-        black_box(search.refine(&q, &s, policy.value.action(nearest), &mut action));
+        let nearest = value.nearest_support(&s);
+        black_box(search.refine(&q, &s, value.action(nearest), &mut action));
         h.record(t.elapsed().as_nanos() as u64).ok();
     }
     report("action search, warm start (nearest support)", &h);
@@ -163,15 +160,16 @@ fn main() {
     let sweeps = if quick { 3 } else { 10 };
     let mut h = histogram();
     for _ in 0..sweeps {
-        let mut value = ValueFunction::new(
+        let mut fresh = ValueFunction::new(
             3,
             3,
-            policy.value.support().to_vec(),
-            policy.value.hyperparameters().clone(),
+            value.support().to_vec(),
+            value.hyperparameters().clone(),
+            value.prior(),
         )
         .unwrap_or_else(|e| panic!("{e}"));
-        value
-            .set_values(policy.value.values())
+        fresh
+            .set_values(value.values())
             .unwrap_or_else(|e| panic!("{e}"));
         let config = ViConfig {
             max_sweeps: 1,
@@ -181,9 +179,10 @@ fn main() {
         value_iteration(
             &model.dynamics,
             &policy.reward,
-            &mut value,
+            &mut fresh,
             &policy.action_box,
             &config,
+            0.5,
         )
         .unwrap_or_else(|e| panic!("{e}"));
         h.record(t.elapsed().as_nanos() as u64).ok();

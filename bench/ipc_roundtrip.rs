@@ -216,7 +216,9 @@ impl PolicyWork {
         if q.step == 0 {
             self.controller.reset_episode();
         }
-        let decision = self.controller.act(q.state(), &mut self.action);
+        let decision = self
+            .controller
+            .act(q.state(), q.step as usize, &mut self.action);
         let status = match decision.source {
             ActionSource::Policy => ReplyStatus::Ok,
             ActionSource::Exploration => ReplyStatus::Exploring,

@@ -4,6 +4,12 @@
 //! `E[f] = σf² λ Σ_i β_i q_i` with `λ = |Λ⁻¹S + I|^(−½)`, `q_i = exp(−½ (m−c_i)ᵀ (Λ+S)⁻¹ (m−c_i))`.
 //! The value function and the saturating reward are both of this form. The dynamics GP
 //! predicts independent state dimensions, so `S` is diagonal here and every matrix above is too.
+//!
+//! [`SeSum::expect_with_average`] adds, in the same pass over the centres, the kernel-weighted
+//! average `A(m, S) = λ Σ_i v_i q_i / (λ Σ_i q_i + ε)` of a second set of weights `v_i`: the
+//! value GP's prior mean (see `value`). It is the ratio of two of the expectations above, each
+//! exact; `ε` (a kernel mass, in units of one centre at distance zero) pulls it to zero where no
+//! centre is near.
 
 use thiserror::Error;
 
@@ -200,6 +206,168 @@ impl SeSum {
     }
 }
 
+/// The kernel-weighted average that [`SeSum::expect_with_average`] adds to the sum: weights `v_i`
+/// (one per centre) and the mass `ε > 0` of a pseudo-centre of value zero.
+#[derive(Debug, Clone, Copy)]
+pub struct Average<'a> {
+    /// One weight per centre.
+    pub weights: &'a [f64],
+    /// Kernel mass of the zero-valued pseudo-centre (`> 0`).
+    pub mass: f64,
+}
+
+impl SeSum {
+    /// The centres, row-major (one row per bump over the sum's dimensions).
+    pub fn centres(&self) -> &[f64] {
+        &self.centres
+    }
+
+    /// `E[f(s)] + A(mean, var)` for `s ~ N(mean, diag(var))`, with `∂/∂mean` and `∂/∂var`:
+    /// the sum's expectation plus the kernel-weighted average of `average.weights` (module
+    /// docs). Both share the kernel values, so this costs one pass over the centres.
+    pub fn expect_with_average(
+        &self,
+        average: Average<'_>,
+        mean: &[f64],
+        var: &[f64],
+        d_mean: &mut [f64],
+        d_var: &mut [f64],
+    ) -> f64 {
+        let k = self.dims.len();
+        debug_assert!(average.weights.len() == self.weights.len() && average.mass > 0.0);
+        let mut p = [0.0; MAX_DIMS];
+        let mut m = [0.0; MAX_DIMS];
+        let mut lambda = 1.0;
+        for (j, d) in self.dims.iter().enumerate() {
+            let s = var[*d].max(0.0);
+            p[j] = 1.0 / (self.len2[j] + s);
+            lambda *= (self.len2[j] * p[j]).sqrt();
+            m[j] = mean[*d];
+        }
+        let mut acc = [Moments::default(); 3];
+        match k {
+            1 => accumulate3::<1>(self, average.weights, &m, &p, &mut acc),
+            2 => accumulate3::<2>(self, average.weights, &m, &p, &mut acc),
+            3 => accumulate3::<3>(self, average.weights, &m, &p, &mut acc),
+            4 => accumulate3::<4>(self, average.weights, &m, &p, &mut acc),
+            5 => accumulate3::<5>(self, average.weights, &m, &p, &mut acc),
+            6 => accumulate3::<6>(self, average.weights, &m, &p, &mut acc),
+            _ => accumulate3_any(k, self, average.weights, &m, &p, &mut acc),
+        }
+        let [gp, num, den] = acc;
+        let scale = self.signal_var * lambda;
+        let sum = scale * gp.total;
+        let total = lambda * den.total + average.mass;
+        let avg = lambda * num.total / total;
+        d_mean.iter_mut().for_each(|v| *v = 0.0);
+        d_var.iter_mut().for_each(|v| *v = 0.0);
+        for (j, d) in self.dims.iter().enumerate() {
+            let (pj, pj2) = (p[j], p[j] * p[j]);
+            d_mean[*d] = scale * pj * gp.first[j]
+                + lambda * pj * (num.first[j] - avg * den.first[j]) / total;
+            d_var[*d] = 0.5 * scale * pj2 * gp.second[j] - 0.5 * sum * pj
+                + (0.5 * lambda * pj2 * (num.second[j] - avg * den.second[j])
+                    - 0.5 * pj * lambda * (num.total - avg * den.total))
+                    / total;
+        }
+        sum + avg
+    }
+
+    /// `f(s) + A(s)` at a deterministic state (the value of [`Self::expect_with_average`] at
+    /// zero variance).
+    pub fn eval_with_average(&self, average: Average<'_>, s: &[f64]) -> f64 {
+        let k = self.dims.len();
+        let (mut sum, mut num, mut den) = (0.0, 0.0, 0.0);
+        for ((c, b), v) in self
+            .centres
+            .chunks_exact(k)
+            .zip(&self.weights)
+            .zip(average.weights)
+        {
+            let mut r = 0.0;
+            for (j, d) in self.dims.iter().enumerate() {
+                let diff = s[*d] - c[j];
+                r += diff * diff / self.len2[j];
+            }
+            let q = (-0.5 * r).exp();
+            sum += b * q;
+            num += v * q;
+            den += q;
+        }
+        self.signal_var * sum + num / (den + average.mass)
+    }
+}
+
+/// `Σ_i w_i`, `Σ_i w_i (c_i − m)` and `Σ_i w_i (c_i − m)²` per dimension.
+#[derive(Debug, Clone, Copy, Default)]
+struct Moments {
+    total: f64,
+    first: [f64; MAX_DIMS],
+    second: [f64; MAX_DIMS],
+}
+
+/// The moments of three weightings of the same kernel values `q_i`: `β_i q_i` (the sum),
+/// `v_i q_i` and `q_i` (numerator and denominator of the average).
+fn accumulate3<const K: usize>(
+    sum: &SeSum,
+    average: &[f64],
+    m: &[f64; MAX_DIMS],
+    p: &[f64; MAX_DIMS],
+    acc: &mut [Moments; 3],
+) {
+    let (mut t, mut f, mut g) = ([0.0; 3], [[0.0; K]; 3], [[0.0; K]; 3]);
+    for ((c, b), v) in sum.centres.chunks_exact(K).zip(&sum.weights).zip(average) {
+        let mut diff = [0.0; K];
+        let mut r = 0.0;
+        for j in 0..K {
+            diff[j] = c[j] - m[j];
+            r += diff[j] * diff[j] * p[j];
+        }
+        let q = (-0.5 * r).exp();
+        let w = [b * q, v * q, q];
+        for a in 0..3 {
+            t[a] += w[a];
+            for j in 0..K {
+                f[a][j] += w[a] * diff[j];
+                g[a][j] += w[a] * diff[j] * diff[j];
+            }
+        }
+    }
+    for a in 0..3 {
+        acc[a].total = t[a];
+        acc[a].first[..K].copy_from_slice(&f[a]);
+        acc[a].second[..K].copy_from_slice(&g[a]);
+    }
+}
+
+/// [`accumulate3`] for any number of dimensions up to [`MAX_DIMS`].
+fn accumulate3_any(
+    k: usize,
+    sum: &SeSum,
+    average: &[f64],
+    m: &[f64; MAX_DIMS],
+    p: &[f64; MAX_DIMS],
+    acc: &mut [Moments; 3],
+) {
+    for ((c, b), v) in sum.centres.chunks_exact(k).zip(&sum.weights).zip(average) {
+        let mut r = 0.0;
+        for j in 0..k {
+            let diff = c[j] - m[j];
+            r += diff * diff * p[j];
+        }
+        let q = (-0.5 * r).exp();
+        let w = [b * q, v * q, q];
+        for a in 0..3 {
+            acc[a].total += w[a];
+            for j in 0..k {
+                let diff = c[j] - m[j];
+                acc[a].first[j] += w[a] * diff;
+                acc[a].second[j] += w[a] * diff * diff;
+            }
+        }
+    }
+}
+
 /// `Σ_i w_i` and the first and second moments `Σ_i w_i (c_i − m)`, `Σ_i w_i (c_i − m)²` per
 /// dimension, with `w_i = β_i exp(−½ Σ_j p_j (c_ij − m_j)²)`, for `K`-dimensional centres.
 fn accumulate<const K: usize>(
@@ -338,6 +506,102 @@ mod tests {
             assert!((fd - dv[d]).abs() < 1e-8, "var {d}: {fd} vs {}", dv[d]);
         }
         assert_eq!((dm[1], dv[1]), (0.0, 0.0));
+    }
+
+    /// The average term alone, through a sum whose GP weights are zero.
+    fn average_only(f: &SeSum) -> SeSum {
+        let mut g = f.clone();
+        g.set_weights(&vec![0.0; f.len()]);
+        g
+    }
+
+    #[test]
+    fn average_is_the_ratio_of_two_expectations() {
+        // A = E[Σ v_i k_i] / (E[Σ k_i] + ε σf²-free): check against two plain expectations.
+        let f = example();
+        let v = [0.4, 2.0, -0.7];
+        let ones = [1.0; 3];
+        let (mean, var) = ([0.2, 5.0, -0.1], [0.09, 4.0, 0.04]);
+        let (mut a, mut b) = ([0.0; 3], [0.0; 3]);
+        for mass in [1e-3, 0.3] {
+            let mut num = f.clone();
+            num.set_weights(&v);
+            let mut den = f.clone();
+            den.set_weights(&ones);
+            let ratio = num.expect(&mean, &var, &mut a, &mut b)
+                / (den.expect(&mean, &var, &mut a, &mut b) + mass * f.signal_var);
+            let g = average_only(&f);
+            let avg = Average { weights: &v, mass };
+            let got = g.expect_with_average(avg, &mean, &var, &mut a, &mut b);
+            assert!((got - ratio).abs() < 1e-12, "mass {mass}: {got} vs {ratio}");
+            // The sum part is the plain expectation.
+            let both = f.expect_with_average(avg, &mean, &var, &mut a, &mut b);
+            let plain = f.expect(&mean, &var, &mut a, &mut b);
+            assert!((both - plain - got).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn average_at_zero_variance_is_the_point_value() {
+        let f = example();
+        let v = [0.4, 2.0, -0.7];
+        let avg = Average {
+            weights: &v,
+            mass: 0.05,
+        };
+        let s = [0.3, 1.0, 0.2];
+        let (mut dm, mut dv) = ([0.0; 3], [0.0; 3]);
+        let e = f.expect_with_average(avg, &s, &[0.0; 3], &mut dm, &mut dv);
+        assert!((e - f.eval_with_average(avg, &s)).abs() < 1e-13);
+        // Far from every centre the average falls to zero and only the (tiny) sum is left.
+        let far = [40.0, 0.0, 40.0];
+        assert!(f.eval_with_average(avg, &far).abs() < 1e-12);
+        // At the second centre, by hand: kernel weights 1 (itself), exp(−½ r) of the others
+        // with r = Σ_d (Δ_d / ℓ_d)² over dimensions 0 and 2 (ℓ = 0.7, 0.4).
+        let g = average_only(&f);
+        let k1 = (-0.5 * ((0.4f64 / 0.7).powi(2) + (0.5f64 / 0.4).powi(2))).exp();
+        let k3 = (-0.5 * ((0.9f64 / 0.7).powi(2) + (0.3f64 / 0.4).powi(2))).exp();
+        let by_hand = (2.0 + 0.4 * k1 - 0.7 * k3) / (1.0 + k1 + k3 + 0.05);
+        let got = g.eval_with_average(avg, &[0.5, 0.0, 0.3]);
+        assert!((got - by_hand).abs() < 1e-14, "{got} vs {by_hand}");
+    }
+
+    #[test]
+    fn average_derivatives_match_finite_differences() {
+        let f = example();
+        let v = [0.4, 2.0, -0.7];
+        let mean = [0.2, 0.0, -0.1];
+        let var = [0.09, 0.5, 0.04];
+        for mass in [1e-4, 0.05, 2.0] {
+            let avg = Average { weights: &v, mass };
+            let (mut dm, mut dv) = ([0.0; 3], [0.0; 3]);
+            f.expect_with_average(avg, &mean, &var, &mut dm, &mut dv);
+            let h = 1e-6;
+            let (mut a, mut b) = ([0.0; 3], [0.0; 3]);
+            let mut e =
+                |m: &[f64; 3], s: &[f64; 3]| f.expect_with_average(avg, m, s, &mut a, &mut b);
+            for d in 0..3 {
+                let (mut mp, mut mm) = (mean, mean);
+                mp[d] += h;
+                mm[d] -= h;
+                let fd = (e(&mp, &var) - e(&mm, &var)) / (2.0 * h);
+                assert!(
+                    (fd - dm[d]).abs() < 1e-7,
+                    "mass {mass} mean {d}: {fd} vs {}",
+                    dm[d]
+                );
+                let (mut vp, mut vm) = (var, var);
+                vp[d] += h;
+                vm[d] -= h;
+                let fd = (e(&mean, &vp) - e(&mean, &vm)) / (2.0 * h);
+                assert!(
+                    (fd - dv[d]).abs() < 1e-7,
+                    "mass {mass} var {d}: {fd} vs {}",
+                    dv[d]
+                );
+            }
+            assert_eq!((dm[1], dv[1]), (0.0, 0.0));
+        }
     }
 
     #[test]

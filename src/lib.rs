@@ -8,7 +8,8 @@
 //! - [`support`]: the kernel independence test that admits support points.
 //! - [`value`]: the value function over support points.
 //! - [`policy`]: the action value `Q(s, a)`, its gradient, and the box-constrained action search.
-//! - [`vi`]: value iteration over the support points.
+//! - [`vi`]: value iteration over the support points (discounted, or backward over an episode).
+//! - [`plan`]: the value functions a policy decides with (one discounted, or one per decision).
 //! - [`model`]: the learned model as a versioned, validated file.
 //! - [`data`]: transitions, their CSV format and the checksummed transition log.
 //! - [`durable`]: crash-safe (atomic) file writes for models, summaries and histograms.
@@ -32,6 +33,7 @@ pub mod latency;
 pub mod learn;
 pub mod model;
 pub mod optim;
+pub mod plan;
 pub mod plant;
 pub mod policy;
 pub mod stack;

@@ -1,5 +1,6 @@
 //! The learned model as data: dynamics GPs, and (after value iteration) the policy — reward,
-//! discount, action box and value function with its stored optimal actions.
+//! action box and plan (one discounted value function, or one per decision of an episode) with
+//! the stored optimal actions.
 //!
 //! [`ModelFile`] is the versioned serde form (JSON on disk, bytes over IPC); [`LearnedModel`]
 //! is the ready-to-evaluate form. Converting a file into a model validates everything
@@ -8,16 +9,18 @@
 use crate::dynamics::{DimensionModel, DynamicsModel, LinearMean};
 use crate::expectation::SeSum;
 use crate::gp::{Gp, GpHyperparameters};
+use crate::plan::Plan;
 use crate::policy::{ActionBox, ActionValue};
-use crate::value::ValueFunction;
+use crate::value::{ValueBasis, ValueFunction, ValuePrior};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 /// The `format` tag of a model file.
 pub const MODEL_FORMAT: &str = "pvi-model";
-/// The newest model-file layout this build reads and writes.
-pub const MODEL_FORMAT_VERSION: u32 = 1;
+/// The model-file layout this build reads and writes (2: plans with one value function per
+/// decision, value priors).
+pub const MODEL_FORMAT_VERSION: u32 = 2;
 
 /// Why a model could not be read, written or accepted.
 #[derive(Debug, Error)]
@@ -103,18 +106,42 @@ impl RewardSpec {
     }
 }
 
-/// The value function: its GP hyperparameters, support points, values and stored optimal actions.
+/// The values and optimal actions of one value function (one decision of an episode plan).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageRecord {
+    /// `V(s_i)` per support point.
+    pub values: Vec<f64>,
+    /// Optimal action per support point.
+    pub actions: Vec<Vec<f64>>,
+}
+
+/// The value functions: GP hyperparameters, prior mean, support points, and one stage record
+/// per value function.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ValueRecord {
     /// Hyperparameters of the value GP over the state.
     pub hyperparameters: GpHyperparameters,
+    /// The GP's prior mean.
+    pub prior: ValuePrior,
     /// Support points, one row per point.
     pub support: Vec<Vec<f64>>,
-    /// `V(s_i)` per support point.
-    pub values: Vec<f64>,
-    /// Optimal action per support point.
-    pub actions: Vec<Vec<f64>>,
+    /// Values and actions: one stage for a discounted plan, one per decision for an episode.
+    pub stages: Vec<StageRecord>,
+}
+
+/// How the policy's value functions are used.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum PlanRecord {
+    /// One value per decision of the episode, undiscounted.
+    Episode,
+    /// One stationary value function with this discount.
+    Discounted {
+        /// Discount factor per decision, in `(0, 1)`.
+        gamma: f64,
+    },
 }
 
 /// Everything the policy needs besides the dynamics.
@@ -123,11 +150,11 @@ pub struct ValueRecord {
 pub struct PolicyRecord {
     /// The reward on the next state.
     pub reward: RewardSpec,
-    /// Discount factor.
-    pub gamma: f64,
     /// Action bounds.
     pub action_box: ActionBox,
-    /// The value function.
+    /// Episode or discounted plan.
+    pub plan: PlanRecord,
+    /// The value functions.
     pub value: ValueRecord,
 }
 
@@ -160,12 +187,17 @@ pub struct Policy {
     pub reward_spec: RewardSpec,
     /// The reward as an SE sum.
     pub reward: SeSum,
-    /// Discount factor.
-    pub gamma: f64,
     /// Action bounds.
     pub action_box: ActionBox,
-    /// The value function.
-    pub value: ValueFunction,
+    /// The value functions.
+    pub plan: Plan,
+}
+
+impl Policy {
+    /// `Q` of decision `step` of an episode (any step for a discounted plan).
+    pub fn action_value<'a>(&'a self, dynamics: &'a DynamicsModel, step: usize) -> ActionValue<'a> {
+        self.plan.action_value(dynamics, &self.reward, step)
+    }
 }
 
 /// A learned model ready to evaluate: dynamics GPs and, if value iteration has run, the policy.
@@ -180,14 +212,11 @@ pub struct LearnedModel {
 }
 
 impl LearnedModel {
-    /// The action value of this model's policy, if it has one.
-    pub fn action_value(&self) -> Option<ActionValue<'_>> {
-        self.policy.as_ref().map(|p| ActionValue {
-            dynamics: &self.dynamics,
-            reward: &p.reward,
-            value: Some(p.value.as_se_sum()),
-            gamma: p.gamma,
-        })
+    /// The action value of decision `step` of this model's policy, if it has one.
+    pub fn action_value(&self, step: usize) -> Option<ActionValue<'_>> {
+        self.policy
+            .as_ref()
+            .map(|p| p.action_value(&self.dynamics, step))
     }
 
     /// The serialisable form of this model.
@@ -224,16 +253,30 @@ impl LearnedModel {
                 inputs,
                 targets: dims.iter().map(|m| m.gp.targets().to_vec()).collect(),
             },
-            policy: self.policy.as_ref().map(|p| PolicyRecord {
-                reward: p.reward_spec.clone(),
-                gamma: p.gamma,
-                action_box: p.action_box.clone(),
-                value: ValueRecord {
-                    hyperparameters: p.value.hyperparameters().clone(),
-                    support: p.value.support().chunks(ds).map(<[f64]>::to_vec).collect(),
-                    values: p.value.values().to_vec(),
-                    actions: p.value.actions().chunks(da).map(<[f64]>::to_vec).collect(),
-                },
+            policy: self.policy.as_ref().map(|p| {
+                let first = &p.plan.stages()[0];
+                PolicyRecord {
+                    reward: p.reward_spec.clone(),
+                    action_box: p.action_box.clone(),
+                    plan: match &p.plan {
+                        Plan::Episode { .. } => PlanRecord::Episode,
+                        Plan::Discounted { gamma, .. } => PlanRecord::Discounted { gamma: *gamma },
+                    },
+                    value: ValueRecord {
+                        hyperparameters: first.hyperparameters().clone(),
+                        prior: first.prior(),
+                        support: first.support().chunks(ds).map(<[f64]>::to_vec).collect(),
+                        stages: p
+                            .plan
+                            .stages()
+                            .iter()
+                            .map(|v| StageRecord {
+                                values: v.values().to_vec(),
+                                actions: v.actions().chunks(da).map(<[f64]>::to_vec).collect(),
+                            })
+                            .collect(),
+                    },
+                }
             }),
         }
     }
@@ -424,15 +467,19 @@ impl LearnedModel {
                 ));
             }
         }
-        if let (Some(q), Some(p)) = (self.action_value(), self.policy.as_ref()) {
+        if let Some(p) = self.policy.as_ref() {
             let mut qws = crate::policy::QWorkspace::new(&self.dynamics);
-            for i in 0..p.value.len() {
-                let v = q.eval(p.value.support_point(i), p.value.action(i), &mut qws);
-                if !v.is_finite() || !p.value.eval(p.value.support_point(i)).is_finite() {
-                    return Err((
-                        format!("policy.value.support[{i}]"),
-                        "gives a non-finite Q or V".into(),
-                    ));
+            for (t, stage) in p.plan.stages().iter().enumerate() {
+                let q = p.action_value(&self.dynamics, t);
+                for i in 0..stage.len() {
+                    let s = stage.support_point(i);
+                    let v = q.eval(s, stage.action(i), &mut qws);
+                    if !v.is_finite() || !stage.eval(s).is_finite() {
+                        return Err((
+                            format!("policy.value.stages[{t}] at support[{i}]"),
+                            "gives a non-finite Q or V".into(),
+                        ));
+                    }
                 }
             }
         }
@@ -459,43 +506,65 @@ impl LearnedModel {
             .reward
             .to_se_sum()
             .map_err(|e| err("policy.reward", e.to_string()))?;
-        if !(p.gamma > 0.0 && p.gamma < 1.0) {
-            return Err(err(
-                "policy.gamma",
-                format!("is {}, must be in (0, 1)", p.gamma),
-            ));
-        }
         p.action_box
             .validate(da)
             .map_err(|e| err("policy.action_box", e.to_string()))?;
         let v = &p.value;
         let support = flatten(&v.support, ds, "policy.value.support")?;
-        let actions = flatten(&v.actions, da, "policy.value.actions")?;
-        if v.values.len() != v.support.len() || v.actions.len() != v.support.len() {
-            return Err(err(
-                "policy.value",
-                format!(
-                    "{} support points, {} values, {} actions",
-                    v.support.len(),
-                    v.values.len(),
-                    v.actions.len()
-                ),
-            ));
+        let n = v.support.len();
+        match (p.plan, v.stages.len()) {
+            (_, 0) => return Err(err("policy.value.stages", "is empty".into())),
+            (PlanRecord::Discounted { gamma }, _) if !(gamma > 0.0 && gamma < 1.0) => {
+                return Err(err(
+                    "policy.plan.gamma",
+                    format!("is {gamma}, must be in (0, 1)"),
+                ))
+            }
+            (PlanRecord::Discounted { .. }, k) if k != 1 => {
+                return Err(err(
+                    "policy.value.stages",
+                    format!("has {k} stages; a discounted plan has one"),
+                ))
+            }
+            _ => {}
         }
-        let mut value = ValueFunction::new(ds, da, support, v.hyperparameters.clone())
+        let basis = ValueBasis::new(ds, da, support, v.hyperparameters.clone(), v.prior)
             .map_err(|e| err("policy.value", e.to_string()))?;
-        value
-            .set_values(&v.values)
-            .map_err(|e| err("policy.value.values", e.to_string()))?;
-        value
-            .set_actions(&actions)
-            .map_err(|e| err("policy.value.actions", e.to_string()))?;
+        let mut stages = Vec::with_capacity(v.stages.len());
+        for (t, record) in v.stages.iter().enumerate() {
+            let field = format!("policy.value.stages[{t}]");
+            if record.values.len() != n || record.actions.len() != n {
+                return Err(err(
+                    &field,
+                    format!(
+                        "{} values and {} actions for {n} support points",
+                        record.values.len(),
+                        record.actions.len()
+                    ),
+                ));
+            }
+            let actions = flatten(&record.actions, da, &format!("{field}.actions"))?;
+            let mut value = ValueFunction::on(basis.clone());
+            value
+                .set_values(&record.values)
+                .map_err(|e| err(&format!("{field}.values"), e.to_string()))?;
+            value
+                .set_actions(&actions)
+                .map_err(|e| err(&format!("{field}.actions"), e.to_string()))?;
+            stages.push(value);
+        }
+        let plan = match p.plan {
+            PlanRecord::Episode => Plan::Episode { stages },
+            PlanRecord::Discounted { gamma } => Plan::Discounted {
+                gamma,
+                value: stages.remove(0),
+            },
+        };
         Ok(Policy {
             reward_spec: p.reward,
             reward,
-            gamma: p.gamma,
             action_box: p.action_box,
-            value,
+            plan,
         })
     }
 }

@@ -6,8 +6,9 @@ use crate::dynamics::{DynamicsFitConfig, DynamicsModel};
 use crate::gp::GpHyperparameters;
 use crate::halton::halton;
 use crate::model::{LearnedModel, Policy, RewardSpec};
+use crate::plan::Plan;
 use crate::policy::ActionBox;
-use crate::value::ValueFunction;
+use crate::value::{ValueFunction, ValuePrior};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -38,7 +39,8 @@ pub fn omni_drive_step(pose: [f64; 3], wheels: [f64; 3], dt: f64) -> [f64; 3] {
 
 /// A robot-sized learned model: `transitions` random transitions of the synthetic robot
 /// (0.5 s decisions), `support_points` Halton-spread support points around a 1 m forward
-/// task, and a value function fitted to a smooth guess, with a policy for the 1 m goal.
+/// task, and a value function (zero prior, discount 0.5) fitted to a smooth guess, with a
+/// policy for the 1 m goal.
 pub fn robot_model(transitions: usize, support_points: usize, seed: u64) -> LearnedModel {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut data = Transitions::new(3, 3);
@@ -76,8 +78,8 @@ pub fn robot_model(transitions: usize, support_points: usize, seed: u64) -> Lear
         signal_std: 1.0,
         noise_std: 0.1,
     };
-    let mut value =
-        ValueFunction::new(3, 3, support, hyper).unwrap_or_else(|e| panic!("synthetic value: {e}"));
+    let mut value = ValueFunction::new(3, 3, support, hyper, ValuePrior::Zero)
+        .unwrap_or_else(|e| panic!("synthetic value: {e}"));
     let values: Vec<f64> = (0..value.len())
         .map(|i| {
             let p = value.support_point(i);
@@ -107,12 +109,11 @@ pub fn robot_model(transitions: usize, support_points: usize, seed: u64) -> Lear
         policy: Some(Policy {
             reward_spec,
             reward,
-            gamma: 0.5,
             action_box: ActionBox {
                 lo: vec![-WHEEL_RPM_LIMIT; 3],
                 hi: vec![WHEEL_RPM_LIMIT; 3],
             },
-            value,
+            plan: Plan::Discounted { gamma: 0.5, value },
         }),
     }
 }

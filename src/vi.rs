@@ -1,28 +1,50 @@
-//! Value iteration over the support points (Algorithm 1, lines 4–8):
-//! `V^{k+1}(s_i) = max_a Q^k(s_i, a)` for every support point, in parallel, then refit `β`,
-//! until the largest change is below a tolerance or the sweep cap is reached.
+//! Value iteration over the support points (Algorithm 1, lines 4–8), in two forms:
+//!
+//! - [`value_iteration`]: the discounted fixed point, `V^{k+1}(s_i) = max_a Q^k(s_i, a)` for
+//!   every support point, in parallel, then refit `β`, until the largest change is below a
+//!   tolerance or the sweep cap is reached.
+//! - [`backward_induction`]: the finite horizon of an episode's `T` decisions, undiscounted:
+//!   `V_T = 0`, `V_t(s_i) = max_a E[R(s')] + E[V_{t+1}(s')]`, one sweep per decision, each
+//!   stage's search warm-started from the stage after it.
 
 use crate::dynamics::DynamicsModel;
 use crate::expectation::SeSum;
 use crate::gp::GpError;
 use crate::policy::search::{SearchError, MAX_WARM_STARTS};
 use crate::policy::{ActionBox, ActionSearch, ActionValue, SearchConfig};
-use crate::value::ValueFunction;
+use crate::value::{ValueBasis, ValueFunction};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 use thiserror::Error;
+
+/// What value iteration optimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Objective {
+    /// The undiscounted sum of the rewards over the episode's decisions, by backward
+    /// induction: one value function per decision (see [`crate::plan::Plan::Episode`]).
+    Episode,
+    /// The discounted sum over an unbounded future, `γ = exp(−Δt / horizon_s)` for a decision
+    /// interval `Δt`: one stationary value function.
+    Discounted,
+}
 
 /// Settings of value iteration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ViConfig {
-    /// Discount factor `γ` in `(0, 1)`.
-    pub gamma: f64,
+    /// The finite-horizon episode return, or a discounted one.
+    pub objective: Objective,
+    /// Discounted objective: the time constant of the discount in seconds, so that the same
+    /// setting plans as far ahead at any decision interval.
+    pub horizon_s: f64,
     /// Converged when `max_i |V^{k+1}(s_i) − V^k(s_i)|` is below this.
     pub tolerance: f64,
     /// Most sweeps.
     pub max_sweeps: usize,
-    /// Clip the targets to `[0, reward_max / (1 − γ)]`, the range of a true value.
+    /// Clip the targets to the range of a true value: `[0, reward_max / (1 − γ)]`, or
+    /// `[0, reward_max · decisions left]` for an episode.
     pub clip_values: bool,
     /// Largest immediate reward (1 for the saturating reward).
     pub reward_max: f64,
@@ -33,13 +55,21 @@ pub struct ViConfig {
 impl Default for ViConfig {
     fn default() -> Self {
         Self {
-            gamma: 0.5,
+            objective: Objective::Episode,
+            horizon_s: 1.0,
             tolerance: 1e-4,
             max_sweeps: 100,
             clip_values: true,
             reward_max: 1.0,
             search: SearchConfig::default(),
         }
+    }
+}
+
+impl ViConfig {
+    /// The discount per decision of `decision_s` seconds: `exp(−decision_s / horizon_s)`.
+    pub fn gamma_for(&self, decision_s: f64) -> f64 {
+        (-decision_s / self.horizon_s).exp()
     }
 }
 
@@ -68,14 +98,15 @@ pub enum ViError {
     Dimension(String),
 }
 
-/// Runs value iteration on `value`'s support points, updating its values, weights and stored
-/// optimal actions in place.
+/// Runs discounted value iteration (discount `gamma`) on `value`'s support points, updating its
+/// values, weights and stored optimal actions in place.
 pub fn value_iteration(
     dynamics: &DynamicsModel,
     reward: &SeSum,
     value: &mut ValueFunction,
     action_box: &ActionBox,
     config: &ViConfig,
+    gamma: f64,
 ) -> Result<ViReport, ViError> {
     let (ds, da) = (dynamics.state_dim(), dynamics.action_dim());
     if value.state_dim() != ds || value.action_dim() != da || reward.state_dim() != ds {
@@ -88,7 +119,7 @@ pub fn value_iteration(
     }
     // Validate once so that the per-worker constructions below cannot fail.
     let prototype = ActionSearch::new(dynamics, action_box.clone(), config.search.clone())?;
-    let upper = config.reward_max / (1.0 - config.gamma);
+    let upper = config.reward_max / (1.0 - gamma);
     let n = value.len();
     let mut new_values = vec![0.0; n];
     let mut new_actions = vec![0.0; n * da];
@@ -101,8 +132,8 @@ pub fn value_iteration(
         let q = ActionValue {
             dynamics,
             reward,
-            value: Some(value.as_se_sum()),
-            gamma: config.gamma,
+            value: Some(value),
+            gamma,
         };
         let current: &ValueFunction = value;
         new_values
@@ -140,4 +171,100 @@ pub fn value_iteration(
         }
     }
     Ok(report)
+}
+
+/// Backward induction over `decisions` stages on `basis`'s support points: returns
+/// `V_0 … V_{decisions−1}` with each stage's optimal actions. Each stage's multi-start search is
+/// warm-started from the stage after it at the same point and from `warm` (a previous plan's
+/// stage of the same decision, or its nearest, at the nearest support point).
+pub fn backward_induction(
+    dynamics: &DynamicsModel,
+    reward: &SeSum,
+    basis: &Arc<ValueBasis>,
+    warm: Option<&[ValueFunction]>,
+    action_box: &ActionBox,
+    config: &ViConfig,
+    decisions: usize,
+) -> Result<(Vec<ValueFunction>, ViReport), ViError> {
+    let ds = dynamics.state_dim();
+    let da = dynamics.action_dim();
+    if basis.support().len() / basis.len() != ds || reward.state_dim() != ds {
+        return Err(ViError::Dimension(format!(
+            "dynamics {ds}+{da}, support rows of {}, reward {}",
+            basis.support().len() / basis.len(),
+            reward.state_dim()
+        )));
+    }
+    if decisions == 0 {
+        return Err(ViError::Dimension("an episode of zero decisions".into()));
+    }
+    let prototype = ActionSearch::new(dynamics, action_box.clone(), config.search.clone())?;
+    let n = basis.len();
+    let mut new_values = vec![0.0; n];
+    let mut new_actions = vec![0.0; n * da];
+    // Where a previous plan's point lies in this one's support (its nearest point).
+    let warm_index: Vec<usize> = match warm {
+        Some(w) if !w.is_empty() => (0..n)
+            .map(|i| w[0].nearest_support(basis.support_point(i)))
+            .collect(),
+        _ => Vec::new(),
+    };
+    let mut stages: Vec<ValueFunction> = Vec::with_capacity(decisions);
+    for t in (0..decisions).rev() {
+        let next = stages.last();
+        let q = ActionValue {
+            dynamics,
+            reward,
+            value: next,
+            gamma: 1.0,
+        };
+        let upper = config.reward_max * (decisions - t) as f64;
+        let previous = warm
+            .filter(|w| !w.is_empty())
+            .map(|w| &w[t.min(w.len() - 1)]);
+        new_values
+            .par_iter_mut()
+            .zip(new_actions.par_chunks_mut(da))
+            .enumerate()
+            .for_each_init(
+                || prototype.clone(),
+                |search, (i, (v, a))| {
+                    let s = basis.support_point(i);
+                    let mut starts: [&[f64]; 2] = [&[], &[]];
+                    let mut count = 0;
+                    if let Some(next) = next {
+                        starts[count] = next.action(i);
+                        count += 1;
+                    }
+                    if let Some(p) = previous {
+                        starts[count] = p.action(warm_index[i]);
+                        count += 1;
+                    }
+                    debug_assert!(count <= MAX_WARM_STARTS);
+                    let outcome = search.search(&q, s, &starts[..count], a);
+                    let mut target = if outcome.value.is_finite() {
+                        outcome.value
+                    } else {
+                        0.0
+                    };
+                    if config.clip_values {
+                        target = target.clamp(0.0, upper);
+                    }
+                    *v = target;
+                },
+            );
+        let mut stage = ValueFunction::on(basis.clone());
+        stage.set_values(&new_values)?;
+        stage.set_actions(&new_actions)?;
+        stages.push(stage);
+    }
+    stages.reverse();
+    Ok((
+        stages,
+        ViReport {
+            sweeps: decisions,
+            max_change: 0.0,
+            converged: true,
+        },
+    ))
 }

@@ -9,9 +9,10 @@ use pvi::data::transitions::Transitions;
 use pvi::dynamics::{DynamicsFitConfig, DynamicsModel, LinearMean};
 use pvi::gp::GpHyperparameters;
 use pvi::model::{LearnedModel, Policy, RewardSpec};
+use pvi::plan::Plan;
 use pvi::policy::{ActionBox, QWorkspace};
 use pvi::synthetic::{omni_drive_step, WHEEL_RPM_LIMIT};
-use pvi::value::ValueFunction;
+use pvi::value::{ValueFunction, ValuePrior};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::{FRAC_PI_2, PI};
@@ -507,7 +508,9 @@ fn model_with_policy(dynamics: DynamicsModel, seed: u64) -> LearnedModel {
         signal_std: 1.0,
         noise_std: 0.1,
     };
-    let mut value = ValueFunction::new(6, 3, support, hyper).unwrap();
+    // The learner's default prior (the average), so the round-off bound covers its terms too.
+    let prior = ValuePrior::Average { mass: 0.01 };
+    let mut value = ValueFunction::new(6, 3, support, hyper, prior).unwrap();
     let values: Vec<f64> = (0..value.len())
         .map(|i| {
             let p = value.support_point(i);
@@ -531,12 +534,11 @@ fn model_with_policy(dynamics: DynamicsModel, seed: u64) -> LearnedModel {
         policy: Some(Policy {
             reward_spec,
             reward,
-            gamma: 0.5,
             action_box: ActionBox {
                 lo: vec![-WHEEL_RPM_LIMIT; 3],
                 hi: vec![WHEEL_RPM_LIMIT; 3],
             },
-            value,
+            plan: Plan::Discounted { gamma: 0.5, value },
         }),
     }
 }
@@ -551,15 +553,15 @@ fn q_roundoff(model: &LearnedModel, s: &[f64], a: &[f64], ws: &QWorkspace) -> f6
     let (mut rm, mut rv, mut vm, mut vv) =
         (vec![0.0; ds], vec![0.0; ds], vec![0.0; ds], vec![0.0; ds]);
     let r = policy.reward.expect(&mean, &var, &mut rm, &mut rv);
-    let v = policy
-        .value
-        .as_se_sum()
-        .expect(&mean, &var, &mut vm, &mut vv);
+    let Plan::Discounted { gamma, value } = &policy.plan else {
+        panic!("model_with_policy builds a discounted plan");
+    };
+    let v = value.expect(&mean, &var, &mut vm, &mut vv);
     let (err_mean, err_var) = roundoff(&model.dynamics, s, a);
-    let mut err = 16.0 * f64::EPSILON * (r.abs() + policy.gamma * v.abs());
+    let mut err = 16.0 * f64::EPSILON * (r.abs() + gamma * v.abs());
     for j in 0..ds {
-        err += (rm[j] + policy.gamma * vm[j]).abs() * err_mean[j];
-        err += (rv[j] + policy.gamma * vv[j]).abs() * err_var[j];
+        err += (rm[j] + gamma * vm[j]).abs() * err_mean[j];
+        err += (rv[j] + gamma * vv[j]).abs() * err_var[j];
     }
     err
 }
@@ -589,7 +591,7 @@ fn q_gradient_matches_finite_differences_with_every_option_combination() {
     for (i, (label, config)) in combinations().into_iter().enumerate() {
         let dynamics = DynamicsModel::fit(&data, &config).unwrap();
         let model = model_with_policy(dynamics, 52 + i as u64);
-        let q = model.action_value().unwrap();
+        let q = model.action_value(0).unwrap();
         let mut ws = QWorkspace::new(&model.dynamics);
         let mut grad = [0.0; 3];
         let mut largest: f64 = 0.0;
@@ -646,8 +648,8 @@ fn model_file_round_trips_with_every_option_combination() {
             assert_eq!(a.mean, b.mean, "{label}");
         }
         let (q1, q2) = (
-            model.action_value().unwrap(),
-            loaded.action_value().unwrap(),
+            model.action_value(0).unwrap(),
+            loaded.action_value(0).unwrap(),
         );
         let (mut w1, mut w2) = (
             QWorkspace::new(&model.dynamics),

@@ -138,30 +138,31 @@ fn robot_moves_one_metre_left_within_two_centimetres() {
 #[test]
 fn config_errors_name_the_key() {
     let path = config_path("mountain-car.toml");
-    let e = pvi::config::load::<RunConfig>(&path, &["learner.vi.gama=0.5".into()]).unwrap_err();
+    let e = pvi::config::load::<RunConfig>(&path, &["learner.vi.horizon=2".into()]).unwrap_err();
     assert!(
         matches!(&e, ConfigError::UnknownKey { key, origin: Some(o), .. }
-            if key == "learner.vi.gama" && o == "learner.vi.gama=0.5"),
+            if key == "learner.vi.horizon" && o == "learner.vi.horizon=2"),
         "{e:?}"
     );
     let message = e.to_string();
     assert!(
-        message.contains("learner.vi.gama") && message.contains("gamma"),
+        message.contains("learner.vi.horizon") && message.contains("horizon_s"),
         "{message}"
     );
 
-    let e = pvi::config::load::<RunConfig>(&path, &["learner.vi.gamma=1.5".into()]).unwrap_err();
+    let e =
+        pvi::config::load::<RunConfig>(&path, &["learner.vi.horizon_s=-1.5".into()]).unwrap_err();
     assert!(
-        matches!(&e, ConfigError::Invalid { key, .. } if key == "learner.vi.gamma"),
+        matches!(&e, ConfigError::Invalid { key, .. } if key == "learner.vi.horizon_s"),
         "{e:?}"
     );
     let message = e.to_string();
     assert!(
-        message.contains("`learner.vi.gamma`") && message.contains("1.5"),
+        message.contains("`learner.vi.horizon_s`") && message.contains("-1.5"),
         "{message}"
     );
     // The same value in range loads.
-    pvi::config::load::<RunConfig>(&path, &["learner.vi.gamma=0.5".into()]).unwrap();
+    pvi::config::load::<RunConfig>(&path, &["learner.vi.horizon_s=1.5".into()]).unwrap();
 }
 
 fn pvi(args: &[&str], extra: &[&Path]) -> std::process::Output {

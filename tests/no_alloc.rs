@@ -25,7 +25,8 @@ fn the_counter_sees_allocations() {
 fn q_gradient_and_action_search_do_not_allocate() {
     let model = robot_model(30, 250, 11);
     let policy = model.policy.as_ref().unwrap();
-    let q = model.action_value().unwrap();
+    let q = model.action_value(0).unwrap();
+    let value = &policy.plan.stages()[0];
     let mut ws = QWorkspace::new(&model.dynamics);
     let mut search = ActionSearch::new(
         &model.dynamics,
@@ -41,8 +42,8 @@ fn q_gradient_and_action_search_do_not_allocate() {
             let s = [i as f64 / 200.0, 0.01, -0.02];
             sink += q.eval(&s, &[100.0, -200.0, 300.0], &mut ws);
             sink += q.eval_with_gradient(&s, &[100.0, -200.0, 300.0], &mut ws, &mut grad);
-            let nearest = policy.value.nearest_support(&s);
-            let warm = policy.value.action(nearest);
+            let nearest = value.nearest_support(&s);
+            let warm = value.action(nearest);
             sink += search.refine(&q, &s, warm, &mut action).value;
             sink += search
                 .search(&q, &s, &[warm, &action.clone()], &mut action)
@@ -73,18 +74,71 @@ fn the_controller_does_not_allocate_once_a_model_is_installed() {
                     controller.reset_episode();
                 }
                 let s = [(i % 100) as f64 / 100.0, 0.02, -0.01];
-                let d = controller.act(&s, &mut action);
+                let d = controller.act(&s, i % 100, &mut action);
                 sources_ok &=
                     d.source == ActionSource::Policy && action.iter().all(|a| a.is_finite());
             }
             // Invalid states take the safe path, also without allocating.
-            let d = controller.act(&[f64::NAN, 0.0, 0.0], &mut action);
+            let d = controller.act(&[f64::NAN, 0.0, 0.0], 0, &mut action);
             sources_ok &= d.source == ActionSource::Safe && action == [0.0; 3];
         });
         assert!(sources_ok, "multi_start {multi_start}");
         assert_eq!(
             n, 0,
             "{n} allocations in Controller::act (multi_start {multi_start})"
+        );
+    }
+}
+
+/// A model learned on the robot task by the default learner: an episode plan (one value
+/// function per decision) with the average prior, on the 6-D pose-velocity state.
+fn learned_robot_model() -> pvi::model::LearnedModel {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml");
+    let config: pvi::learn::RunConfig =
+        pvi::config::load(&path, &["episodes.count=2".into()]).unwrap();
+    pvi::learn::learn(&config, 3, |_| {})
+        .unwrap()
+        .model
+        .unwrap()
+}
+
+#[test]
+fn the_controller_does_not_allocate_on_an_episode_plan() {
+    use pvi::plan::Plan;
+    use pvi::policy::{ActionSource, Controller, ControllerConfig};
+    let model = learned_robot_model();
+    let policy = model.policy.as_ref().unwrap();
+    let Plan::Episode { stages } = &policy.plan else {
+        panic!("the robot config learns an episode plan");
+    };
+    let decisions = stages.len();
+    assert!(decisions > 1);
+    assert!(matches!(
+        stages[0].prior(),
+        pvi::value::ValuePrior::Average { .. }
+    ));
+    for multi_start in [false, true] {
+        let config = ControllerConfig {
+            multi_start,
+            ..Default::default()
+        };
+        let mut controller = Controller::new(6, policy.action_box.clone(), config, 1);
+        controller.set_model(model.clone()).unwrap();
+        let mut action = [0.0; 3];
+        let mut sources_ok = true;
+        let n = allocations_during(|| {
+            // Past the horizon too: the last decision's Q serves the steps after it.
+            for step in 0..decisions + 3 {
+                let s = [step as f64 / decisions as f64, 0.01, 0.0, 0.2, 0.0, 0.0];
+                let d = controller.act(&s, step, &mut action);
+                sources_ok &=
+                    d.source == ActionSource::Policy && action.iter().all(|a| a.is_finite());
+            }
+        });
+        assert!(sources_ok, "multi_start {multi_start}");
+        assert_eq!(
+            n, 0,
+            "{n} allocations in Controller::act on an episode plan"
         );
     }
 }

@@ -157,19 +157,16 @@ fn apply_mutations(base: &[u8], mutations: &[Mutation]) -> Vec<u8> {
 /// Checks an accepted model: `Q(s, a)` is finite on a few states and actions in its box.
 /// Returns a description of the first non-finite value.
 fn q_problem(model: &LearnedModel) -> Option<String> {
-    let q = model.action_value()?;
+    let q = model.action_value(0)?;
     let policy = model.policy.as_ref()?;
+    let value = &policy.plan.stages()[0];
     let ds = model.dynamics.state_dim();
     let da = model.dynamics.action_dim();
     let (lo, hi) = (&policy.action_box.lo, &policy.action_box.hi);
     let mut states: Vec<Vec<f64>> = vec![vec![0.0; ds], policy.reward_spec.goal.clone()];
-    let support = policy.value.support();
-    for k in [
-        0,
-        policy.value.len() / 2,
-        policy.value.len().saturating_sub(1),
-    ] {
-        if k < policy.value.len() {
+    let support = value.support();
+    for k in [0, value.len() / 2, value.len().saturating_sub(1)] {
+        if k < value.len() {
             states.push(support[k * ds..(k + 1) * ds].to_vec());
         }
     }
@@ -183,7 +180,7 @@ fn q_problem(model: &LearnedModel) -> Option<String> {
     actions.push(safe);
     let mut ws = QWorkspace::new(&model.dynamics);
     for s in &states {
-        let v = policy.value.eval(s);
+        let v = value.eval(s);
         if !v.is_finite() {
             return Some(format!("V(s = {s:?}) = {v}"));
         }
@@ -266,7 +263,7 @@ fn assert_refused_naming(overrides: &[String], key: &str) -> Result<(), TestCase
     match load_mc(overrides) {
         Ok(c) => Err(TestCaseError::fail(format!(
             "{overrides:?} accepted: {:?}",
-            (c.learner.vi.gamma, c.episodes.count, c.task.cost_width)
+            (c.learner.vi.horizon_s, c.episodes.count, c.task.cost_width)
         ))),
         Err(e) => {
             let msg = e.to_string();
@@ -374,7 +371,7 @@ fn toml_like() -> impl Strategy<Value = String> {
         Just("[[x]]\n".to_string()),
         Just("kind = \"mountain-car\"\n".to_string()),
         Just("kind = \"robotino\"\n".to_string()),
-        Just("gamma = ".to_string()),
+        Just("horizon_s = ".to_string()),
         Just("a.b.c = 1\n".to_string()),
         Just("=".to_string()),
         Just("\"".to_string()),
@@ -536,11 +533,11 @@ fn committed_configs_parse() {
         assert_eq!(c, d, "{name}");
     }
     let mc: RunConfig = config::load(&config_path("mountain-car.toml"), &[]).unwrap();
-    assert_eq!(mc.learner.vi.gamma, 0.9);
+    assert_eq!(mc.learner.vi.objective, pvi::vi::Objective::Episode);
     assert_eq!(mc.episodes.count, 3);
     assert_eq!(mc.task.cost_width, Some(0.15));
     let rb: RunConfig = config::load(&config_path("robotino.toml"), &[]).unwrap();
-    assert_eq!(rb.learner.vi.gamma, 0.15);
+    assert_eq!(rb.learner.vi.objective, pvi::vi::Objective::Episode);
     assert_eq!(rb.episodes.count, 5);
     assert_eq!(rb.task.cost_width, Some(0.25));
 }
@@ -713,9 +710,9 @@ proptest! {
     /// In-range numeric overrides are accepted and land in the typed value.
     #[test]
     fn config_valid_overrides_reflected(
-        gamma in prop_oneof![
-            (0.0..1.0f64).prop_filter("gamma > 0", |g| *g > 0.0),
-            prop::sample::select(vec![f64::MIN_POSITIVE, 5e-324, 1e-300, 0.5, 1.0 - f64::EPSILON / 2.0]),
+        horizon in prop_oneof![
+            (0.0..1e6f64).prop_filter("horizon > 0", |g| *g > 0.0),
+            prop::sample::select(vec![f64::MIN_POSITIVE, 5e-324, 1e-300, 0.5, 1e6 * (1.0 - f64::EPSILON)]),
         ],
         count in 1usize..20,
         cost_width in (0.01..1.0f64).prop_filter("in (0.01, 1)", |c| *c > 0.01),
@@ -725,7 +722,7 @@ proptest! {
         robotino in any::<bool>(),
     ) {
         let mut overrides = vec![
-            format!("learner.vi.gamma={gamma:?}"),
+            format!("learner.vi.horizon_s={horizon:?}"),
             format!("episodes.count={count}"),
             format!("task.cost_width = {cost_width:?}"),
         ];
@@ -735,7 +732,7 @@ proptest! {
         let (name, text) = &committed_configs()[usize::from(robotino)];
         let c: RunConfig = config::from_str_with_overrides(text, name, &overrides)
             .map_err(|e| TestCaseError::fail(format!("{overrides:?}: {e}")))?;
-        prop_assert_eq!(c.learner.vi.gamma.to_bits(), gamma.to_bits());
+        prop_assert_eq!(c.learner.vi.horizon_s.to_bits(), horizon.to_bits());
         prop_assert_eq!(c.episodes.count, count);
         prop_assert_eq!(c.task.cost_width.map(f64::to_bits), Some(cost_width.to_bits()));
         if let Some(t) = tolerance { prop_assert_eq!(c.learner.vi.tolerance.to_bits(), t.to_bits()); }
@@ -743,13 +740,13 @@ proptest! {
         if let Some(d) = decisions { prop_assert_eq!(c.task.decisions, d); }
     }
 
-    /// `learner.vi.gamma` outside (0, 1), or not a number, is refused naming the key.
+    /// `learner.vi.horizon_s` outside (0, 1e6), or not a number, is refused naming the key.
     #[test]
-    fn config_bad_gamma_refused(
+    fn config_bad_horizon_refused(
         value in prop_oneof![
-            (1.0..1e308f64).prop_map(|g| format!("{g:?}")),
+            (1e6..1e308f64).prop_map(|g| format!("{g:?}")),
             (-1e308..=0.0f64).prop_map(|g| format!("{g:?}")),
-            (1i64..i64::MAX).prop_map(|g| g.to_string()),
+            (1_000_000i64..i64::MAX).prop_map(|g| g.to_string()),
             (i64::MIN..=0i64).prop_map(|g| g.to_string()),
             Just("-0.0".to_string()),
             Just("nan".to_string()),
@@ -762,7 +759,7 @@ proptest! {
             "\"[0-9.]{1,5}\"",
         ],
     ) {
-        assert_refused_naming(&[format!("learner.vi.gamma={value}")], "learner.vi.gamma")?;
+        assert_refused_naming(&[format!("learner.vi.horizon_s={value}")], "learner.vi.horizon_s")?;
     }
 
     /// `episodes.count` negative, zero, too large, fractional or not a number: refused naming it.
@@ -802,14 +799,15 @@ proptest! {
     fn config_unknown_key_refused(
         ident in identifier().prop_filter("not a known key", |k| ![
             "dynamics", "value", "support", "vi",
-            "gamma", "tolerance", "max_sweeps", "clip_values", "reward_max", "search",
+            "objective", "horizon_s", "tolerance", "max_sweeps", "clip_values", "reward_max",
+            "search",
         ].contains(&k.as_str())),
         under_vi in any::<bool>(),
-        gamma_first in any::<bool>(),
+        horizon_first in any::<bool>(),
     ) {
         let key = if under_vi { format!("learner.vi.{ident}") } else { format!("learner.{ident}") };
         let mut overrides = Vec::new();
-        if gamma_first { overrides.push("learner.vi.gamma=0.5".to_string()); }
+        if horizon_first { overrides.push("learner.vi.horizon_s=0.5".to_string()); }
         overrides.push(format!("{key}=1"));
         let e = load_mc(&overrides).expect_err("unknown key accepted");
         let is_unknown = matches!(e, ConfigError::UnknownKey { .. });
@@ -939,7 +937,10 @@ fn gap_reward_tiny_weight_square_overflows() {
 /// A finite value of 1e308 gives non-finite weights `β = (K + σn² I)⁻¹ V`.
 #[test]
 fn gap_value_weights_overflow() {
-    check_single_edit(&json_path(&["policy", "value", "values", "0"]), 1e308);
+    check_single_edit(
+        &json_path(&["policy", "value", "stages", "0", "values", "0"]),
+        1e308,
+    );
 }
 
 /// Exhaustive over one model: every edit of [`model_field_edits`] (and a few more magnitudes) on

@@ -5,15 +5,16 @@
 use pvi::dynamics::DynamicsModel;
 use pvi::expectation::SeSum;
 use pvi::model::LearnedModel;
+use pvi::plan::Plan;
 use pvi::policy::{ActionBox, ActionSearch, ActionValue, QWorkspace, SearchConfig};
 use pvi::synthetic::{robot_model, WHEEL_RPM_LIMIT};
-use pvi::value::ValueFunction;
-use pvi::vi::{value_iteration, ViConfig};
+use pvi::value::{ValueBasis, ValueFunction, ValuePrior};
+use pvi::vi::{backward_induction, value_iteration, ViConfig};
 
 #[test]
 fn q_gradient_matches_finite_differences() {
     let model = robot_model(30, 250, 3);
-    let q = model.action_value().unwrap();
+    let q = model.action_value(0).unwrap();
     let mut ws = QWorkspace::new(&model.dynamics);
     let mut grad = [0.0; 3];
     for (s, a) in [
@@ -43,7 +44,7 @@ fn q_gradient_matches_finite_differences() {
 fn search_finds_the_brute_force_maximum() {
     let model = robot_model(30, 250, 5);
     let policy = model.policy.as_ref().unwrap();
-    let q = model.action_value().unwrap();
+    let q = model.action_value(0).unwrap();
     let mut search = ActionSearch::new(
         &model.dynamics,
         policy.action_box.clone(),
@@ -99,56 +100,162 @@ fn integrator() -> (DynamicsModel, SeSum, ActionBox) {
     (dynamics, reward, action_box)
 }
 
+fn integrator_hyper() -> pvi::gp::GpHyperparameters {
+    pvi::gp::GpHyperparameters {
+        lengthscales: vec![0.15],
+        signal_std: 1.0,
+        noise_std: 0.1,
+    }
+}
+
+const PRIORS: [ValuePrior; 2] = [ValuePrior::Zero, ValuePrior::Average { mass: 0.01 }];
+
 #[test]
 fn value_iteration_satisfies_the_bellman_equation() {
     let (dynamics, reward, action_box) = integrator();
     let support: Vec<f64> = (0..21).map(|i| -1.0 + 0.1 * i as f64).collect();
-    let hyper = pvi::gp::GpHyperparameters {
-        lengthscales: vec![0.15],
-        signal_std: 1.0,
-        noise_std: 0.1,
-    };
-    let mut value = ValueFunction::new(1, 1, support, hyper).unwrap();
-    let config = ViConfig {
-        gamma: 0.8,
-        tolerance: 1e-6,
-        max_sweeps: 300,
-        ..Default::default()
-    };
-    let report = value_iteration(&dynamics, &reward, &mut value, &action_box, &config).unwrap();
-    assert!(report.converged, "{report:?}");
-    let q = ActionValue {
-        dynamics: &dynamics,
-        reward: &reward,
-        value: Some(value.as_se_sum()),
-        gamma: config.gamma,
-    };
-    let mut ws = QWorkspace::new(&dynamics);
-    let upper = 1.0 / (1.0 - config.gamma);
-    for i in 0..value.len() {
-        let s = value.support_point(i).to_vec();
-        // Oracle for the max: a fine grid over the action.
-        let best = (0..=400)
-            .map(|k| {
-                q.eval(&s, &[-1.0 + k as f64 / 200.0], &mut ws)
-                    .clamp(0.0, upper)
-            })
-            .fold(f64::NEG_INFINITY, f64::max);
+    for prior in PRIORS {
+        let mut value =
+            ValueFunction::new(1, 1, support.clone(), integrator_hyper(), prior).unwrap();
+        let config = ViConfig {
+            tolerance: 1e-6,
+            max_sweeps: 300,
+            ..Default::default()
+        };
+        let gamma = 0.8;
+        let report =
+            value_iteration(&dynamics, &reward, &mut value, &action_box, &config, gamma).unwrap();
+        assert!(report.converged, "{prior:?}: {report:?}");
+        let q = ActionValue {
+            dynamics: &dynamics,
+            reward: &reward,
+            value: Some(&value),
+            gamma,
+        };
+        let mut ws = QWorkspace::new(&dynamics);
+        let upper = 1.0 / (1.0 - gamma);
+        for i in 0..value.len() {
+            let s = value.support_point(i).to_vec();
+            // Oracle for the max: a fine grid over the action.
+            let best = (0..=400)
+                .map(|k| {
+                    q.eval(&s, &[-1.0 + k as f64 / 200.0], &mut ws)
+                        .clamp(0.0, upper)
+                })
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert!(
+                (value.values()[i] - best).abs() < 1e-4,
+                "{prior:?}: V(s_{i}) = {} vs max_a Q = {best}",
+                value.values()[i]
+            );
+            // The stored action drives toward the goal.
+            let a = value.action(i)[0];
+            if s[0] > 0.15 {
+                assert!(
+                    a < -0.5,
+                    "{prior:?}: at {s:?} the action {a} does not head for 0"
+                );
+            } else if s[0] < -0.15 {
+                assert!(
+                    a > 0.5,
+                    "{prior:?}: at {s:?} the action {a} does not head for 0"
+                );
+            }
+        }
+        // Values fall off with the distance from the goal.
         assert!(
-            (value.values()[i] - best).abs() < 1e-4,
-            "V(s_{i}) = {} vs max_a Q = {best}",
-            value.values()[i]
+            value.eval(&[0.0]) > value.eval(&[0.5]) && value.eval(&[0.5]) > value.eval(&[1.0]),
+            "{prior:?}"
         );
-        // The stored action drives toward the goal.
-        let a = value.action(i)[0];
-        if s[0] > 0.15 {
-            assert!(a < -0.5, "at {s:?} the action {a} does not head for 0");
-        } else if s[0] < -0.15 {
-            assert!(a > 0.5, "at {s:?} the action {a} does not head for 0");
+    }
+}
+
+/// The finite-horizon value of the exact integrator `s' = s + 0.1 a`, `|a| ≤ 1`, reward
+/// `exp(−s'²/(2·0.2²))`, by dynamic programming on a fine grid: the oracle of backward induction.
+fn integrator_dp(decisions: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let grid: Vec<f64> = (0..=2000).map(|i| -1.2 + 2.4 * i as f64 / 2000.0).collect();
+    let reward = |s: f64| (-s * s / (2.0 * 0.04)).exp();
+    let interp = |v: &[f64], s: f64| {
+        let x = ((s + 1.2) / 2.4 * 2000.0).clamp(0.0, 2000.0);
+        let i = (x.floor() as usize).min(1999);
+        v[i] + (v[i + 1] - v[i]) * (x - i as f64)
+    };
+    let mut values = vec![vec![0.0; grid.len()]; decisions + 1];
+    for t in (0..decisions).rev() {
+        for (k, s) in grid.iter().enumerate() {
+            values[t][k] = (0..=200)
+                .map(|j| {
+                    let next = s + 0.1 * (-1.0 + j as f64 / 100.0);
+                    reward(next) + interp(&values[t + 1], next)
+                })
+                .fold(f64::NEG_INFINITY, f64::max);
         }
     }
-    // Values fall off with the distance from the goal.
-    assert!(value.eval(&[0.0]) > value.eval(&[0.5]) && value.eval(&[0.5]) > value.eval(&[1.0]));
+    (grid, values)
+}
+
+#[test]
+fn backward_induction_matches_dynamic_programming_and_its_own_backups() {
+    let (dynamics, reward, action_box) = integrator();
+    let support: Vec<f64> = (0..21).map(|i| -1.0 + 0.1 * i as f64).collect();
+    let decisions = 6;
+    let (grid, truth) = integrator_dp(decisions);
+    let true_at = |t: usize, s: f64| {
+        let k = grid
+            .iter()
+            .position(|g| (g - s).abs() < 1e-9 || *g > s)
+            .unwrap();
+        truth[t][k]
+    };
+    for prior in PRIORS {
+        let basis = ValueBasis::new(1, 1, support.clone(), integrator_hyper(), prior).unwrap();
+        let config = ViConfig::default();
+        let (stages, report) = backward_induction(
+            &dynamics,
+            &reward,
+            &basis,
+            None,
+            &action_box,
+            &config,
+            decisions,
+        )
+        .unwrap();
+        assert_eq!((stages.len(), report.sweeps), (decisions, decisions));
+        let plan = Plan::Episode { stages };
+        let mut ws = QWorkspace::new(&dynamics);
+        for (t, stage) in plan.stages().iter().enumerate() {
+            let q = plan.action_value(&dynamics, &reward, t);
+            // The last decision has no value term: Q is the exact expected reward.
+            assert_eq!(q.value.is_none(), t == decisions - 1);
+            for i in 0..stage.len() {
+                let s = stage.support_point(i).to_vec();
+                let best = (0..=400)
+                    .map(|k| q.eval(&s, &[-1.0 + k as f64 / 200.0], &mut ws))
+                    .fold(f64::NEG_INFINITY, f64::max)
+                    .clamp(0.0, (decisions - t) as f64);
+                assert!(
+                    (stage.values()[i] - best).abs() < 1e-4,
+                    "{prior:?} stage {t}: V(s_{i}) = {} vs max_a Q_t = {best}",
+                    stage.values()[i]
+                );
+                // Against the exact dynamic programme: the GP value approximates it.
+                let exact = true_at(t, s[0]);
+                assert!(
+                    (stage.values()[i] - exact).abs() < 0.05 * (decisions - t) as f64,
+                    "{prior:?} stage {t} at {s:?}: {} vs exact {exact}",
+                    stage.values()[i]
+                );
+            }
+        }
+        // More decisions left is worth more (rewards are positive), at the goal and away.
+        for s in [0.0, 0.5] {
+            let v: Vec<f64> = plan.stages().iter().map(|st| st.eval(&[s])).collect();
+            assert!(v.windows(2).all(|w| w[0] > w[1]), "{prior:?} at {s}: {v:?}");
+        }
+        // Past the horizon, the last decision's Q.
+        let last = plan.action_value(&dynamics, &reward, decisions + 5);
+        assert!(last.value.is_none());
+    }
 }
 
 #[test]
@@ -160,8 +267,8 @@ fn model_round_trips_through_json_and_refuses_damage() {
     model.save_json(&path).unwrap();
     let loaded = LearnedModel::load_json(&path).unwrap();
     let (q1, q2) = (
-        model.action_value().unwrap(),
-        loaded.action_value().unwrap(),
+        model.action_value(0).unwrap(),
+        loaded.action_value(0).unwrap(),
     );
     let (mut w1, mut w2) = (
         QWorkspace::new(&model.dynamics),
@@ -190,11 +297,17 @@ fn model_round_trips_through_json_and_refuses_damage() {
     json["dynamics"][0]["lengthscales"] = serde_json::json!([1.0, 2.0]);
     expect_error(&json, "dynamics[0]");
     json = original.clone();
-    json["policy"]["gamma"] = serde_json::json!(1.5);
-    expect_error(&json, "policy.gamma");
+    json["policy"]["plan"]["gamma"] = serde_json::json!(1.5);
+    expect_error(&json, "policy.plan.gamma");
     json = original.clone();
-    json["policy"]["value"]["actions"][3] = serde_json::json!([1.0]);
-    expect_error(&json, "policy.value.actions[3]");
+    json["policy"]["value"]["stages"][0]["actions"][3] = serde_json::json!([1.0]);
+    expect_error(&json, "policy.value.stages[0].actions[3]");
+    json = original.clone();
+    json["policy"]["value"]["stages"] = serde_json::json!([]);
+    expect_error(&json, "policy.value.stages");
+    json = original.clone();
+    json["policy"]["value"]["prior"] = serde_json::json!({"kind": "average", "mass": -1.0});
+    expect_error(&json, "policy.value");
     json = original.clone();
     json["format_version"] = serde_json::json!(99);
     expect_error(&json, "format_version");
@@ -210,10 +323,69 @@ fn model_round_trips_through_json_and_refuses_damage() {
 }
 
 #[test]
+fn an_episode_plan_round_trips_through_json() {
+    let (dynamics, reward, action_box) = integrator();
+    let support: Vec<f64> = (0..21).map(|i| -1.0 + 0.1 * i as f64).collect();
+    let basis = ValueBasis::new(1, 1, support, integrator_hyper(), PRIORS[1]).unwrap();
+    let (stages, _) = backward_induction(
+        &dynamics,
+        &reward,
+        &basis,
+        None,
+        &action_box,
+        &ViConfig::default(),
+        4,
+    )
+    .unwrap();
+    let model = LearnedModel {
+        version: 3,
+        dynamics,
+        policy: Some(pvi::model::Policy {
+            reward_spec: pvi::model::RewardSpec {
+                goal: vec![0.0],
+                weights: vec![1.0],
+                cost_width: 0.2,
+            },
+            reward,
+            action_box,
+            plan: Plan::Episode { stages },
+        }),
+    };
+    let bytes = model.to_json_bytes();
+    let loaded = LearnedModel::from_json_bytes(&bytes, "episode-model").unwrap();
+    assert_eq!(model.to_file(), loaded.to_file());
+    let (mut w1, mut w2) = (
+        QWorkspace::new(&model.dynamics),
+        QWorkspace::new(&loaded.dynamics),
+    );
+    for step in 0..6 {
+        let (q1, q2) = (
+            model.action_value(step).unwrap(),
+            loaded.action_value(step).unwrap(),
+        );
+        let (a, b) = (
+            q1.eval(&[0.4], &[-0.3], &mut w1),
+            q2.eval(&[0.4], &[-0.3], &mut w2),
+        );
+        assert!((a - b).abs() < 1e-12, "step {step}: {a} vs {b}");
+    }
+    // A discounted plan carries exactly one stage.
+    let mut json: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+    json["policy"]["plan"] = serde_json::json!({"kind": "discounted", "gamma": 0.5});
+    let err = LearnedModel::from_json_bytes(&serde_json::to_vec(&json).unwrap(), "m")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("policy.value.stages") && err.contains("4 stages"),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_search_whose_q_is_not_finite_falls_back_to_the_safe_action() {
     let model = robot_model(30, 250, 5);
     let policy = model.policy.as_ref().unwrap();
-    let mut q = model.action_value().unwrap();
+    let mut q = model.action_value(0).unwrap();
     // A discount no validated model can carry: every Q value is NaN.
     q.gamma = f64::NAN;
     let mut ws = QWorkspace::new(&model.dynamics);

@@ -78,7 +78,9 @@ impl Server {
                 if query.step == 0 {
                     self.controller.reset_episode();
                 }
-                let decision = self.controller.act(query.state(), &mut self.action);
+                let decision =
+                    self.controller
+                        .act(query.state(), query.step as usize, &mut self.action);
                 let status = match decision.source {
                     ActionSource::Policy => ReplyStatus::Ok,
                     ActionSource::Exploration => ReplyStatus::Exploring,

@@ -67,8 +67,8 @@ pub fn run_episode(
     controller.reset_episode();
     plant.observe(&mut observation)?;
     task.state_of(&observation, &mut state);
-    for _ in 0..task.decisions {
-        let decision = controller.act(&state, &mut action);
+    for step in 0..task.decisions {
+        let decision = controller.act(&state, step, &mut action);
         if decision.source == ActionSource::Safe {
             safe_fallbacks += 1;
         }

@@ -1,17 +1,20 @@
 //! The work between two episodes (Algorithm 1, lines 3–8): fit the dynamics GPs on all
-//! transitions, pick support points, run value iteration, and package the model.
+//! transitions, pick support points, run value iteration (backward over the episode's decisions,
+//! or to the discounted fixed point), and package the model.
 
 use super::task::Task;
 use crate::config::{check_range, ensure, ValidationError};
 use crate::data::transitions::{Transitions, TransitionsError};
 use crate::dynamics::{DynamicsFitConfig, DynamicsModel};
+use crate::expectation::SeSum;
 use crate::gp::{GpError, GpHyperparameters};
 use crate::halton::halton;
 use crate::model::{LearnedModel, Policy};
-use crate::policy::{ActionSearch, ActionValue, SearchConfig};
+use crate::plan::Plan;
+use crate::policy::{ActionSearch, SearchConfig};
 use crate::support::SupportSet;
-use crate::value::ValueFunction;
-use crate::vi::{value_iteration, ViConfig, ViError};
+use crate::value::{ValueBasis, ValueFunction, ValuePrior};
+use crate::vi::{backward_induction, value_iteration, Objective, ViConfig, ViError};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use thiserror::Error;
@@ -28,6 +31,45 @@ pub struct ValueGpConfig {
     /// Noise standard deviation `σn`: large enough that the value GP does not overshoot (SPEC §9).
     #[serde(default = "default_value_noise")]
     pub noise_std: f64,
+    /// The GP's prior mean: `"average"` (the kernel-weighted average of the values; flat where
+    /// the values are, see `value`) or `"zero"` (the paper's).
+    #[serde(default = "default_prior")]
+    pub prior: PriorKind,
+    /// Average prior: kernel mass of its zero-valued pseudo-point (in units of one support point
+    /// at distance zero); where the nearby support points weigh less, the value falls to zero.
+    #[serde(default = "default_average_mass")]
+    pub average_mass: f64,
+}
+
+/// The value GP's prior mean, as configured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PriorKind {
+    /// Zero.
+    Zero,
+    /// The kernel-weighted average of the values.
+    Average,
+}
+
+impl ValueGpConfig {
+    /// The value GP's hyperparameters.
+    pub fn hyperparameters(&self) -> GpHyperparameters {
+        GpHyperparameters {
+            lengthscales: self.lengthscales.clone(),
+            signal_std: self.signal_std,
+            noise_std: self.noise_std,
+        }
+    }
+
+    /// The prior mean.
+    pub fn prior(&self) -> ValuePrior {
+        match self.prior {
+            PriorKind::Zero => ValuePrior::Zero,
+            PriorKind::Average => ValuePrior::Average {
+                mass: self.average_mass,
+            },
+        }
+    }
 }
 
 fn one() -> f64 {
@@ -35,6 +77,12 @@ fn one() -> f64 {
 }
 fn default_value_noise() -> f64 {
     0.1
+}
+fn default_prior() -> PriorKind {
+    PriorKind::Average
+}
+fn default_average_mass() -> f64 {
+    0.01
 }
 
 /// How support points are chosen.
@@ -47,6 +95,8 @@ pub struct SupportConfig {
     pub spread_candidates: usize,
     /// Add the states visited by rollouts of the policy on the learned model, then re-run VI.
     pub rollouts: bool,
+    /// Support points the spread candidates leave free for the rollouts' states.
+    pub rollout_share: f64,
     /// Most support points.
     pub max_points: usize,
 }
@@ -57,6 +107,7 @@ impl Default for SupportConfig {
             threshold: 0.025,
             spread_candidates: 2000,
             rollouts: true,
+            rollout_share: 0.0,
             max_points: 600,
         }
     }
@@ -74,7 +125,7 @@ pub struct LearnerConfig {
     /// Support points.
     #[serde(default)]
     pub support: SupportConfig,
-    /// Value iteration (`gamma` lives here).
+    /// Value iteration: the objective (episode or discounted) and the search at each point.
     #[serde(default)]
     pub vi: ViConfig,
 }
@@ -97,12 +148,22 @@ impl LearnerConfig {
         }
         check_range("value.signal_std", self.value.signal_std, 1e-9..=1e9)?;
         check_range("value.noise_std", self.value.noise_std, 1e-9..=1e9)?;
+        check_range("value.average_mass", self.value.average_mass, 1e-12..=1e3)?;
+        check_range(
+            "support.rollout_share",
+            self.support.rollout_share,
+            0.0..=1.0,
+        )?;
         check_range("support.threshold", self.support.threshold, 0.0..1.0)?;
         ensure(self.support.max_points > 0, "support.max_points", || {
             "must be positive".into()
         })?;
         use std::ops::Bound::Excluded;
-        check_range("vi.gamma", self.vi.gamma, (Excluded(0.0), Excluded(1.0)))?;
+        check_range(
+            "vi.horizon_s",
+            self.vi.horizon_s,
+            (Excluded(0.0), Excluded(1e6)),
+        )?;
         check_range("vi.tolerance", self.vi.tolerance, 0.0..=1e9)?;
         ensure(self.vi.max_sweeps > 0, "vi.max_sweeps", || {
             "must be positive".into()
@@ -135,9 +196,9 @@ pub struct LearnStats {
     pub transitions: usize,
     /// Support points of the value function.
     pub support_points: usize,
-    /// Value-iteration sweeps (all rounds).
+    /// Value-iteration sweeps (all rounds; one per decision for an episode plan).
     pub vi_sweeps: usize,
-    /// Whether the last value-iteration round converged.
+    /// Whether the last value-iteration round converged (always, for an episode plan).
     pub vi_converged: bool,
     /// Seconds spent fitting the dynamics.
     pub fit_seconds: f64,
@@ -169,6 +230,13 @@ pub struct Learner {
     data: Transitions,
     version: u64,
     previous: Option<LearnedModel>,
+}
+
+/// The value-iteration result of one round: the plan and its sweeps.
+struct Round {
+    plan: Plan,
+    sweeps: usize,
+    converged: bool,
 }
 
 impl Learner {
@@ -206,7 +274,6 @@ impl Learner {
             return Err(LearnError::NoData);
         }
         let started = Instant::now();
-        let (ds, da) = (self.task.state_dim(), self.task.action_dim());
         let dynamics = DynamicsModel::fit(&self.data, &self.config.dynamics)?;
         let fit_seconds = started.elapsed().as_secs_f64();
         let reward = self
@@ -214,11 +281,56 @@ impl Learner {
             .reward
             .to_se_sum()
             .map_err(|e| GpError::InvalidValue(e.to_string()))?;
-        let hyper = GpHyperparameters {
-            lengthscales: self.config.value.lengthscales.clone(),
-            signal_std: self.config.value.signal_std,
-            noise_std: self.config.value.noise_std,
+        let mut support = self.initial_support();
+
+        let mut round = self.value_iteration(&dynamics, &reward, &support, self.previous_plan())?;
+        let mut sweeps = round.sweeps;
+        if self.config.support.rollouts && support.len() < self.config.support.max_points {
+            let before = support.len();
+            self.rollouts(&dynamics, &reward, &round.plan, &mut support);
+            if support.len() > before {
+                let first = round.plan;
+                round = self.value_iteration(&dynamics, &reward, &support, Some(&first))?;
+                sweeps += round.sweeps;
+            }
+        }
+
+        self.version += 1;
+        let support_points = round.plan.stages()[0].len();
+        let model = LearnedModel {
+            version: self.version,
+            dynamics,
+            policy: Some(Policy {
+                reward_spec: self.task.reward.clone(),
+                reward,
+                action_box: self.task.action_box.clone(),
+                plan: round.plan,
+            }),
         };
+        let stats = LearnStats {
+            transitions: self.data.len(),
+            support_points,
+            vi_sweeps: sweeps,
+            vi_converged: round.converged,
+            fit_seconds,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        self.previous = Some(model.clone());
+        Ok((model, stats))
+    }
+
+    fn previous_plan(&self) -> Option<&Plan> {
+        self.previous
+            .as_ref()
+            .and_then(|m| m.policy.as_ref())
+            .map(|p| &p.plan)
+    }
+
+    /// Support points from the data, the start states and the spread over the task's state box,
+    /// leaving `rollout_share` of the budget to the rollouts.
+    fn initial_support(&self) -> SupportSet {
+        let ds = self.task.state_dim();
+        let hyper = self.config.value.hyperparameters();
         let mut support = SupportSet::new(&hyper, self.config.support.threshold);
         let cap = self.config.support.max_points;
         for i in 0..self.data.len() {
@@ -233,10 +345,11 @@ impl Learner {
                 support.try_admit(s);
             }
         }
+        let spread_cap = cap - (cap as f64 * self.config.support.rollout_share).round() as usize;
         let mut candidate = vec![0.0; ds];
         let b = &self.task.state_box;
         for k in 1..=self.config.support.spread_candidates {
-            if support.len() >= cap {
+            if support.len() >= spread_cap {
                 break;
             }
             for d in 0..ds {
@@ -244,130 +357,108 @@ impl Learner {
             }
             support.try_admit(&candidate);
         }
-
-        let mut vi_sweeps = 0;
-        let mut value = self.value_function(&support, &hyper)?;
-        let report = value_iteration(
-            &dynamics,
-            &reward,
-            &mut value,
-            &self.task.action_box,
-            &self.config.vi,
-        )?;
-        vi_sweeps += report.sweeps;
-        let mut vi_converged = report.converged;
-
-        if self.config.support.rollouts && support.len() < cap {
-            let before = support.len();
-            self.rollouts(&dynamics, &reward, &value, &mut support)?;
-            if support.len() > before {
-                let mut grown = self.value_function(&support, &hyper)?;
-                // Start the second round from the first round's values and actions.
-                let warm_values: Vec<f64> = (0..grown.len())
-                    .map(|i| value.eval(grown.support_point(i)))
-                    .collect();
-                let mut warm_actions = Vec::with_capacity(grown.len() * da);
-                for i in 0..grown.len() {
-                    warm_actions.extend_from_slice(
-                        value.action(value.nearest_support(grown.support_point(i))),
-                    );
-                }
-                grown.set_values(&warm_values)?;
-                grown.set_actions(&warm_actions)?;
-                let report = value_iteration(
-                    &dynamics,
-                    &reward,
-                    &mut grown,
-                    &self.task.action_box,
-                    &self.config.vi,
-                )?;
-                vi_sweeps += report.sweeps;
-                vi_converged = report.converged;
-                value = grown;
-            }
-        }
-
-        self.version += 1;
-        let model = LearnedModel {
-            version: self.version,
-            dynamics,
-            policy: Some(Policy {
-                reward_spec: self.task.reward.clone(),
-                reward,
-                gamma: self.config.vi.gamma,
-                action_box: self.task.action_box.clone(),
-                value,
-            }),
-        };
-        let stats = LearnStats {
-            transitions: self.data.len(),
-            support_points: model.policy.as_ref().map_or(0, |p| p.value.len()),
-            vi_sweeps,
-            vi_converged,
-            fit_seconds,
-            seconds: started.elapsed().as_secs_f64(),
-        };
-        self.previous = Some(model.clone());
-        Ok((model, stats))
+        support
     }
 
-    /// A value function on the admitted points, warm-started from the previous model's.
-    fn value_function(
+    /// Value iteration on `support` for the configured objective, warm-started from `warm`
+    /// (the previous model's plan, or the first round's).
+    fn value_iteration(
         &self,
+        dynamics: &DynamicsModel,
+        reward: &SeSum,
         support: &SupportSet,
-        hyper: &GpHyperparameters,
-    ) -> Result<ValueFunction, GpError> {
-        let da = self.task.action_dim();
-        let mut value = ValueFunction::new(
-            self.task.state_dim(),
+        warm: Option<&Plan>,
+    ) -> Result<Round, LearnError> {
+        let (ds, da) = (self.task.state_dim(), self.task.action_dim());
+        let basis = ValueBasis::new(
+            ds,
             da,
             support.points().to_vec(),
-            hyper.clone(),
+            self.config.value.hyperparameters(),
+            self.config.value.prior(),
         )?;
-        if let Some(previous) = self.previous.as_ref().and_then(|m| m.policy.as_ref()) {
-            let old = &previous.value;
-            let values: Vec<f64> = (0..value.len())
-                .map(|i| old.eval(value.support_point(i)))
-                .collect();
-            let mut actions = Vec::with_capacity(value.len() * da);
-            for i in 0..value.len() {
-                actions.extend_from_slice(old.action(old.nearest_support(value.support_point(i))));
+        let vi = &self.config.vi;
+        match vi.objective {
+            Objective::Episode => {
+                let warm_stages = warm.and_then(|p| match p {
+                    Plan::Episode { stages } => Some(stages.as_slice()),
+                    Plan::Discounted { .. } => None,
+                });
+                let (stages, report) = backward_induction(
+                    dynamics,
+                    reward,
+                    &basis,
+                    warm_stages,
+                    &self.task.action_box,
+                    vi,
+                    self.task.decisions,
+                )?;
+                Ok(Round {
+                    plan: Plan::Episode { stages },
+                    sweeps: report.sweeps,
+                    converged: report.converged,
+                })
             }
-            value.set_values(&values)?;
-            value.set_actions(&actions)?;
+            Objective::Discounted => {
+                let gamma = vi.gamma_for(self.task.decision_seconds);
+                let mut value = ValueFunction::on(basis);
+                if let Some(old) = warm.map(|p| p.warm_start(0)) {
+                    // Start from the old values and actions, read at the new points.
+                    let n = value.len();
+                    let values: Vec<f64> =
+                        (0..n).map(|i| old.eval(value.support_point(i))).collect();
+                    let mut actions = Vec::with_capacity(n * da);
+                    for i in 0..n {
+                        actions.extend_from_slice(
+                            old.action(old.nearest_support(value.support_point(i))),
+                        );
+                    }
+                    value.set_values(&values)?;
+                    value.set_actions(&actions)?;
+                }
+                let report = value_iteration(
+                    dynamics,
+                    reward,
+                    &mut value,
+                    &self.task.action_box,
+                    vi,
+                    gamma,
+                )?;
+                Ok(Round {
+                    plan: Plan::Discounted { gamma, value },
+                    sweeps: report.sweeps,
+                    converged: report.converged,
+                })
+            }
         }
-        Ok(value)
     }
 
-    /// Mean-propagation rollouts of the current policy on the learned model from the start
-    /// states; every visited state is offered to the support set.
+    /// Mean-propagation rollouts of `plan`'s policy on the learned model from the start
+    /// states, one decision per step; every visited state is offered to the support set.
     fn rollouts(
         &self,
         dynamics: &DynamicsModel,
-        reward: &crate::expectation::SeSum,
-        value: &ValueFunction,
+        reward: &SeSum,
+        plan: &Plan,
         support: &mut SupportSet,
-    ) -> Result<(), LearnError> {
-        let q = ActionValue {
-            dynamics,
-            reward,
-            value: Some(value.as_se_sum()),
-            gamma: self.config.vi.gamma,
-        };
-        let mut search = ActionSearch::new(
+    ) {
+        let Ok(mut search) = ActionSearch::new(
             dynamics,
             self.task.action_box.clone(),
             SearchConfig::default(),
-        )
-        .map_err(ViError::from)?;
+        ) else {
+            return;
+        };
         let (ds, da) = (self.task.state_dim(), self.task.action_dim());
-        let mut ws = crate::dynamics::DynamicsModel::workspace(dynamics);
+        let mut ws = dynamics.workspace();
         let (mut mean, mut var) = (vec![0.0; ds], vec![0.0; ds]);
         let mut action = vec![0.0; da];
         for start in &self.task.start_states {
             let mut s = start.clone();
-            for _ in 0..self.task.decisions {
-                let stored = value.action(value.nearest_support(&s)).to_vec();
+            for step in 0..self.task.decisions {
+                let q = plan.action_value(dynamics, reward, step);
+                let warm = plan.warm_start(step);
+                let stored = warm.action(warm.nearest_support(&s)).to_vec();
                 search.search(&q, &s, &[&stored], &mut action);
                 dynamics.predict(&s, &action, &mut ws, &mut mean, &mut var);
                 if mean.iter().any(|v| !v.is_finite()) {
@@ -375,11 +466,10 @@ impl Learner {
                 }
                 s.copy_from_slice(&mean);
                 if support.len() >= self.config.support.max_points {
-                    return Ok(());
+                    return;
                 }
                 support.try_admit(&s);
             }
         }
-        Ok(())
     }
 }

@@ -117,10 +117,19 @@ impl RunConfig {
     /// The resolved task.
     pub fn task(&self) -> Task {
         match self.task.kind {
-            TaskKind::MountainCar => Task::new(&self.task, &[-1.0], &[1.0]),
+            TaskKind::MountainCar => Task::new(
+                &self.task,
+                &[-1.0],
+                &[1.0],
+                crate::plant::mountain_car::TICK_SECONDS,
+            ),
             TaskKind::Robotino => {
                 let limit = self.plant.robotino.motor_limit_rpm;
-                Task::new(&self.task, &[-limit; 3], &[limit; 3])
+                let control_hz = match self.plant.backend {
+                    PlantBackend::Sim => self.plant.robotino.control_hz,
+                    PlantBackend::RobotinoRest => self.plant.robotino_rest.control_hz,
+                };
+                Task::new(&self.task, &[-limit; 3], &[limit; 3], 1.0 / control_hz)
             }
         }
     }

@@ -146,13 +146,22 @@ pub struct Task {
     pub decisions: usize,
     /// Plant ticks per decision.
     pub decision_every: usize,
+    /// Length of one decision interval in seconds (`decision_every` plant ticks).
+    pub decision_seconds: f64,
     /// Robot: the goal position `(x, y)` in the start frame.
     pub goal_xy: Option<[f64; 2]>,
 }
 
 impl Task {
-    /// Resolves a task for a plant with `action_lo`/`action_hi` bounds.
-    pub fn new(config: &TaskConfig, action_lo: &[f64], action_hi: &[f64]) -> Self {
+    /// Resolves a task for a plant with `action_lo`/`action_hi` bounds whose control tick
+    /// lasts `tick_seconds`.
+    pub fn new(
+        config: &TaskConfig,
+        action_lo: &[f64],
+        action_hi: &[f64],
+        tick_seconds: f64,
+    ) -> Self {
+        let decision_seconds = tick_seconds * config.decision_every as f64;
         let action_box = ActionBox {
             lo: action_lo.to_vec(),
             hi: action_hi.to_vec(),
@@ -177,6 +186,7 @@ impl Task {
                     start_states: vec![vec![-0.6, 0.0], vec![-0.5, 0.0], vec![-0.4, 0.0]],
                     decisions: config.decisions,
                     decision_every: config.decision_every,
+                    decision_seconds,
                     goal_xy: None,
                 }
             }
@@ -217,6 +227,7 @@ impl Task {
                     start_states: vec![start],
                     decisions: config.decisions,
                     decision_every: config.decision_every,
+                    decision_seconds,
                     goal_xy: Some(goal),
                 }
             }

@@ -35,6 +35,9 @@ pub const GOAL_POSITION: f64 = 0.45;
 pub const START_LOW: f64 = -0.6;
 /// Upper end of the uniform start-position interval.
 pub const START_HIGH: f64 = -0.4;
+/// Duration of one simulation step in seconds: Gymnasium's environment has no time unit, so one
+/// step counts as one second (it sets the discount horizon of `learner.vi.horizon_s`).
+pub const TICK_SECONDS: f64 = 1.0;
 
 /// Configuration of [`MountainCar`]. The dynamics are fixed (they are Gymnasium's); only the
 /// start can be changed.
@@ -86,7 +89,7 @@ impl MountainCar {
             action_dim: 1,
             action_lo: vec![-1.0],
             action_hi: vec![1.0],
-            tick_seconds: 1.0,
+            tick_seconds: TICK_SECONDS,
             self_paced: false,
             state_names: vec!["x".to_string(), "v".to_string()],
         };

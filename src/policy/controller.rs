@@ -3,7 +3,6 @@
 //! nearest support point, whichever scores higher. Used by the in-process learner and the
 //! policy server alike; nothing allocates in [`Controller::act`].
 
-use super::q::ActionValue;
 use super::search::{ActionBox, ActionSearch, SearchConfig, SearchError};
 use crate::model::LearnedModel;
 use rand::{Rng, SeedableRng};
@@ -126,8 +125,10 @@ impl Controller {
         self.has_last = false;
     }
 
-    /// Writes the action for `state` into `out` (length = action dimension).
-    pub fn act(&mut self, state: &[f64], out: &mut [f64]) -> Decision {
+    /// Writes the action for `state` at decision `step` of the episode (from 0) into `out`
+    /// (length = action dimension). A finite-horizon plan uses the step's own value function;
+    /// a discounted plan ignores it.
+    pub fn act(&mut self, state: &[f64], step: usize, out: &mut [f64]) -> Decision {
         if state.len() != self.state_dim
             || state.iter().any(|v| !v.is_finite())
             || out.len() != self.action_box.dim()
@@ -160,13 +161,9 @@ impl Controller {
                 evaluations: 0,
             };
         };
-        let q = ActionValue {
-            dynamics: &model.dynamics,
-            reward: &policy.reward,
-            value: Some(policy.value.as_se_sum()),
-            gamma: policy.gamma,
-        };
-        let stored = policy.value.action(policy.value.nearest_support(state));
+        let q = policy.action_value(&model.dynamics, step);
+        let warm = policy.plan.warm_start(step);
+        let stored = warm.action(warm.nearest_support(state));
         let outcome = if self.config.multi_start {
             let warm: [&[f64]; 2] = [stored, &self.last_action];
             let count = if self.has_last { 2 } else { 1 };

@@ -3,9 +3,10 @@
 
 use crate::dynamics::{DynamicsModel, DynamicsWorkspace};
 use crate::expectation::SeSum;
+use crate::value::ValueFunction;
 
-/// The pieces `Q` is made of, borrowed: dynamics, reward, value (absent before the first sweep)
-/// and discount.
+/// The pieces `Q` is made of, borrowed: dynamics, reward, the value of the next state (absent
+/// before the first sweep and at a finite horizon's last decision) and its weight.
 #[derive(Debug, Clone, Copy)]
 pub struct ActionValue<'a> {
     /// The learned dynamics.
@@ -13,8 +14,8 @@ pub struct ActionValue<'a> {
     /// The saturating reward on the next state.
     pub reward: &'a SeSum,
     /// The value function on the next state, if any.
-    pub value: Option<&'a SeSum>,
-    /// Discount factor `γ`.
+    pub value: Option<&'a ValueFunction>,
+    /// Weight of the next state's value: the discount `γ`, or 1 for a finite horizon.
     pub gamma: f64,
 }
 

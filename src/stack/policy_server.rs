@@ -301,7 +301,7 @@ pub fn run_policy_server(
         if query.step == 0 {
             controller.reset_episode();
         }
-        let decision = controller.act(query.state(), &mut action);
+        let decision = controller.act(query.state(), query.step as usize, &mut action);
         let status = match decision.source {
             ActionSource::Policy => ReplyStatus::Ok,
             ActionSource::Exploration => ReplyStatus::Exploring,
