@@ -5,7 +5,7 @@ use super::kernel::GpHyperparameters;
 use super::likelihood::LmlEvaluator;
 use super::regression::Gp;
 use super::GpError;
-use crate::optim::{BoundedLbfgs, LbfgsOptions};
+use crate::optim::{BoundedLbfgs, LbfgsOptions, StopReason};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -100,8 +100,138 @@ pub fn fit(
     targets: &[f64],
     options: &FitOptions,
 ) -> Result<Gp, GpError> {
+    let starts = starts(inputs, dim, targets, options)?;
+    Ok(fit_from(inputs, dim, targets, options, &starts)?.gp)
+}
+
+/// How one start of a fit ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StartOutcome {
+    /// Log parameters where the optimiser stopped (`(log ℓ, log σf, log σn)`).
+    pub log_params: Vec<f64>,
+    /// The log marginal likelihood there (`−∞` when the start was not feasible).
+    pub log_marginal_likelihood: f64,
+    /// Likelihood evaluations (each with its gradient), line-search trials included.
+    pub evaluations: usize,
+    /// Optimiser iterations.
+    pub iterations: usize,
+    /// Why the optimiser stopped.
+    pub stop: StopReason,
+}
+
+/// A fitted GP and how every start of its fit went.
+#[derive(Debug, Clone)]
+pub struct FitReport {
+    /// The GP conditioned at the best optimum.
+    pub gp: Gp,
+    /// One outcome per start, in the order of the starts.
+    pub starts: Vec<StartOutcome>,
+    /// Index of the start whose optimum `gp` uses.
+    pub best: usize,
+}
+
+/// The log-space starts [`fit`] uses: the data-driven initial guess, then `options.restarts`
+/// points drawn uniformly in the log bounds from `options.seed`.
+pub fn starts(
+    inputs: &[f64],
+    dim: usize,
+    targets: &[f64],
+    options: &FitOptions,
+) -> Result<Vec<Vec<f64>>, GpError> {
+    let (lo, hi) = log_bounds(&options.bounds, dim)?;
+    let mut starts = vec![initial_guess(inputs, dim, targets)];
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    for _ in 0..options.restarts {
+        starts.push(
+            lo.iter()
+                .zip(&hi)
+                .map(|(l, h)| rng.random_range(*l..=*h))
+                .collect(),
+        );
+    }
+    Ok(starts)
+}
+
+/// Fits from the given log-space starts (`options.restarts` and `options.seed` are not used)
+/// and reports every start.
+pub fn fit_from(
+    inputs: &[f64],
+    dim: usize,
+    targets: &[f64],
+    options: &FitOptions,
+    starts: &[Vec<f64>],
+) -> Result<FitReport, GpError> {
     let evaluator = LmlEvaluator::new(inputs, dim, targets)?;
-    let b = &options.bounds;
+    let (lo, hi) = log_bounds(&options.bounds, dim)?;
+    if let Some(s) = starts.iter().find(|s| s.len() != dim + 2) {
+        return Err(GpError::Dimension(format!(
+            "a start of {} log parameters for {dim} inputs",
+            s.len()
+        )));
+    }
+    let lbfgs_options = LbfgsOptions {
+        max_iterations: options.max_iterations,
+        gradient_tolerance: 1e-5,
+        value_tolerance: 1e-12,
+        initial_step: 1.0,
+        max_backtracks: 40,
+    };
+    let outcomes: Vec<StartOutcome> = starts
+        .par_iter()
+        .map(|start| {
+            let mut x = start.clone();
+            let mut optimiser = BoundedLbfgs::new(dim + 2, 10);
+            let report =
+                optimiser.minimize(&mut x, &lo, &hi, &lbfgs_options, |p, g| {
+                    match evaluator.eval(p, Some(g)) {
+                        Ok(lml) => {
+                            g.iter_mut().for_each(|v| *v = -*v);
+                            -lml
+                        }
+                        Err(_) => f64::INFINITY,
+                    }
+                });
+            StartOutcome {
+                log_params: x,
+                log_marginal_likelihood: if report.value.is_finite() {
+                    -report.value
+                } else {
+                    f64::NEG_INFINITY
+                },
+                evaluations: report.evaluations,
+                iterations: report.iterations,
+                stop: report.stop,
+            }
+        })
+        .collect();
+    // The first of equal optima, whatever the order the threads finished in.
+    let best = outcomes
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.log_marginal_likelihood.is_finite())
+        .min_by(|a, b| {
+            b.1.log_marginal_likelihood
+                .total_cmp(&a.1.log_marginal_likelihood)
+        })
+        .map(|(i, _)| i)
+        .ok_or(GpError::NotPositiveDefinite {
+            jitter: super::likelihood::JITTER_STEPS[super::likelihood::JITTER_STEPS.len() - 1],
+        })?;
+    let gp = Gp::new(
+        inputs,
+        dim,
+        targets,
+        GpHyperparameters::from_log_params(&outcomes[best].log_params),
+    )?;
+    Ok(FitReport {
+        gp,
+        starts: outcomes,
+        best,
+    })
+}
+
+/// The bounds in log space, checked: `(lo, hi)` over `(log ℓ, log σf, log σn)`.
+fn log_bounds(b: &HyperBounds, dim: usize) -> Result<(Vec<f64>, Vec<f64>), GpError> {
     if b.lengthscales.len() != dim {
         return Err(GpError::Dimension(format!(
             "{} lengthscale bounds for {dim} inputs",
@@ -117,53 +247,10 @@ pub fn fit(
             return Err(GpError::InvalidValue(format!("bound {i} is [{l}, {h}]")));
         }
     }
-    let lo: Vec<f64> = lo.iter().map(|v| v.ln()).collect();
-    let hi: Vec<f64> = hi.iter().map(|v| v.ln()).collect();
-
-    let mut starts = vec![initial_guess(inputs, dim, targets)];
-    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    for _ in 0..options.restarts {
-        starts.push(
-            lo.iter()
-                .zip(&hi)
-                .map(|(l, h)| rng.random_range(*l..=*h))
-                .collect(),
-        );
-    }
-    let lbfgs_options = LbfgsOptions {
-        max_iterations: options.max_iterations,
-        gradient_tolerance: 1e-5,
-        value_tolerance: 1e-12,
-        initial_step: 1.0,
-        max_backtracks: 40,
-    };
-    let best = starts
-        .into_par_iter()
-        .map(|mut x| {
-            let mut optimiser = BoundedLbfgs::new(dim + 2, 10);
-            let report =
-                optimiser.minimize(&mut x, &lo, &hi, &lbfgs_options, |p, g| {
-                    match evaluator.eval(p, Some(g)) {
-                        Ok(lml) => {
-                            g.iter_mut().for_each(|v| *v = -*v);
-                            -lml
-                        }
-                        Err(_) => f64::INFINITY,
-                    }
-                });
-            (report.value, x)
-        })
-        .filter(|(v, _)| v.is_finite())
-        .min_by(|a, b| a.0.total_cmp(&b.0));
-    let (_, best) = best.ok_or(GpError::NotPositiveDefinite {
-        jitter: super::likelihood::JITTER_STEPS[super::likelihood::JITTER_STEPS.len() - 1],
-    })?;
-    Gp::new(
-        inputs,
-        dim,
-        targets,
-        GpHyperparameters::from_log_params(&best),
-    )
+    Ok((
+        lo.iter().map(|v| v.ln()).collect(),
+        hi.iter().map(|v| v.ln()).collect(),
+    ))
 }
 
 /// The SPEC's initial guess in log space: `ℓ = std(X)`, `σf = std(y)`, `σn = std(y)/10`.

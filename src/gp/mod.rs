@@ -10,7 +10,7 @@ pub mod kernel;
 pub mod likelihood;
 pub mod regression;
 
-pub use fit::{fit, FitOptions, HyperBounds};
+pub use fit::{fit, fit_from, FitOptions, FitReport, HyperBounds, StartOutcome};
 pub use kernel::{GpHyperparameters, SeArd};
 pub use likelihood::LmlEvaluator;
 pub use regression::{Gp, GpWorkspace};

@@ -1,0 +1,133 @@
+//! GP hyperparameter fits, timed: the pvi side of `scripts/gp_fit_compare.py` (which runs
+//! scikit-learn on the same data, bounds and starts, alternating with this binary), or a
+//! stand-alone run on synthetic data.
+//!
+//! - `cargo bench --bench gp_fit -- --job FILE [--repeats N]`: fits the data set in `FILE`
+//!   (JSON written by the comparison script: `X` rows, `y`, `bounds` as `[lo, hi]` per
+//!   lengthscale then signal and noise std, `starts` in log space, `max_iterations`) `N` times
+//!   and prints one JSON line: wall time of each fit in seconds, the best LML and its log
+//!   parameters, and per start the likelihood evaluations, iterations, stop reason and LML.
+//! - `cargo bench --bench gp_fit [-- --quick]`: synthetic mountain-car-like data (2 inputs) of
+//!   100, 200, 400 and 800 points, 5 starts each; prints the median fit time and evaluations.
+
+use pvi::gp::fit::{starts, RelativeBounds};
+use pvi::gp::{fit_from, FitOptions, FitReport, HyperBounds};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Deserialize;
+use serde_json::json;
+use std::time::Instant;
+
+/// A data set and fit settings written by the comparison script.
+#[derive(Deserialize)]
+struct Job {
+    #[serde(rename = "X")]
+    x: Vec<Vec<f64>>,
+    y: Vec<f64>,
+    bounds: Vec<[f64; 2]>,
+    starts: Vec<Vec<f64>>,
+    max_iterations: usize,
+}
+
+fn arg(name: &str) -> Option<String> {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
+fn timed_fits(
+    x: &[f64],
+    dim: usize,
+    y: &[f64],
+    options: &FitOptions,
+    starts: &[Vec<f64>],
+    repeats: usize,
+) -> (Vec<f64>, FitReport) {
+    let mut times = Vec::with_capacity(repeats);
+    let mut last = None;
+    for _ in 0..repeats.max(1) {
+        let t = Instant::now();
+        let report =
+            fit_from(x, dim, y, options, starts).unwrap_or_else(|e| panic!("fit failed: {e}"));
+        times.push(t.elapsed().as_secs_f64());
+        last = Some(report);
+    }
+    (times, last.unwrap_or_else(|| unreachable!()))
+}
+
+fn run_job(path: &str, repeats: usize) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let job: Job = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let dim = job.x.first().map_or(0, Vec::len);
+    let x: Vec<f64> = job.x.concat();
+    let options = FitOptions {
+        bounds: HyperBounds {
+            lengthscales: job.bounds[..dim].to_vec(),
+            signal_std: job.bounds[dim],
+            noise_std: job.bounds[dim + 1],
+        },
+        restarts: 0,
+        max_iterations: job.max_iterations,
+        seed: 0,
+    };
+    let (times, report) = timed_fits(&x, dim, &job.y, &options, &job.starts, repeats);
+    let best = &report.starts[report.best];
+    let out = json!({
+        "times_s": times,
+        "lml": report.gp.log_marginal_likelihood(),
+        "log_params": best.log_params,
+        "threads": rayon::current_num_threads(),
+        "starts": report.starts.iter().map(|s| json!({
+            "lml": s.log_marginal_likelihood,
+            "evaluations": s.evaluations,
+            "iterations": s.iterations,
+            "stop": format!("{:?}", s.stop),
+            "log_params": s.log_params,
+        })).collect::<Vec<_>>(),
+    });
+    println!("{out}");
+}
+
+fn synthetic(quick: bool) {
+    println!(
+        "GP fits, mountain-car-like data (2 inputs), 5 starts, {} rayon threads",
+        rayon::current_num_threads()
+    );
+    for n in [100usize, 200, 400, 800] {
+        let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+        let x: Vec<f64> = (0..n)
+            .flat_map(|_| [rng.random_range(-1.2..0.6), rng.random_range(-0.07..0.07)])
+            .collect();
+        let y: Vec<f64> = x
+            .chunks(2)
+            .map(|r| {
+                -0.0025 * (3.0 * r[0]).cos()
+                    + 0.001 * r[1] * r[0].sin()
+                    + 1e-4 * rng.random_range(-1.0..1.0)
+            })
+            .collect();
+        let options = FitOptions {
+            bounds: RelativeBounds::default().resolve(&x, 2, &y),
+            ..FitOptions::for_data(&x, 2, &y)
+        };
+        let starts = starts(&x, 2, &y, &options).unwrap_or_else(|e| panic!("{e}"));
+        let repeats = if quick || n >= 800 { 1 } else { 3 };
+        let (mut times, report) = timed_fits(&x, 2, &y, &options, &starts, repeats);
+        times.sort_by(f64::total_cmp);
+        let evals: Vec<usize> = report.starts.iter().map(|s| s.evaluations).collect();
+        println!(
+            "n={n:<4} median {:>9.1} ms over {repeats}  LML {:.6}  evaluations per start {evals:?}",
+            times[times.len() / 2] * 1e3,
+            report.gp.log_marginal_likelihood()
+        );
+    }
+}
+
+fn main() {
+    let repeats = arg("--repeats").and_then(|v| v.parse().ok()).unwrap_or(1);
+    match arg("--job") {
+        Some(path) => run_job(&path, repeats),
+        None => synthetic(std::env::args().any(|a| a == "--quick")),
+    }
+}
