@@ -1,9 +1,9 @@
 //! A trained GP: predictive mean, latent variance, and their gradients with respect to the input.
 
 use super::kernel::{GpHyperparameters, SeArd};
-use super::likelihood::{cholesky_with_jitter, LmlEvaluator};
+use super::likelihood::LmlEvaluator;
 use super::GpError;
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 
 /// A GP conditioned on training data, with its Cholesky factor and weights `α = K_y⁻¹ y`.
 #[derive(Debug, Clone)]
@@ -54,25 +54,24 @@ impl Gp {
         let evaluator = LmlEvaluator::new(inputs, dim, targets)?;
         let n = targets.len();
         let kernel = SeArd::new(&hyper);
-        let kf = DMatrix::from_fn(n, n, |i, j| {
-            kernel.eval(
-                &inputs[i * dim..(i + 1) * dim],
-                &inputs[j * dim..(j + 1) * dim],
-            )
-        });
-        let noise_var = hyper.noise_std * hyper.noise_std;
-        let chol = cholesky_with_jitter(&kf, noise_var, kernel.signal_var())?;
-        let alpha = chol.solve(&DVector::from_column_slice(targets));
-        let log_marginal_likelihood = evaluator.eval(&hyper.to_log_params(), None)?;
+        // One factorisation (faer, with the jitter schedule of the fit) gives the likelihood,
+        // the factor of the predictions and α.
+        let mut ws = evaluator.workspace();
+        let log_marginal_likelihood = evaluator.value_in(&mut ws, &hyper.to_log_params())?;
+        let l = ws.factor();
+        let mut chol_rows = Vec::with_capacity(n * (n + 1) / 2);
+        for i in 0..n {
+            chol_rows.extend((0..=i).map(|j| l[(i, j)]));
+        }
         Ok(Self {
             hyper,
             kernel,
             dim,
             inputs: inputs.to_vec(),
             targets: targets.to_vec(),
-            chol_inv_diag: (0..n).map(|i| 1.0 / chol.l_dirty()[(i, i)]).collect(),
-            chol_rows: pack_lower_rows(&chol.unpack()),
-            alpha,
+            chol_inv_diag: (0..n).map(|i| 1.0 / l[(i, i)]).collect(),
+            chol_rows,
+            alpha: DVector::from_column_slice(ws.alpha()),
             log_marginal_likelihood,
         })
     }
@@ -211,16 +210,4 @@ impl Gp {
             *k = self.kernel.eval(x, row);
         }
     }
-}
-
-/// The lower triangle of a square matrix, packed by rows.
-fn pack_lower_rows(l: &DMatrix<f64>) -> Vec<f64> {
-    let n = l.nrows();
-    let mut rows = Vec::with_capacity(n * (n + 1) / 2);
-    for i in 0..n {
-        for j in 0..=i {
-            rows.push(l[(i, j)]);
-        }
-    }
-    rows
 }
