@@ -11,7 +11,7 @@
 //!   100, 200, 400 and 800 points, 5 starts each; prints the median fit time and evaluations.
 
 use pvi::gp::fit::{starts, RelativeBounds};
-use pvi::gp::{fit_from, FitOptions, FitReport, HyperBounds};
+use pvi::gp::{fit_from, FitOptions, FitReport, HyperBounds, LmlEvaluator};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
@@ -81,6 +81,7 @@ fn run_job(path: &str, repeats: usize) {
         "starts": report.starts.iter().map(|s| json!({
             "lml": s.log_marginal_likelihood,
             "evaluations": s.evaluations,
+            "gradients": s.gradients,
             "iterations": s.iterations,
             "stop": format!("{:?}", s.stop),
             "log_params": s.log_params,
@@ -124,8 +125,101 @@ fn synthetic(quick: bool) {
     }
 }
 
+/// Median time of one likelihood evaluation, with and without its gradient, at `n` points.
+fn evaluations(n: usize, dim: usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+    let x: Vec<f64> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let y: Vec<f64> = x
+        .chunks(dim)
+        .map(|r| (2.0 * r[0]).sin() + 0.01 * rng.random_range(-1.0..1.0))
+        .collect();
+    let evaluator = LmlEvaluator::new(&x, dim, &y).unwrap_or_else(|e| panic!("{e}"));
+    let mut ws = evaluator.workspace();
+    let mut p = vec![(0.5f64).ln(); dim];
+    p.extend([0.0, (0.05f64).ln()]);
+    let mut g = vec![0.0; dim + 2];
+    let repeats = (2e8 / (n * n * n) as f64).clamp(5.0, 2000.0) as usize;
+    for with_gradient in [false, true] {
+        let mut t: Vec<f64> = (0..repeats)
+            .map(|_| {
+                let t = Instant::now();
+                let grad = if with_gradient {
+                    Some(&mut g[..])
+                } else {
+                    None
+                };
+                std::hint::black_box(evaluator.eval_in(&mut ws, &p, grad).ok());
+                t.elapsed().as_secs_f64()
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        println!(
+            "n={n:<5} D={dim} LML{}: median {:.3} ms, p90 {:.3} ms over {repeats}",
+            if with_gradient {
+                " + gradient"
+            } else {
+                "           "
+            },
+            t[t.len() / 2] * 1e3,
+            t[t.len() * 9 / 10] * 1e3
+        );
+    }
+}
+
+/// Median times of faer's Cholesky factor and inverse on an SE kernel matrix of `n` points.
+fn parts(n: usize) {
+    use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+    use faer::linalg::cholesky::llt;
+    use faer::{Mat, Par};
+    let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+    let x: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let k = Mat::from_fn(n, n, |i, j| {
+        (-0.5 * (x[i] - x[j]).powi(2) / 0.25).exp() + if i == j { 1e-2 } else { 0.0 }
+    });
+    for par in [Par::Seq, Par::rayon(0)] {
+        let mut mem = MemBuffer::new(StackReq::any_of(&[
+            llt::factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()),
+            llt::inverse::inverse_scratch::<f64>(n, par),
+        ]));
+        let mut l = k.clone();
+        let mut inv = Mat::<f64>::zeros(n, n);
+        let repeats = (4e8 / (n * n * n) as f64).clamp(5.0, 2000.0) as usize;
+        let (mut tc, mut ti) = (Vec::new(), Vec::new());
+        for _ in 0..repeats {
+            l.copy_from(&k);
+            let t = Instant::now();
+            llt::factor::cholesky_in_place(
+                l.as_mut(),
+                Default::default(),
+                par,
+                MemStack::new(&mut mem),
+                Default::default(),
+            )
+            .unwrap_or_else(|e| panic!("{e}"));
+            tc.push(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            llt::inverse::inverse(inv.as_mut(), l.as_ref(), par, MemStack::new(&mut mem));
+            ti.push(t.elapsed().as_secs_f64());
+        }
+        tc.sort_by(f64::total_cmp);
+        ti.sort_by(f64::total_cmp);
+        println!(
+            "n={n:<5} {par:?}: cholesky {:.3} ms, inverse {:.3} ms (medians of {repeats})",
+            tc[repeats / 2] * 1e3,
+            ti[repeats / 2] * 1e3
+        );
+    }
+}
+
 fn main() {
+    if let Some(n) = arg("--parts").and_then(|v| v.parse().ok()) {
+        return parts(n);
+    }
     let repeats = arg("--repeats").and_then(|v| v.parse().ok()).unwrap_or(1);
+    if let Some(n) = arg("--eval").and_then(|v| v.parse().ok()) {
+        let dim = arg("--dim").and_then(|v| v.parse().ok()).unwrap_or(2);
+        return evaluations(n, dim);
+    }
     match arg("--job") {
         Some(path) => run_job(&path, repeats),
         None => synthetic(std::env::args().any(|a| a == "--quick")),

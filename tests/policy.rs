@@ -24,7 +24,9 @@ fn q_gradient_matches_finite_differences() {
         let value = q.eval_with_gradient(&s, &a, &mut ws, &mut grad);
         assert!((value - q.eval(&s, &a, &mut ws)).abs() < 1e-12);
         for c in 0..3 {
-            let h = 0.5; // rpm: small against the GP's action lengthscales
+            // rpm: small against the GPs' action lengthscales (~10⁴ rpm: truncation ~1e-8),
+            // large against the rounding of Q (a GP at its noise floor is ill-conditioned).
+            let h = 2.0;
             let (mut ap, mut am) = (a, a);
             ap[c] += h;
             am[c] -= h;

@@ -1,11 +1,13 @@
 //! Hyperparameter fitting: maximise the log marginal likelihood in log space, from several
 //! starts, inside bounds, with a noise floor.
 
+use super::bfgs::{self, BfgsOptions, Objective};
 use super::kernel::GpHyperparameters;
 use super::likelihood::LmlEvaluator;
+use super::likelihood::LmlWorkspace;
 use super::regression::Gp;
 use super::GpError;
-use crate::optim::{BoundedLbfgs, LbfgsOptions, StopReason};
+use crate::optim::StopReason;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -111,8 +113,10 @@ pub struct StartOutcome {
     pub log_params: Vec<f64>,
     /// The log marginal likelihood there (`−∞` when the start was not feasible).
     pub log_marginal_likelihood: f64,
-    /// Likelihood evaluations (each with its gradient), line-search trials included.
+    /// Likelihood evaluations (one Cholesky factorisation each), line-search trials included.
     pub evaluations: usize,
+    /// Likelihood gradients (each from the factor of an evaluation at the same point).
+    pub gradients: usize,
     /// Optimiser iterations.
     pub iterations: usize,
     /// Why the optimiser stopped.
@@ -169,28 +173,27 @@ pub fn fit_from(
             s.len()
         )));
     }
-    let lbfgs_options = LbfgsOptions {
+    let bfgs_options = BfgsOptions {
         max_iterations: options.max_iterations,
-        gradient_tolerance: 1e-5,
-        value_tolerance: 1e-12,
-        initial_step: 1.0,
-        max_backtracks: 40,
+        ..BfgsOptions::default()
     };
     let outcomes: Vec<StartOutcome> = starts
         .par_iter()
         .map(|start| {
-            let mut x = start.clone();
-            let mut optimiser = BoundedLbfgs::new(dim + 2, 10);
-            let report =
-                optimiser.minimize(&mut x, &lo, &hi, &lbfgs_options, |p, g| {
-                    match evaluator.eval(p, Some(g)) {
-                        Ok(lml) => {
-                            g.iter_mut().for_each(|v| *v = -*v);
-                            -lml
-                        }
-                        Err(_) => f64::INFINITY,
-                    }
-                });
+            let mut u = to_optimiser(start, dim);
+            let mut objective = NegativeLml {
+                evaluator: &evaluator,
+                ws: evaluator.workspace(),
+                theta: vec![0.0; dim + 2],
+                dim,
+            };
+            let (u_lo, u_hi) = (to_optimiser(&lo, dim), to_optimiser(&hi, dim));
+            let report = bfgs::minimize(&mut u, &u_lo, &u_hi, &bfgs_options, &mut objective);
+            let x: Vec<f64> = u
+                .iter()
+                .enumerate()
+                .map(|(i, v)| if i >= dim { v / VAR_SCALE } else { *v })
+                .collect();
             StartOutcome {
                 log_params: x,
                 log_marginal_likelihood: if report.value.is_finite() {
@@ -199,6 +202,7 @@ pub fn fit_from(
                     f64::NEG_INFINITY
                 },
                 evaluations: report.evaluations,
+                gradients: report.gradients,
                 iterations: report.iterations,
                 stop: report.stop,
             }
@@ -228,6 +232,52 @@ pub fn fit_from(
         starts: outcomes,
         best,
     })
+}
+
+/// `−L(θ)` for the optimiser: a failed factorisation is an infeasible point, and the gradient
+/// reuses the factor of the value at the same point.
+struct NegativeLml<'a> {
+    evaluator: &'a LmlEvaluator,
+    ws: LmlWorkspace,
+    theta: Vec<f64>,
+    dim: usize,
+}
+
+/// The optimiser works in `(log ℓ, log σf², log σn²)`: the log variances are `VAR_SCALE` times
+/// the log standard deviations of [`GpHyperparameters::to_log_params`]. In these coordinates
+/// (scikit-learn's) its first, curvature-free steps reach the likelihood's basin in fewer
+/// evaluations on the data sets of `scripts/gp_fit_compare.py`.
+const VAR_SCALE: f64 = 2.0;
+
+/// `(log ℓ, log σf, log σn)` to the optimiser's `(log ℓ, log σf², log σn²)` (exact: × 2).
+fn to_optimiser(theta: &[f64], dim: usize) -> Vec<f64> {
+    theta
+        .iter()
+        .enumerate()
+        .map(|(i, v)| if i >= dim { VAR_SCALE * v } else { *v })
+        .collect()
+}
+
+impl Objective for NegativeLml<'_> {
+    fn value(&mut self, x: &[f64]) -> f64 {
+        for (i, (t, u)) in self.theta.iter_mut().zip(x).enumerate() {
+            *t = if i >= self.dim { u / VAR_SCALE } else { *u };
+        }
+        match self.evaluator.value_in(&mut self.ws, &self.theta) {
+            Ok(lml) => -lml,
+            Err(_) => f64::INFINITY,
+        }
+    }
+
+    fn gradient(&mut self, _x: &[f64], grad: &mut [f64]) {
+        match self.evaluator.gradient_in(&mut self.ws, grad) {
+            Ok(()) => grad
+                .iter_mut()
+                .enumerate()
+                .for_each(|(i, g)| *g = if i >= self.dim { -*g / VAR_SCALE } else { -*g }),
+            Err(_) => grad.iter_mut().for_each(|g| *g = f64::NAN),
+        }
+    }
 }
 
 /// The bounds in log space, checked: `(lo, hi)` over `(log ℓ, log σf, log σn)`.

@@ -3,8 +3,10 @@
 //! - [`kernel`]: the kernel and its hyperparameters.
 //! - [`regression`]: a trained GP — predictive mean, latent variance and their input gradients.
 //! - [`likelihood`]: the log marginal likelihood and its gradient in log-parameter space.
-//! - [`fit`]: hyperparameter fitting by multi-start bounded L-BFGS on the likelihood.
+//! - [`fit`]: hyperparameter fitting by multi-start box-constrained BFGS on the likelihood.
+//! - [`bfgs`]: that optimiser (dense BFGS, active set, strong-Wolfe line search).
 
+pub mod bfgs;
 pub mod fit;
 pub mod kernel;
 pub mod likelihood;
