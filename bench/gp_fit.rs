@@ -9,6 +9,10 @@
 //!   parameters, and per start the likelihood evaluations, iterations, stop reason and LML.
 //! - `cargo bench --bench gp_fit [-- --quick]`: synthetic mountain-car-like data (2 inputs) of
 //!   100, 200, 400 and 800 points, 5 starts each; prints the median fit time and evaluations.
+//! - `-- --dynamics N [--repeats R]`: the robot's whole dynamics fit (`DynamicsModel::fit` with
+//!   `config/robotino.toml`'s settings: 6 GPs of 6 inputs) on `N` synthetic transitions.
+//! - `-- --eval N [--dim D]`: one likelihood evaluation with and without its gradient;
+//!   `-- --parts N`: faer's Cholesky factor and inverse alone, sequential and on rayon.
 
 use pvi::gp::fit::{starts, RelativeBounds};
 use pvi::gp::{fit_from, FitOptions, FitReport, HyperBounds, LmlEvaluator};
@@ -211,7 +215,74 @@ fn parts(n: usize) {
     }
 }
 
+/// Times `DynamicsModel::fit` with `config/robotino.toml`'s `[learner.dynamics]` on `n`
+/// synthetic robot transitions (6-D state: pose and body velocity, 3 wheel speeds; 6 GPs of
+/// 6 inputs), `repeats` times.
+fn dynamics(n: usize, repeats: usize) {
+    use pvi::data::transitions::Transitions;
+    use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/robotino.toml");
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let table: toml::Table = text.parse().unwrap_or_else(|e| panic!("{path}: {e}"));
+    let config: DynamicsFitConfig = table["learner"]["dynamics"]
+        .clone()
+        .try_into()
+        .unwrap_or_else(|e| panic!("{path} [learner.dynamics]: {e}"));
+    let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+    let mut data = Transitions::new(6, 3);
+    let dt = 0.02;
+    for _ in 0..n {
+        let s: Vec<f64> = (0..6)
+            .map(|d| {
+                if d < 3 {
+                    rng.random_range(-0.5..1.5)
+                } else {
+                    rng.random_range(-0.3..0.3)
+                }
+            })
+            .collect();
+        let a: Vec<f64> = (0..3).map(|_| rng.random_range(-3000.0..3000.0)).collect();
+        // Body velocity relaxes toward a linear response to the wheels; the pose integrates it.
+        let target = [
+            (a[0] - a[2]) * 1e-4,
+            (a[0] - 2.0 * a[1] + a[2]) * 6e-5,
+            (a[0] + a[1] + a[2]) * 1e-4,
+        ];
+        let mut next = s.clone();
+        for k in 0..3 {
+            next[3 + k] =
+                s[3 + k] + 0.6 * (target[k] - s[3 + k]) + 1e-3 * rng.random_range(-1.0..1.0);
+        }
+        let (c, sn) = (s[2].cos(), s[2].sin());
+        next[0] = s[0] + dt * (c * s[3] - sn * s[4]);
+        next[1] = s[1] + dt * (sn * s[3] + c * s[4]);
+        next[2] = s[2] + dt * s[5];
+        data.push(&s, &a, &next)
+            .unwrap_or_else(|e| panic!("transition: {e}"));
+    }
+    let mut times = Vec::new();
+    for _ in 0..repeats.max(1) {
+        let t = Instant::now();
+        let model = DynamicsModel::fit(&data, &config).unwrap_or_else(|e| panic!("{e}"));
+        times.push(t.elapsed().as_secs_f64());
+        std::hint::black_box(model);
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "dynamics fit, robotino config ({} restarts), n={n}, 6 GPs x 6 inputs, {} rayon threads: median {:.1} ms, max {:.1} ms over {}",
+        config.restarts,
+        rayon::current_num_threads(),
+        times[times.len() / 2] * 1e3,
+        times[times.len() - 1] * 1e3,
+        times.len()
+    );
+}
+
 fn main() {
+    if let Some(n) = arg("--dynamics").and_then(|v| v.parse().ok()) {
+        let repeats = arg("--repeats").and_then(|v| v.parse().ok()).unwrap_or(5);
+        return dynamics(n, repeats);
+    }
     if let Some(n) = arg("--parts").and_then(|v| v.parse().ok()) {
         return parts(n);
     }

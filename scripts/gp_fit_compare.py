@@ -25,14 +25,16 @@ What it does, per data set (synthetic, fixed seeds):
 * the two sides alternate, ``--rounds`` times (sklearn first in odd rounds, pvi first in
   even ones); each side's wall time is that of the fit alone (``gpr.fit`` in this process,
   ``fit_from`` inside the Rust process), so process start-up is not counted;
-* evaluations are the likelihood + gradient evaluations of all starts (sklearn's counted by a
-  subclass that only increments a counter);
+* evaluations are those of all starts: sklearn's (counted by a subclass that only increments
+  a counter) each compute the likelihood and its gradient; pvi's are counted twice, as
+  likelihood values (one Cholesky factorisation each, line-search trials included) and as
+  gradients (each from the factor of a value at the same point);
 * LML equality is checked three ways: the best LML of each side, and sklearn's own
   ``log_marginal_likelihood`` at pvi's optimum (an independent evaluation of pvi's answer).
 
 The table (markdown) goes to stdout; ``--json FILE`` writes every measurement.
-Threads: sklearn's BLAS uses its default (all cores), pvi its default rayon pool (all cores);
-both are printed.
+Threads: sklearn's BLAS uses its default (all cores; ``--sklearn-threads N`` limits it), pvi its
+default rayon pool (all cores; ``RAYON_NUM_THREADS`` sets it); both are printed.
 """
 
 import argparse
@@ -193,7 +195,12 @@ def main():
     ap.add_argument("--sizes", default=DEFAULT_SIZES,
                     help="data sets and sizes, e.g. 'mc2:200,400;robot6:100' (default: %(default)s)")
     ap.add_argument("--json", help="write every measurement to this file")
+    ap.add_argument("--sklearn-threads", type=int,
+                    help="limit sklearn's BLAS to this many threads (default: its own default, all cores)")
     args = ap.parse_args()
+    if args.sklearn_threads:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(args.sklearn_threads)
 
     exe = pvi_binary()
     try:
@@ -258,6 +265,7 @@ def main():
                     "lml_eval_rel_diff": (lml_sk_at_pvi - lml_pvi) / scale,
                     "evaluations_sklearn": [s["evaluations"] for s in sk_last.starts_],
                     "evaluations_pvi": [s["evaluations"] for s in pvi_last["starts"]],
+                    "gradients_pvi": [s["gradients"] for s in pvi_last["starts"]],
                     "lml_per_start_sklearn": [s["lml"] for s in sk_last.starts_],
                     "lml_per_start_pvi": [s["lml"] for s in pvi_last["starts"]],
                     "stops_pvi": [s["stop"] for s in pvi_last["starts"]],
@@ -267,19 +275,21 @@ def main():
                 results.append(row)
                 print(f"# {name} n={n}: sklearn {row['sklearn_median_s']:.3f} s, pvi {row['pvi_median_s']:.4f} s, "
                       f"x{row['speedup']:.1f}; LML {lml_sk:.9f} / {lml_pvi:.9f}; evaluations "
-                      f"{sum(row['evaluations_sklearn'])} / {sum(row['evaluations_pvi'])}", flush=True)
+                      f"{sum(row['evaluations_sklearn'])} / {sum(row['evaluations_pvi'])} values, "
+                      f"{sum(row['gradients_pvi'])} gradients", flush=True)
 
     print(f"# load average {os.getloadavg()[0]:.2f} at end; pvi rayon threads {results[0]['pvi_threads']}")
     print()
     print("| data | n | D | sklearn median (s) | pvi median (s) | sklearn / pvi | LML sklearn | LML pvi "
-          "| Δ rel | sklearn LML at pvi's optimum, Δ rel | evaluations sklearn | evaluations pvi |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| Δ rel | sklearn LML at pvi's optimum, Δ rel | evaluations sklearn (value + gradient) "
+          "| pvi values | pvi gradients |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         print(f"| {r['data']} | {r['n']} | {r['D']} | {r['sklearn_median_s']:.3f} | {r['pvi_median_s']:.4f} "
               f"| {r['speedup']:.1f}× | {r['lml_sklearn']:.6f} | {r['lml_pvi']:.6f} | {r['lml_rel_diff']:.1e} "
               f"| {r['lml_eval_rel_diff']:.1e} | {sum(r['evaluations_sklearn'])} "
               f"({'/'.join(map(str, r['evaluations_sklearn']))}) | {sum(r['evaluations_pvi'])} "
-              f"({'/'.join(map(str, r['evaluations_pvi']))}) |")
+              f"({'/'.join(map(str, r['evaluations_pvi']))}) | {sum(r['gradients_pvi'])} |")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"sklearn": sklearn.__version__, "numpy": np.__version__, "scipy": scipy.__version__,

@@ -177,37 +177,37 @@ pub fn fit_from(
         max_iterations: options.max_iterations,
         ..BfgsOptions::default()
     };
-    let outcomes: Vec<StartOutcome> = starts
-        .par_iter()
-        .map(|start| {
-            let mut u = to_optimiser(start, dim);
-            let mut objective = NegativeLml {
-                evaluator: &evaluator,
-                ws: evaluator.workspace(),
-                theta: vec![0.0; dim + 2],
-                dim,
-            };
-            let (u_lo, u_hi) = (to_optimiser(&lo, dim), to_optimiser(&hi, dim));
-            let report = bfgs::minimize(&mut u, &u_lo, &u_hi, &bfgs_options, &mut objective);
-            let x: Vec<f64> = u
-                .iter()
-                .enumerate()
-                .map(|(i, v)| if i >= dim { v / VAR_SCALE } else { *v })
-                .collect();
-            StartOutcome {
-                log_params: x,
-                log_marginal_likelihood: if report.value.is_finite() {
-                    -report.value
-                } else {
-                    f64::NEG_INFINITY
-                },
-                evaluations: report.evaluations,
-                gradients: report.gradients,
-                iterations: report.iterations,
-                stop: report.stop,
-            }
-        })
-        .collect();
+    let run = |start: &Vec<f64>| {
+        let mut u = to_optimiser(start, dim);
+        let mut objective = NegativeLml {
+            evaluator: &evaluator,
+            ws: evaluator.workspace(),
+            theta: vec![0.0; dim + 2],
+            dim,
+        };
+        let (u_lo, u_hi) = (to_optimiser(&lo, dim), to_optimiser(&hi, dim));
+        let report = bfgs::minimize(&mut u, &u_lo, &u_hi, &bfgs_options, &mut objective);
+        let x: Vec<f64> = u
+            .iter()
+            .enumerate()
+            .map(|(i, v)| if i >= dim { v / VAR_SCALE } else { *v })
+            .collect();
+        StartOutcome {
+            log_params: x,
+            log_marginal_likelihood: if report.value.is_finite() {
+                -report.value
+            } else {
+                f64::NEG_INFINITY
+            },
+            evaluations: report.evaluations,
+            gradients: report.gradients,
+            iterations: report.iterations,
+            stop: report.stop,
+        }
+    };
+    // Starts in parallel (each with its own workspace); faer runs sequentially inside: on two
+    // cores that beat faer's own parallelism at n = 400 and 800, nested or with sequential starts.
+    let outcomes: Vec<StartOutcome> = starts.par_iter().map(run).collect();
     // The first of equal optima, whatever the order the threads finished in.
     let best = outcomes
         .iter()

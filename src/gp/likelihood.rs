@@ -41,6 +41,8 @@ pub struct LmlWorkspace {
     noise_var: f64,
     /// Whether the buffers hold a successful evaluation (its factor, `α`, parameters).
     valid: bool,
+    /// faer's parallelism for the factorisation and the inverse.
+    par: Par,
     scratch: MemBuffer,
 }
 
@@ -55,6 +57,7 @@ impl std::fmt::Debug for LmlWorkspace {
 impl LmlWorkspace {
     /// Buffers for data sets of `n` points and `dim` inputs.
     pub fn new(n: usize, dim: usize) -> Self {
+        // Sequential: the fit runs its starts (and the dynamics its dimensions) in parallel.
         let par = Par::Seq;
         let scratch = StackReq::any_of(&[
             llt::factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()),
@@ -70,6 +73,7 @@ impl LmlWorkspace {
             signal_var: 0.0,
             noise_var: 0.0,
             valid: false,
+            par,
             scratch: MemBuffer::new(scratch),
         }
     }
@@ -221,13 +225,14 @@ impl LmlEvaluator {
             &mut ws.factor,
             noise_var,
             signal_var,
+            ws.par,
             MemStack::new(&mut ws.scratch),
         )?;
         ws.alpha.col_as_slice_mut(0).copy_from_slice(&self.targets);
         llt::solve::solve_in_place(
             ws.factor.as_ref(),
             ws.alpha.as_mut(),
-            Par::Seq,
+            ws.par,
             MemStack::new(&mut ws.scratch),
         );
         let alpha = ws.alpha.col_as_slice(0);
@@ -263,7 +268,7 @@ impl LmlEvaluator {
             llt::inverse::inverse(
                 ws.inverse.as_mut(),
                 ws.factor.as_ref(),
-                Par::Seq,
+                ws.par,
                 MemStack::new(&mut ws.scratch),
             );
             grad.iter_mut().for_each(|g| *g = 0.0);
@@ -308,6 +313,7 @@ pub(crate) fn factorise_with_jitter(
     factor: &mut Mat<f64>,
     noise_var: f64,
     signal_var: f64,
+    par: Par,
     stack: &mut MemStack,
 ) -> Result<(), GpError> {
     let n = kf.nrows();
@@ -323,7 +329,7 @@ pub(crate) fn factorise_with_jitter(
         let ok = llt::factor::cholesky_in_place(
             factor.as_mut(),
             Default::default(),
-            Par::Seq,
+            par,
             stack,
             Default::default(),
         )
