@@ -1,23 +1,26 @@
-//! Box-constrained BFGS for a handful of variables and an expensive objective: the optimiser of
-//! the GP hyperparameter fit (`D + 2` log parameters, each evaluation a Cholesky factorisation).
+//! Box-constrained quasi-Newton minimisation for a handful of variables and an expensive
+//! objective: the optimiser of the GP hyperparameter fit (`D + 2` log parameters, each
+//! evaluation a Cholesky factorisation). It follows scipy's L-BFGS-B, which scikit-learn's fit
+//! uses, with the algebra done densely (at this size it costs nothing next to one evaluation):
 //!
-//! With so few variables a dense BFGS approximation `B` of the Hessian costs nothing next to one
-//! evaluation, so the method spends its effort on needing few of them:
-//!
-//! - **Active set**: a variable on a bound whose gradient pushes it outward is fixed; the step of
-//!   the others is the reduced quasi-Newton step `d_F = −B_FF⁻¹ g_F` (not a masked inverse).
-//! - **Line search** along the ray `x + t d`, `0 < t ≤ t_max` (the first bound hit), for the
-//!   strong Wolfe conditions (`c1 = 1e-4`, `c2 = 0.9`, as scipy's L-BFGS-B uses), with
-//!   interpolation and extrapolation. A trial that fails the sufficient decrease needs no
-//!   gradient, so it is asked for the value alone ([`Objective::value`]); the gradient at an
-//!   accepted point comes from [`Objective::gradient`] at that same point, which can reuse the
-//!   value's work (for the likelihood: its Cholesky factor).
+//! - **Step**: the generalised Cauchy point of the quadratic model on the
+//!   projected steepest-descent path, then the model's minimiser over the variables left free
+//!   there, projected into the box. The model's Hessian is the limited-memory BFGS matrix of the
+//!   last [`BfgsOptions::memory`] correction pairs, built as a dense matrix; with no pairs yet
+//!   (first iteration, or after a reset) it is `I` and the step at most 1, as in L-BFGS-B.
+//! - **Line search** along `x + t d`, `0 < t ≤ t_max` (the box), for the strong Wolfe
+//!   conditions (`c1 = 1e-4`, `c2 = 0.9`), with interpolation and extrapolation. A trial that
+//!   fails the sufficient decrease needs no gradient, so it is asked for the value alone
+//!   ([`Objective::value`]); the gradient at an acceptable point comes from
+//!   [`Objective::gradient`] at that same point, which can reuse the value's work (for the
+//!   likelihood: its Cholesky factor).
 //! - **Stopping rules** of scipy's L-BFGS-B: the projected gradient's infinity norm below
 //!   `gradient_tolerance`, or a relative reduction `(f_k − f_{k+1}) / max(|f_k|, |f_{k+1}|, 1)`
 //!   below `value_tolerance`.
 //!
 //! The policy's action search keeps its own allocation-free projected L-BFGS
-//! ([`crate::optim::BoundedLbfgs`]); this optimiser allocates its few buffers once per run.
+//! ([`crate::optim::BoundedLbfgs`]); this optimiser allocates small buffers (a few times
+//! `(D + 2)²` values) per iteration, nothing next to one likelihood evaluation.
 
 use crate::optim::StopReason;
 
