@@ -1,11 +1,13 @@
 //! Hyperparameter fitting: maximise the log marginal likelihood in log space, from several
 //! starts, inside bounds, with a noise floor.
 
+use super::bfgs::{self, BfgsOptions, Objective};
 use super::kernel::GpHyperparameters;
 use super::likelihood::LmlEvaluator;
+use super::likelihood::LmlWorkspace;
 use super::regression::Gp;
 use super::GpError;
-use crate::optim::{BoundedLbfgs, LbfgsOptions};
+use crate::optim::StopReason;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -100,8 +102,186 @@ pub fn fit(
     targets: &[f64],
     options: &FitOptions,
 ) -> Result<Gp, GpError> {
+    let starts = starts(inputs, dim, targets, options)?;
+    Ok(fit_from(inputs, dim, targets, options, &starts)?.gp)
+}
+
+/// How one start of a fit ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StartOutcome {
+    /// Log parameters where the optimiser stopped (`(log ℓ, log σf, log σn)`).
+    pub log_params: Vec<f64>,
+    /// The log marginal likelihood there (`−∞` when the start was not feasible).
+    pub log_marginal_likelihood: f64,
+    /// Likelihood evaluations (one Cholesky factorisation each), line-search trials included.
+    pub evaluations: usize,
+    /// Likelihood gradients (each from the factor of an evaluation at the same point).
+    pub gradients: usize,
+    /// Optimiser iterations.
+    pub iterations: usize,
+    /// Why the optimiser stopped.
+    pub stop: StopReason,
+}
+
+/// A fitted GP and how every start of its fit went.
+#[derive(Debug, Clone)]
+pub struct FitReport {
+    /// The GP conditioned at the best optimum.
+    pub gp: Gp,
+    /// One outcome per start, in the order of the starts.
+    pub starts: Vec<StartOutcome>,
+    /// Index of the start whose optimum `gp` uses.
+    pub best: usize,
+}
+
+/// The log-space starts [`fit`] uses: the data-driven initial guess, then `options.restarts`
+/// points drawn uniformly in the log bounds from `options.seed`.
+pub fn starts(
+    inputs: &[f64],
+    dim: usize,
+    targets: &[f64],
+    options: &FitOptions,
+) -> Result<Vec<Vec<f64>>, GpError> {
+    let (lo, hi) = log_bounds(&options.bounds, dim)?;
+    let mut starts = vec![initial_guess(inputs, dim, targets)];
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    for _ in 0..options.restarts {
+        starts.push(
+            lo.iter()
+                .zip(&hi)
+                .map(|(l, h)| rng.random_range(*l..=*h))
+                .collect(),
+        );
+    }
+    Ok(starts)
+}
+
+/// Fits from the given log-space starts (`options.restarts` and `options.seed` are not used)
+/// and reports every start.
+pub fn fit_from(
+    inputs: &[f64],
+    dim: usize,
+    targets: &[f64],
+    options: &FitOptions,
+    starts: &[Vec<f64>],
+) -> Result<FitReport, GpError> {
     let evaluator = LmlEvaluator::new(inputs, dim, targets)?;
-    let b = &options.bounds;
+    let (lo, hi) = log_bounds(&options.bounds, dim)?;
+    if let Some(s) = starts.iter().find(|s| s.len() != dim + 2) {
+        return Err(GpError::Dimension(format!(
+            "a start of {} log parameters for {dim} inputs",
+            s.len()
+        )));
+    }
+    let bfgs_options = BfgsOptions {
+        max_iterations: options.max_iterations,
+        ..BfgsOptions::default()
+    };
+    let run = |start: &Vec<f64>| {
+        let mut u = to_optimiser(start, dim);
+        let mut objective = NegativeLml {
+            evaluator: &evaluator,
+            ws: evaluator.workspace(),
+            theta: vec![0.0; dim + 2],
+            dim,
+        };
+        let (u_lo, u_hi) = (to_optimiser(&lo, dim), to_optimiser(&hi, dim));
+        let report = bfgs::minimize(&mut u, &u_lo, &u_hi, &bfgs_options, &mut objective);
+        let x: Vec<f64> = u
+            .iter()
+            .enumerate()
+            .map(|(i, v)| if i >= dim { v / VAR_SCALE } else { *v })
+            .collect();
+        StartOutcome {
+            log_params: x,
+            log_marginal_likelihood: if report.value.is_finite() {
+                -report.value
+            } else {
+                f64::NEG_INFINITY
+            },
+            evaluations: report.evaluations,
+            gradients: report.gradients,
+            iterations: report.iterations,
+            stop: report.stop,
+        }
+    };
+    // Starts in parallel (each with its own workspace); faer runs sequentially inside: on two
+    // cores that beat faer's own parallelism at n = 400 and 800, nested or with sequential starts.
+    let outcomes: Vec<StartOutcome> = starts.par_iter().map(run).collect();
+    // The first of equal optima, whatever the order the threads finished in.
+    let best = outcomes
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.log_marginal_likelihood.is_finite())
+        .min_by(|a, b| {
+            b.1.log_marginal_likelihood
+                .total_cmp(&a.1.log_marginal_likelihood)
+        })
+        .map(|(i, _)| i)
+        .ok_or(GpError::NotPositiveDefinite {
+            jitter: super::likelihood::JITTER_STEPS[super::likelihood::JITTER_STEPS.len() - 1],
+        })?;
+    let gp = Gp::new(
+        inputs,
+        dim,
+        targets,
+        GpHyperparameters::from_log_params(&outcomes[best].log_params),
+    )?;
+    Ok(FitReport {
+        gp,
+        starts: outcomes,
+        best,
+    })
+}
+
+/// `−L(θ)` for the optimiser: a failed factorisation is an infeasible point, and the gradient
+/// reuses the factor of the value at the same point.
+struct NegativeLml<'a> {
+    evaluator: &'a LmlEvaluator,
+    ws: LmlWorkspace,
+    theta: Vec<f64>,
+    dim: usize,
+}
+
+/// The optimiser works in `(log ℓ, log σf², log σn²)`: the log variances are `VAR_SCALE` times
+/// the log standard deviations of [`GpHyperparameters::to_log_params`]. In these coordinates
+/// (scikit-learn's) its first, curvature-free steps reach the likelihood's basin in fewer
+/// evaluations on the data sets of `scripts/gp_fit_compare.py`.
+const VAR_SCALE: f64 = 2.0;
+
+/// `(log ℓ, log σf, log σn)` to the optimiser's `(log ℓ, log σf², log σn²)` (exact: × 2).
+fn to_optimiser(theta: &[f64], dim: usize) -> Vec<f64> {
+    theta
+        .iter()
+        .enumerate()
+        .map(|(i, v)| if i >= dim { VAR_SCALE * v } else { *v })
+        .collect()
+}
+
+impl Objective for NegativeLml<'_> {
+    fn value(&mut self, x: &[f64]) -> f64 {
+        for (i, (t, u)) in self.theta.iter_mut().zip(x).enumerate() {
+            *t = if i >= self.dim { u / VAR_SCALE } else { *u };
+        }
+        match self.evaluator.value_in(&mut self.ws, &self.theta) {
+            Ok(lml) => -lml,
+            Err(_) => f64::INFINITY,
+        }
+    }
+
+    fn gradient(&mut self, _x: &[f64], grad: &mut [f64]) {
+        match self.evaluator.gradient_in(&mut self.ws, grad) {
+            Ok(()) => grad
+                .iter_mut()
+                .enumerate()
+                .for_each(|(i, g)| *g = if i >= self.dim { -*g / VAR_SCALE } else { -*g }),
+            Err(_) => grad.iter_mut().for_each(|g| *g = f64::NAN),
+        }
+    }
+}
+
+/// The bounds in log space, checked: `(lo, hi)` over `(log ℓ, log σf, log σn)`.
+fn log_bounds(b: &HyperBounds, dim: usize) -> Result<(Vec<f64>, Vec<f64>), GpError> {
     if b.lengthscales.len() != dim {
         return Err(GpError::Dimension(format!(
             "{} lengthscale bounds for {dim} inputs",
@@ -117,53 +297,10 @@ pub fn fit(
             return Err(GpError::InvalidValue(format!("bound {i} is [{l}, {h}]")));
         }
     }
-    let lo: Vec<f64> = lo.iter().map(|v| v.ln()).collect();
-    let hi: Vec<f64> = hi.iter().map(|v| v.ln()).collect();
-
-    let mut starts = vec![initial_guess(inputs, dim, targets)];
-    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    for _ in 0..options.restarts {
-        starts.push(
-            lo.iter()
-                .zip(&hi)
-                .map(|(l, h)| rng.random_range(*l..=*h))
-                .collect(),
-        );
-    }
-    let lbfgs_options = LbfgsOptions {
-        max_iterations: options.max_iterations,
-        gradient_tolerance: 1e-5,
-        value_tolerance: 1e-12,
-        initial_step: 1.0,
-        max_backtracks: 40,
-    };
-    let best = starts
-        .into_par_iter()
-        .map(|mut x| {
-            let mut optimiser = BoundedLbfgs::new(dim + 2, 10);
-            let report =
-                optimiser.minimize(&mut x, &lo, &hi, &lbfgs_options, |p, g| {
-                    match evaluator.eval(p, Some(g)) {
-                        Ok(lml) => {
-                            g.iter_mut().for_each(|v| *v = -*v);
-                            -lml
-                        }
-                        Err(_) => f64::INFINITY,
-                    }
-                });
-            (report.value, x)
-        })
-        .filter(|(v, _)| v.is_finite())
-        .min_by(|a, b| a.0.total_cmp(&b.0));
-    let (_, best) = best.ok_or(GpError::NotPositiveDefinite {
-        jitter: super::likelihood::JITTER_STEPS[super::likelihood::JITTER_STEPS.len() - 1],
-    })?;
-    Gp::new(
-        inputs,
-        dim,
-        targets,
-        GpHyperparameters::from_log_params(&best),
-    )
+    Ok((
+        lo.iter().map(|v| v.ln()).collect(),
+        hi.iter().map(|v| v.ln()).collect(),
+    ))
 }
 
 /// The SPEC's initial guess in log space: `ℓ = std(X)`, `σf = std(y)`, `σn = std(y)/10`.

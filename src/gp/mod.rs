@@ -3,14 +3,16 @@
 //! - [`kernel`]: the kernel and its hyperparameters.
 //! - [`regression`]: a trained GP — predictive mean, latent variance and their input gradients.
 //! - [`likelihood`]: the log marginal likelihood and its gradient in log-parameter space.
-//! - [`fit`]: hyperparameter fitting by multi-start bounded L-BFGS on the likelihood.
+//! - [`fit`]: hyperparameter fitting by multi-start box-constrained BFGS on the likelihood.
+//! - [`bfgs`]: that optimiser (dense BFGS, active set, strong-Wolfe line search).
 
+pub mod bfgs;
 pub mod fit;
 pub mod kernel;
 pub mod likelihood;
 pub mod regression;
 
-pub use fit::{fit, FitOptions, HyperBounds};
+pub use fit::{fit, fit_from, FitOptions, FitReport, HyperBounds, StartOutcome};
 pub use kernel::{GpHyperparameters, SeArd};
 pub use likelihood::LmlEvaluator;
 pub use regression::{Gp, GpWorkspace};
