@@ -799,10 +799,21 @@ fn run_case(
     let prefix = format!("pvi-bench/{}-{run}", std::process::id());
     let cfg = IpcConfig::with_prefix(prefix.clone()).with_wait(wait);
     let node = IpcNode::new(&cfg, "bench-plant")?;
-    // The plant side first, so the child finds the services; then the server.
-    let mut plant = PlantSide::new(&node, transport, wait)?;
+    // The server first: the blackboard plant opens the boards the server announces (it waits
+    // up to 2 s for the announcement; a server process slower to start is waited for here).
     let child = spawn_child(&prefix, transport, wait, work, args.verbose)?;
     let child_pid = child.id();
+    let t_plant = Instant::now();
+    let mut plant = loop {
+        match PlantSide::new(&node, transport, wait) {
+            Ok(p) => break p,
+            Err(e) if t_plant.elapsed() > Duration::from_secs(10) => {
+                stop_child(child);
+                return Err(e);
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(10)),
+        }
+    };
     let period = Duration::from_secs_f64(1.0 / args.rate_hz);
     let mut seq = 1u64;
     let mut next_query = |i: u64| -> Result<ActionQuery, BoxError> {

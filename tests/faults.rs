@@ -2,10 +2,11 @@
 //! SIGKILL mid-episode is restarted, picks up where it was (model file, transitions logs) and
 //! the run completes with every transition the plant published in the learner's data set.
 //!
-//! A killed blackboard writer's entry handle stays registered (iceoryx2 0.10) while any port
-//! holds the service: the plant therefore lets go of the policy services after two unanswered
-//! decisions, and the policy server lets go of them when it finds the plant's node dead, so a
-//! restarted process can create them afresh.
+//! A killed blackboard writer's entry handle stays registered (iceoryx2 0.10) for as long as the
+//! board lives: the query and reply boards are therefore named after the policy server's
+//! incarnation, which it announces; a restarted server announces new ones, a server that lost
+//! its plant renews them, and the plant follows the announcement, so a restarted process takes
+//! over on its first try.
 
 use pvi::data::log::read_log;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,6 @@
-//! A process that is SIGKILLed leaves its iceoryx2 node behind (and, here, the single writer
-//! slot of the query blackboard); `cleanup_stale_nodes` finds and removes it, after which a new
-//! plant can take over the stack.
+//! A process that is SIGKILLed leaves its iceoryx2 node behind (here a policy server: its
+//! announcement publisher and the writer of its reply board); `cleanup_stale_nodes` finds and
+//! removes it, after which a new server and plant can take over the stack.
 
 use std::time::{Duration, Instant};
 
@@ -13,8 +13,8 @@ use ipc_child::{assert_round_trip, spawn_ready_child, READY};
 
 const CHILD_ENV: &str = "PVI_IPC_STALE_CHILD_PREFIX";
 
-/// Child role (only when started by `killed_plant_is_cleaned_up`): holds a plant port until
-/// killed.
+/// Child role (only when started by `killed_server_is_cleaned_up`): holds a policy server port
+/// until killed.
 #[test]
 fn stale_child_entry() {
     let Ok(prefix) = std::env::var(CHILD_ENV) else {
@@ -23,14 +23,13 @@ fn stale_child_entry() {
     let cfg = IpcConfig::with_prefix(prefix).with_wait(WaitStrategy::Block);
     let name = format!("stale-child-{}", std::process::id());
     let node = IpcNode::new(&cfg, &name).expect("child node");
-    let mut client = node.policy_client().expect("child client");
-    client.send_query(&[1.0, 2.0]).expect("child query");
+    let _server = node.policy_server().expect("child server");
     println!("{READY} {name}");
     std::thread::sleep(Duration::from_secs(60));
 }
 
 #[test]
-fn killed_plant_is_cleaned_up() {
+fn killed_server_is_cleaned_up() {
     let prefix = format!("pvi-stale-test/{}", std::process::id());
     let cfg = IpcConfig::with_prefix(prefix.clone()).with_wait(WaitStrategy::Block);
 
@@ -64,9 +63,9 @@ fn killed_plant_is_cleaned_up() {
     assert!(cleaned >= 1, "cleanup_stale_nodes removed nothing");
     println!("cleanup_stale_nodes removed {cleaned} node(s)");
 
-    // The stack works again: a new plant and a server complete a round trip.
+    // The stack works again: a new server and a plant complete a round trip.
     let node = IpcNode::new(&cfg, "stale-survivor").expect("node");
-    let mut client = node.policy_client().expect("new plant after cleanup");
-    let mut server = node.policy_server().expect("server");
+    let mut server = node.policy_server().expect("new server after cleanup");
+    let mut client = node.policy_client().expect("plant");
     assert_round_trip(&mut client, &mut server);
 }

@@ -166,7 +166,7 @@ fn a_plant_without_a_policy_server_says_so_and_stops() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success());
     assert!(
-        stderr.contains("no policy server") && stderr.contains("policy/reply"),
+        stderr.contains("no policy server") && stderr.contains("policy/announce"),
         "{stderr}"
     );
     assert!(!stderr.contains("panicked"), "{stderr}");

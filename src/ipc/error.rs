@@ -88,10 +88,10 @@ pub enum IpcError {
         /// iceoryx2's reason.
         detail: String,
     },
-    /// A wait was interrupted by a signal (SIGINT/SIGTERM): the process is asked to stop.
-    #[error("service {service:?}: wait interrupted by a signal")]
-    Interrupted {
-        /// Event service name.
+    /// No policy server announced itself in time.
+    #[error("service {service:?}: no policy server announced itself")]
+    NoServer {
+        /// The announcement service.
         service: String,
     },
     /// A payload was refused (on sending) or a received payload is invalid.

@@ -438,6 +438,30 @@ impl EpisodeKind {
     }
 }
 
+/// A policy server's announcement of the incarnation whose query and reply boards it serves
+/// (policy server → plant; see [`crate::ipc::services`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("pvi::ipc::ServerAnnouncement/v1")]
+pub struct ServerAnnouncement {
+    /// The incarnation: names the boards (never 0).
+    pub incarnation: u64,
+    /// Process id of the server (diagnostics).
+    pub pid: u32,
+    _reserved: u32,
+}
+
+impl ServerAnnouncement {
+    /// The announcement of `incarnation` by this process.
+    pub fn new(incarnation: u64) -> Self {
+        Self {
+            incarnation,
+            pid: std::process::id(),
+            _reserved: 0,
+        }
+    }
+}
+
 /// Start or end of an episode (plant → learner).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]

@@ -24,7 +24,9 @@
 //!   trip had the lowest p99 of the three in every run (≈ 40–80 µs against 120–250 µs); with
 //!   spinning waits the ranking changed from run to run with the load on the two cores.
 //!
-//! A plant and a policy server are the only writers of their board: one of each per prefix.
+//! A plant and a policy server are the only writers of their board: one of each per prefix. The
+//! boards are named after the server's incarnation, which it announces (see [`services`]), so
+//! that no board is ever written by a second writer after its first one died.
 //!
 //! # Threads
 //!
@@ -50,7 +52,8 @@ pub use cleanup::cleanup_stale_nodes;
 pub use error::IpcError;
 pub use messages::{
     ActionQuery, ActionReply, EpisodeEvent, EpisodeKind, ModelHeader, PayloadError, ReplyStatus,
-    TransitionMsg, MAX_ACTION_DIM, MAX_STATE_DIM, TRANSITION_FALLBACK, TRANSITION_TERMINAL,
+    ServerAnnouncement, TransitionMsg, MAX_ACTION_DIM, MAX_STATE_DIM, TRANSITION_FALLBACK,
+    TRANSITION_TERMINAL,
 };
 pub use peers::{PeerEvent, PeerId, PeerWatch, Peers};
 pub use services::{

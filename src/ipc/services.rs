@@ -2,8 +2,9 @@
 //!
 //! | service (after `<prefix>/`) | pattern | payload | from → to |
 //! |---|---|---|---|
-//! | `policy/query` | blackboard, one entry (newest wins) | [`ActionQuery`] | plant → policy |
-//! | `policy/reply` | blackboard, one entry (newest wins) | [`ActionReply`] | policy → plant |
+//! | `policy/<incarnation>/query` | blackboard, one entry (newest wins) | [`ActionQuery`] | plant → policy |
+//! | `policy/<incarnation>/reply` | blackboard, one entry (newest wins) | [`ActionReply`] | policy → plant |
+//! | `policy/announce` | publish-subscribe, history 1 | [`ServerAnnouncement`] | policy → plant |
 //! | `learner/transitions` | publish-subscribe, queue | [`TransitionMsg`] | plant → learner |
 //! | `learner/episodes` | publish-subscribe, queue | [`EpisodeEvent`] | plant → learner |
 //! | `learner/model` | publish-subscribe, history 1 | [`ModelHeader`] + `[u8]` | learner → policy |
@@ -14,6 +15,17 @@
 //! reference-counted sample handle per send; see the module `ipc` documentation), and because
 //! "newest wins" is what a control loop wants: a query the server had no time for is replaced,
 //! not queued.
+//!
+//! The two boards belong to one *incarnation* of the policy server: a random 64-bit id it
+//! picks when it opens its port, and again whenever it lost its plant
+//! ([`PolicyServerPort::renew`]). It creates both boards under that id and announces the id on
+//! `policy/announce`; a plant opens the announced boards and, when its queries go unanswered,
+//! follows a newer announcement ([`PolicyClientPort::follow_server`]). A board is therefore
+//! never written by a second writer: iceoryx2 0.10 keeps a killed writer's entry handle taken
+//! for as long as the board lives (eclipse-iceoryx/iceoryx2 issue 2008), so a restarted
+//! process could not take over a board its predecessor wrote, whatever the others do. With
+//! fresh names a restarted server, or a restarted plant (the server renews on losing one),
+//! takes over on its first try.
 //!
 //! Every sender notifies the matching wake service after each write; only receivers whose
 //! [`WaitStrategy`] blocks create a listener, so with busy-spinning receivers a notification
@@ -32,15 +44,16 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::reader::{EntryHandle, Reader};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::writer::{EntryHandleMut, EntryHandleMutError, Writer};
+use iceoryx2::port::writer::{EntryHandleMut, Writer};
 use iceoryx2::prelude::{
     AllocationStrategy, NodeName, ServiceName, SignalHandlingMode, ZeroCopySend,
 };
 use iceoryx2::sample::Sample;
-use iceoryx2::service::builder::blackboard::{BlackboardCreateError, BlackboardOpenError};
 
 use super::error::IpcError;
-use super::messages::{ActionQuery, ActionReply, EpisodeEvent, ModelHeader, TransitionMsg};
+use super::messages::{
+    ActionQuery, ActionReply, EpisodeEvent, ModelHeader, ServerAnnouncement, TransitionMsg,
+};
 use super::peers::{peers_of, Peers};
 use super::wait::{wait_until, WaitStrategy};
 use super::IpcConfig;
@@ -52,14 +65,14 @@ pub type Svc = iceoryx2::service::ipc::Service;
 const BOARD_MAX_READERS: usize = 4;
 /// Nodes that can open a query or reply blackboard.
 const BOARD_MAX_NODES: usize = 16;
-/// How long [`open_board`] keeps trying.
-const BOARD_OPEN_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long [`IpcNode::policy_client`] waits for a policy server's announcement.
+pub const ANNOUNCE_WAIT: Duration = Duration::from_secs(2);
 /// Subscriber queue of the episode-event service.
 const EPISODE_BUFFER: usize = 256;
 /// Highest event id used on the wake services.
 const WAKE_EVENT_ID_MAX: usize = 1;
-/// How often the model publisher's thread serves late subscribers their history.
-const MODEL_REFRESH: Duration = Duration::from_millis(20);
+/// How often a [`HistoryThread`] serves late subscribers their history.
+const HISTORY_REFRESH: Duration = Duration::from_millis(20);
 /// Longest single block while waiting for a model (history arrives without a notification).
 const MODEL_WAIT_SLICE: Duration = Duration::from_millis(25);
 
@@ -68,12 +81,10 @@ const MODEL_WAIT_SLICE: Duration = Duration::from_millis(25);
 pub struct ServiceNames {
     /// The prefix all names start with.
     pub prefix: String,
-    /// Action queries, plant → policy (`<prefix>/policy/query`).
-    pub policy_query: String,
+    /// The policy server's announcement of its current incarnation (`<prefix>/policy/announce`).
+    pub policy_announce: String,
     /// Wake-up of the policy server (`<prefix>/policy/query/wake`).
     pub policy_query_wake: String,
-    /// Action replies, policy → plant (`<prefix>/policy/reply`).
-    pub policy_reply: String,
     /// Wake-up of the plant (`<prefix>/policy/reply/wake`).
     pub policy_reply_wake: String,
     /// Publish-subscribe variant of the queries, only for comparison in the bench
@@ -123,9 +134,8 @@ impl ServiceNames {
         let n = |suffix: &str| format!("{prefix}/{suffix}");
         let names = Self {
             prefix: prefix.to_string(),
-            policy_query: n("policy/query"),
+            policy_announce: n("policy/announce"),
             policy_query_wake: n("policy/query/wake"),
-            policy_reply: n("policy/reply"),
             policy_reply_wake: n("policy/reply/wake"),
             policy_query_pubsub: n("policy/query-pubsub"),
             policy_reply_pubsub: n("policy/reply-pubsub"),
@@ -143,11 +153,10 @@ impl ServiceNames {
     }
 
     /// All service names, in a fixed order.
-    pub fn all(&self) -> [&str; 12] {
+    pub fn all(&self) -> [&str; 11] {
         [
-            &self.policy_query,
+            &self.policy_announce,
             &self.policy_query_wake,
-            &self.policy_reply,
             &self.policy_reply_wake,
             &self.policy_query_pubsub,
             &self.policy_reply_pubsub,
@@ -158,6 +167,18 @@ impl ServiceNames {
             &self.model,
             &self.model_wake,
         ]
+    }
+
+    /// Action queries of policy-server incarnation `id`, plant → policy
+    /// (`<prefix>/policy/<id as 16 hex digits>/query`).
+    pub fn policy_query(&self, id: u64) -> String {
+        format!("{}/policy/{id:016x}/query", self.prefix)
+    }
+
+    /// Action replies of policy-server incarnation `id`, policy → plant
+    /// (`<prefix>/policy/<id as 16 hex digits>/reply`).
+    pub fn policy_reply(&self, id: u64) -> String {
+        format!("{}/policy/{id:016x}/reply", self.prefix)
     }
 }
 
@@ -363,7 +384,8 @@ impl IpcNode {
         &self.node
     }
 
-    /// The policy server's port: receives queries, sends replies.
+    /// The policy server's port: picks a fresh incarnation, creates its query and reply boards
+    /// and announces it (see the module documentation); receives queries, sends replies.
     pub fn policy_server(&self) -> Result<PolicyServerPort, IpcError> {
         self.policy_server_with(self.config.wait)
     }
@@ -371,24 +393,15 @@ impl IpcNode {
     /// The policy server's port with a wait strategy other than the configured one.
     pub fn policy_server_with(&self, wait: WaitStrategy) -> Result<PolicyServerPort, IpcError> {
         let n = &self.names;
-        let query_board = open_board(&self.node, &n.policy_query, ActionQuery::EMPTY)?;
-        let reply_board = open_board(&self.node, &n.policy_reply, ActionReply::EMPTY)?;
-        let (query_reader, query) = board_reader(&query_board, &n.policy_query)?;
-        let (reply_writer, reply) = board_writer(
-            &reply_board,
-            &n.policy_reply,
-            "writer (one policy server per stack)",
-        )?;
+        let boards = ServerBoards::create(&self.node, n)?;
+        let announcer = Announcer::new(n, &format!("{}-announce", self.node_name))?;
+        announcer.announce(boards.incarnation)?;
         Ok(PolicyServerPort {
-            query,
-            reply,
+            boards,
             own_node: *self.node.id(),
             query_listener: open_listener(&self.node, &n.policy_query_wake, wait)?,
             reply_wake: Wake::open(&self.node, &n.policy_reply_wake)?,
-            _query_reader: query_reader,
-            _reply_writer: reply_writer,
-            query_board,
-            reply_board,
+            announcer,
             wait,
             names: n.clone(),
             last_seq: 0,
@@ -396,7 +409,9 @@ impl IpcNode {
         })
     }
 
-    /// The plant's port to the policy server: sends queries, receives replies.
+    /// The plant's port to the policy server: opens the boards of the incarnation the server
+    /// announced (waiting up to [`ANNOUNCE_WAIT`] for an announcement); sends queries,
+    /// receives replies.
     pub fn policy_client(&self) -> Result<PolicyClientPort, IpcError> {
         self.policy_client_with(self.config.wait)
     }
@@ -404,21 +419,37 @@ impl IpcNode {
     /// The plant's port with a wait strategy other than the configured one.
     pub fn policy_client_with(&self, wait: WaitStrategy) -> Result<PolicyClientPort, IpcError> {
         let n = &self.names;
-        let query_board = open_board(&self.node, &n.policy_query, ActionQuery::EMPTY)?;
-        let reply_board = open_board(&self.node, &n.policy_reply, ActionReply::EMPTY)?;
-        let (query_writer, query) = board_writer(
-            &query_board,
-            &n.policy_query,
-            "writer (one plant per stack)",
-        )?;
-        let (reply_reader, reply) = board_reader(&reply_board, &n.policy_reply)?;
+        let announcements = open_pubsub!(
+            self.node,
+            &n.policy_announce,
+            ServerAnnouncement,
+            buffer = 1,
+            history = 1
+        )
+        .subscriber_builder()
+        .buffer_size(1)
+        .history_request(1)
+        .create()
+        .map_err(|e| port_err(&n.policy_announce, "subscriber", e))?;
+        let give_up = Instant::now() + ANNOUNCE_WAIT;
+        let announced = loop {
+            if let Some(a) = newest_announcement(&announcements, &n.policy_announce)? {
+                break a.incarnation;
+            }
+            if Instant::now() >= give_up {
+                return Err(IpcError::NoServer {
+                    service: n.policy_announce.clone(),
+                });
+            }
+            // The history reaches a new subscriber when the announcer refreshes (every 20 ms).
+            std::thread::sleep(Duration::from_millis(2));
+        };
         Ok(PolicyClientPort {
-            query,
-            reply,
+            boards: ClientBoards::open(&self.node, n, announced)?,
             reply_listener: open_listener(&self.node, &n.policy_reply_wake, wait)?,
             query_wake: Wake::open(&self.node, &n.policy_query_wake)?,
-            _query_writer: query_writer,
-            _reply_reader: reply_reader,
+            announcements,
+            announced,
             wait,
             names: n.clone(),
             next_seq: session_seq_start(),
@@ -427,7 +458,6 @@ impl IpcNode {
             stale: 0,
         })
     }
-
     /// The plant's port to the learner: sends transitions and episode events.
     pub fn transition_publisher(&self) -> Result<TransitionPublisher, IpcError> {
         let n = &self.names;
@@ -540,53 +570,31 @@ const BOARD_KEY: u64 = 0;
 
 type Board = iceoryx2::service::port_factory::blackboard::PortFactory<Svc, u64>;
 
-/// Opens the blackboard `name`, or creates it with one entry holding `initial`.
-///
-/// Blackboards have no open-or-create in iceoryx2 0.10, so this alternates between the two
-/// until one wins (another process may be creating or tearing down the same board).
-fn open_board<V: ZeroCopySend + Copy + 'static>(
+/// Creates the blackboard `name` with one entry holding `initial`. The names of the query and
+/// reply boards are new for every server incarnation, so the board does not exist yet; a
+/// board of that name that does (an id drawn twice) is an error.
+fn create_board<V: ZeroCopySend + Copy + 'static>(
     node: &Node<Svc>,
     name: &str,
     initial: V,
 ) -> Result<Board, IpcError> {
-    let sname = service_name(name)?;
-    let start = Instant::now();
-    loop {
-        match node
-            .service_builder(&sname)
-            .blackboard_opener::<u64>()
-            .max_readers(BOARD_MAX_READERS)
-            .max_nodes(BOARD_MAX_NODES)
-            .open()
-        {
-            Ok(board) => return Ok(board),
-            Err(
-                BlackboardOpenError::DoesNotExist
-                | BlackboardOpenError::IsMarkedForDestruction
-                | BlackboardOpenError::HangsInCreation,
-            ) => {}
-            Err(e) => return Err(open_err(name, e)),
-        }
-        match node
-            .service_builder(&sname)
-            .blackboard_creator::<u64>()
-            .max_readers(BOARD_MAX_READERS)
-            .max_nodes(BOARD_MAX_NODES)
-            .add::<V>(BOARD_KEY, initial)
-            .create()
-        {
-            Ok(board) => return Ok(board),
-            Err(
-                BlackboardCreateError::AlreadyExists
-                | BlackboardCreateError::IsBeingCreatedByAnotherInstance,
-            ) => {}
-            Err(e) => return Err(open_err(name, e)),
-        }
-        if start.elapsed() > BOARD_OPEN_TIMEOUT {
-            return Err(open_err(name, "neither open nor create succeeded in time"));
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    node.service_builder(&service_name(name)?)
+        .blackboard_creator::<u64>()
+        .max_readers(BOARD_MAX_READERS)
+        .max_nodes(BOARD_MAX_NODES)
+        .add::<V>(BOARD_KEY, initial)
+        .create()
+        .map_err(|e| open_err(name, e))
+}
+
+/// Opens the existing blackboard `name` (created by the policy server).
+fn open_board(node: &Node<Svc>, name: &str) -> Result<Board, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .blackboard_opener::<u64>()
+        .max_readers(BOARD_MAX_READERS)
+        .max_nodes(BOARD_MAX_NODES)
+        .open()
+        .map_err(|e| open_err(name, e))
 }
 
 /// A board's reader port and its handle on the entry (the port must outlive the handle's use).
@@ -625,40 +633,187 @@ fn board_writer<V: ZeroCopySend + Copy + 'static>(
     Ok((writer, entry))
 }
 
-/// First sequence number of a client session: derived from the clock so that a reply left on
-/// the board by a previous session can never match a query of this one.
-fn session_seq_start() -> u64 {
-    static SESSIONS: AtomicU64 = AtomicU64::new(0);
+/// 64 bits that differ between processes, calls and moments (not cryptographic): the clock,
+/// the pid and a per-process counter through the splitmix64 finaliser.
+fn fresh_bits() -> u64 {
+    static CALLS: AtomicU64 = AtomicU64::new(0);
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0);
     let mut x = nanos
         ^ u64::from(std::process::id()).rotate_left(32)
-        ^ SESSIONS.fetch_add(1, Ordering::Relaxed).rotate_left(48);
-    // splitmix64 finaliser
+        ^ CALLS.fetch_add(1, Ordering::Relaxed).rotate_left(48);
     x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^= x >> 31;
-    // Random upper half, counter in the lower half (2^32 queries before it reaches the next
-    // session's range); never 0, which means "no query".
-    (x & 0xffff_ffff_0000_0000) | 1
+    x ^ (x >> 31)
 }
 
-/// The policy server's end of the action-query channel.
-///
-/// Queries and replies live on two iceoryx2 blackboards (one entry each, newest wins): reading
-/// and writing them allocates nothing, unlike publish-subscribe and request-response in
-/// iceoryx2 0.10, which allocate a reference-counted handle for every sample sent.
-pub struct PolicyServerPort {
+/// First sequence number of a client session: derived from the clock so that a reply left on
+/// the board by a previous session can never match a query of this one.
+fn session_seq_start() -> u64 {
+    // Random upper half, counter in the lower half (2^32 queries before it reaches the next
+    // session's range); never 0, which means "no query".
+    (fresh_bits() & 0xffff_ffff_0000_0000) | 1
+}
+
+/// A new policy-server incarnation id (never 0).
+fn new_incarnation() -> u64 {
+    fresh_bits().max(1)
+}
+
+/// The newest announcement queued on `sub`, if any (older ones are dropped).
+fn newest_announcement(
+    sub: &Subscriber<Svc, ServerAnnouncement, ()>,
+    service: &str,
+) -> Result<Option<ServerAnnouncement>, IpcError> {
+    let mut newest = None;
+    loop {
+        match sub.receive() {
+            Ok(Some(sample)) => newest = Some(*sample.payload()),
+            Ok(None) => return Ok(newest),
+            Err(e) => return Err(recv_err(service, e)),
+        }
+    }
+}
+
+/// The announcer of a policy server: a [`HistoryThread`] publishing the current incarnation.
+struct Announcer {
+    thread: HistoryThread<u64>,
+}
+
+impl Announcer {
+    fn new(names: &ServiceNames, node_name: &str) -> Result<Self, IpcError> {
+        let service = names.policy_announce.clone();
+        let setup_service = service.clone();
+        let node_name = node_name.to_string();
+        let thread = HistoryThread::spawn(
+            "pvi-announce",
+            service,
+            move || {
+                let node = create_node(&node_name)?;
+                let publisher = open_pubsub!(
+                    node,
+                    &setup_service,
+                    ServerAnnouncement,
+                    buffer = 1,
+                    history = 1
+                )
+                .publisher_builder()
+                .max_loaned_samples(1)
+                .create()
+                .map_err(|e| port_err(&setup_service, "publisher", e))?;
+                Ok((node, publisher, setup_service))
+            },
+            |(_, publisher, service), incarnation| match incarnation {
+                Some(id) => publisher
+                    .send_copy(ServerAnnouncement::new(id))
+                    .map(|_| ())
+                    .map_err(|e| send_err(service, e)),
+                None => {
+                    let _ = publisher.update_connections();
+                    Ok(())
+                }
+            },
+        )?;
+        Ok(Self { thread })
+    }
+
+    /// Announces `incarnation`; returns once it is in shared memory.
+    fn announce(&self, incarnation: u64) -> Result<(), IpcError> {
+        self.thread.send(incarnation)
+    }
+}
+
+/// The query and reply boards of one server incarnation, from the server's side. Field order
+/// is drop order: the entry handles before their ports, the ports before the services.
+struct ServerBoards {
     query: EntryHandle<Svc, u64, ActionQuery>,
     reply: EntryHandleMut<Svc, u64, ActionReply>,
-    query_listener: Option<Listener<Svc>>,
-    reply_wake: Wake,
     _query_reader: Reader<Svc, u64>,
     _reply_writer: Writer<Svc, u64>,
     query_board: Board,
     reply_board: Board,
+    incarnation: u64,
+    query_name: String,
+}
+
+impl ServerBoards {
+    /// Creates the boards of a new incarnation.
+    fn create(node: &Node<Svc>, names: &ServiceNames) -> Result<Self, IpcError> {
+        let incarnation = new_incarnation();
+        let (query_name, reply_name) = (
+            names.policy_query(incarnation),
+            names.policy_reply(incarnation),
+        );
+        let query_board = create_board(node, &query_name, ActionQuery::EMPTY)?;
+        let reply_board = create_board(node, &reply_name, ActionReply::EMPTY)?;
+        let (query_reader, query) = board_reader(&query_board, &query_name)?;
+        let (reply_writer, reply) = board_writer(&reply_board, &reply_name, "writer")?;
+        Ok(Self {
+            query,
+            reply,
+            _query_reader: query_reader,
+            _reply_writer: reply_writer,
+            query_board,
+            reply_board,
+            incarnation,
+            query_name,
+        })
+    }
+}
+
+/// The query and reply boards of one server incarnation, from the plant's side.
+struct ClientBoards {
+    query: EntryHandleMut<Svc, u64, ActionQuery>,
+    reply: EntryHandle<Svc, u64, ActionReply>,
+    _query_writer: Writer<Svc, u64>,
+    _reply_reader: Reader<Svc, u64>,
+    _query_board: Board,
+    _reply_board: Board,
+    incarnation: u64,
+    query_name: String,
+    reply_name: String,
+}
+
+impl ClientBoards {
+    /// Opens the boards of `incarnation`: fails while another plant writes its query board (or
+    /// a killed plant's entry is still registered there, until the server renews).
+    fn open(node: &Node<Svc>, names: &ServiceNames, incarnation: u64) -> Result<Self, IpcError> {
+        let (query_name, reply_name) = (
+            names.policy_query(incarnation),
+            names.policy_reply(incarnation),
+        );
+        let query_board = open_board(node, &query_name)?;
+        let reply_board = open_board(node, &reply_name)?;
+        let (query_writer, query) =
+            board_writer(&query_board, &query_name, "writer (one plant per stack)")?;
+        let (reply_reader, reply) = board_reader(&reply_board, &reply_name)?;
+        Ok(Self {
+            query,
+            reply,
+            _query_writer: query_writer,
+            _reply_reader: reply_reader,
+            _query_board: query_board,
+            _reply_board: reply_board,
+            incarnation,
+            query_name,
+            reply_name,
+        })
+    }
+}
+
+/// The policy server's end of the action-query channel.
+///
+/// Queries and replies live on two iceoryx2 blackboards (one entry each, newest wins) of the
+/// server's current incarnation: reading and writing them allocates nothing, unlike
+/// publish-subscribe and request-response in iceoryx2 0.10, which allocate a reference-counted
+/// handle for every sample sent.
+pub struct PolicyServerPort {
+    boards: ServerBoards,
+    query_listener: Option<Listener<Svc>>,
+    reply_wake: Wake,
+    announcer: Announcer,
     own_node: UniqueNodeId,
     wait: WaitStrategy,
     names: ServiceNames,
@@ -669,7 +824,7 @@ pub struct PolicyServerPort {
 impl std::fmt::Debug for PolicyServerPort {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("PolicyServerPort")
-            .field("service", &self.names.policy_query)
+            .field("service", &self.boards.query_name)
             .field("wait", &self.wait)
             .field("last_seq", &self.last_seq)
             .field("skipped", &self.skipped)
@@ -682,7 +837,7 @@ fn take_new_query(
     entry: &EntryHandle<Svc, u64, ActionQuery>,
     last_seq: &mut u64,
     skipped: &mut u64,
-    names: &ServiceNames,
+    service: &str,
 ) -> Result<Option<ActionQuery>, IpcError> {
     let q: ActionQuery = *entry.get();
     if q.seq == 0 || q.seq == *last_seq {
@@ -695,7 +850,7 @@ fn take_new_query(
     *last_seq = q.seq;
     match q.validate() {
         Ok(()) => Ok(Some(q)),
-        Err(e) => Err(IpcError::payload(&names.policy_query, e)),
+        Err(e) => Err(IpcError::payload(service, e)),
     }
 }
 
@@ -705,10 +860,10 @@ impl PolicyServerPort {
     /// is an error (and is not returned again).
     pub fn try_receive_query(&mut self) -> Result<Option<ActionQuery>, IpcError> {
         take_new_query(
-            &self.query,
+            &self.boards.query,
             &mut self.last_seq,
             &mut self.skipped,
-            &self.names,
+            &self.boards.query_name,
         )
     }
 
@@ -718,7 +873,7 @@ impl PolicyServerPort {
         deadline: Option<Instant>,
     ) -> Result<Option<ActionQuery>, IpcError> {
         let Self {
-            query,
+            boards,
             query_listener,
             wait,
             names,
@@ -731,13 +886,13 @@ impl PolicyServerPort {
             query_listener.as_ref(),
             &names.policy_query_wake,
             deadline,
-            || take_new_query(query, last_seq, skipped, names),
+            || take_new_query(&boards.query, last_seq, skipped, &boards.query_name),
         )
     }
 
     /// Publishes `reply` to the plant (it replaces any earlier reply).
     pub fn send_reply(&self, reply: &ActionReply) -> Result<(), IpcError> {
-        self.reply.update_with_copy(*reply);
+        self.boards.reply.update_with_copy(*reply);
         self.reply_wake.notify(&self.names.policy_reply_wake)
     }
 
@@ -760,7 +915,8 @@ impl PolicyServerPort {
         Ok(Some(query))
     }
 
-    /// Queries overwritten by a newer one before the server read them.
+    /// Queries overwritten by a newer one before the server read them (over every incarnation
+    /// of this port).
     pub fn skipped_queries(&self) -> u64 {
         self.skipped
     }
@@ -770,45 +926,49 @@ impl PolicyServerPort {
         self.wait
     }
 
+    /// The current incarnation (names the boards).
+    pub fn incarnation(&self) -> u64 {
+        self.boards.incarnation
+    }
+
+    /// The query board of the current incarnation (`<prefix>/policy/<id>/query`).
+    pub fn query_service(&self) -> &str {
+        &self.boards.query_name
+    }
+
     /// The other nodes attached to the query board: the plant, when one is connected (dead-node
     /// detection; lists shared memory, so not for the query path).
     pub fn clients(&self) -> Result<Peers, IpcError> {
-        peers_of(&self.query_board, &self.own_node)
-    }
-
-    /// Whether a plant could take the query board's writer entry now. It cannot when a killed
-    /// plant's entry handle is still registered (iceoryx2 0.10 does not release it with the dead
-    /// node's resources); only a new board clears that. Takes and releases the writer for a
-    /// moment: call it only while no plant is attached. A writer already held by someone counts
-    /// as writable (a plant has the board).
-    pub fn query_board_is_writable(&self) -> bool {
-        let Ok(writer) = self.query_board.writer_builder().create() else {
-            return true;
-        };
-        !matches!(
-            writer.entry::<ActionQuery>(&BOARD_KEY),
-            Err(EntryHandleMutError::HandleAlreadyExists)
-        )
+        peers_of(&self.boards.query_board, &self.own_node)
     }
 
     /// Removes the resources of every dead node attached to the query or reply board (all of
     /// them, not only its ports on these boards), waiting up to `timeout` for a process already
-    /// doing it, so that a board this port lets go of can disappear.
+    /// doing it.
     pub fn clean_up_dead_clients(&self, timeout: Duration) {
         use iceoryx2::service::port_factory::PortFactory;
-        self.query_board.blocking_cleanup_dead_nodes(timeout);
-        self.reply_board.blocking_cleanup_dead_nodes(timeout);
+        self.boards.query_board.blocking_cleanup_dead_nodes(timeout);
+        self.boards.reply_board.blocking_cleanup_dead_nodes(timeout);
+    }
+
+    /// Starts a new incarnation on `node` (the node this port was made on): new boards,
+    /// announced to the plants; the old ones are let go of. For a lost plant, whose query-board
+    /// entry iceoryx2 0.10 would keep taken for as long as the old board lives: the restarted
+    /// plant takes the new board on its first try.
+    pub fn renew(&mut self, node: &IpcNode) -> Result<(), IpcError> {
+        self.boards = ServerBoards::create(&node.node, &self.names)?;
+        self.last_seq = 0;
+        self.announcer.announce(self.boards.incarnation)
     }
 }
 
 /// The plant's end of the action-query channel (see [`PolicyServerPort`]).
 pub struct PolicyClientPort {
-    query: EntryHandleMut<Svc, u64, ActionQuery>,
-    reply: EntryHandle<Svc, u64, ActionReply>,
+    boards: ClientBoards,
     reply_listener: Option<Listener<Svc>>,
     query_wake: Wake,
-    _query_writer: Writer<Svc, u64>,
-    _reply_reader: Reader<Svc, u64>,
+    announcements: Subscriber<Svc, ServerAnnouncement, ()>,
+    announced: u64,
     wait: WaitStrategy,
     names: ServiceNames,
     next_seq: u64,
@@ -820,7 +980,7 @@ pub struct PolicyClientPort {
 impl std::fmt::Debug for PolicyClientPort {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("PolicyClientPort")
-            .field("service", &self.names.policy_query)
+            .field("service", &self.boards.query_name)
             .field("wait", &self.wait)
             .field("pending", &self.pending)
             .field("stale", &self.stale)
@@ -834,7 +994,7 @@ fn take_reply(
     pending: &mut Option<u64>,
     last_reply_seq: &mut u64,
     stale: &mut u64,
-    names: &ServiceNames,
+    service: &str,
 ) -> Result<Option<ActionReply>, IpcError> {
     let r: ActionReply = *entry.get();
     if r.seq == 0 || r.seq == *last_reply_seq {
@@ -848,7 +1008,7 @@ fn take_reply(
     *pending = None;
     match r.validate() {
         Ok(()) => Ok(Some(r)),
-        Err(e) => Err(IpcError::payload(&names.policy_reply, e)),
+        Err(e) => Err(IpcError::payload(service, e)),
     }
 }
 
@@ -857,7 +1017,7 @@ impl PolicyClientPort {
     /// that arrives later is discarded.
     pub fn send_query(&mut self, state: &[f64]) -> Result<u64, IpcError> {
         let query = ActionQuery::new(0, state)
-            .map_err(|e| IpcError::payload(&self.names.policy_query, e))?;
+            .map_err(|e| IpcError::payload(&self.boards.query_name, e))?;
         self.send(query)
     }
 
@@ -866,7 +1026,7 @@ impl PolicyClientPort {
     pub fn send(&mut self, mut query: ActionQuery) -> Result<u64, IpcError> {
         query
             .validate()
-            .map_err(|e| IpcError::payload(&self.names.policy_query, e))?;
+            .map_err(|e| IpcError::payload(&self.boards.query_name, e))?;
         let seq = self.next_seq;
         self.next_seq = match self.next_seq.wrapping_add(1) {
             0 => 1,
@@ -874,7 +1034,7 @@ impl PolicyClientPort {
         };
         query.seq = seq;
         self.pending = Some(seq);
-        self.query.update_with_copy(query);
+        self.boards.query.update_with_copy(query);
         self.query_wake.notify(&self.names.policy_query_wake)?;
         Ok(seq)
     }
@@ -883,11 +1043,11 @@ impl PolicyClientPort {
     /// discarded and counted in [`Self::stale_replies`]; an invalid reply is an error.
     pub fn try_receive_reply(&mut self) -> Result<Option<ActionReply>, IpcError> {
         take_reply(
-            &self.reply,
+            &self.boards.reply,
             &mut self.pending,
             &mut self.last_reply_seq,
             &mut self.stale,
-            &self.names,
+            &self.boards.reply_name,
         )
     }
 
@@ -895,7 +1055,7 @@ impl PolicyClientPort {
     /// `None` if it did not arrive in time (the caller then applies the safe action).
     pub fn wait_reply(&mut self, deadline: Instant) -> Result<Option<ActionReply>, IpcError> {
         let Self {
-            reply,
+            boards,
             reply_listener,
             wait,
             names,
@@ -912,7 +1072,15 @@ impl PolicyClientPort {
             reply_listener.as_ref(),
             &names.policy_reply_wake,
             Some(deadline),
-            || take_reply(reply, pending, last_reply_seq, stale, names),
+            || {
+                take_reply(
+                    &boards.reply,
+                    pending,
+                    last_reply_seq,
+                    stale,
+                    &boards.reply_name,
+                )
+            },
         )
     }
 
@@ -924,6 +1092,28 @@ impl PolicyClientPort {
     ) -> Result<Option<ActionReply>, IpcError> {
         self.send_query(state)?;
         self.wait_reply(deadline)
+    }
+
+    /// Follows the policy server to the incarnation it announced last, on `node` (the node
+    /// this port was made on): when that is not the one this port talks to (the server was
+    /// restarted, or renewed its boards after losing a plant), opens its boards. Returns whether
+    /// it switched; an error leaves the port on its old boards (try again later). Cheap when
+    /// nothing was announced (no system call, no allocation): call it when a reply is late.
+    pub fn follow_server(&mut self, node: &IpcNode) -> Result<bool, IpcError> {
+        if let Some(a) = newest_announcement(&self.announcements, &self.names.policy_announce)? {
+            self.announced = a.incarnation;
+        }
+        if self.announced == self.boards.incarnation {
+            return Ok(false);
+        }
+        self.boards = ClientBoards::open(&node.node, &self.names, self.announced)?;
+        self.last_reply_seq = 0;
+        Ok(true)
+    }
+
+    /// The server incarnation whose boards this port uses.
+    pub fn server_incarnation(&self) -> u64 {
+        self.boards.incarnation
     }
 
     /// Sequence number of the query still waiting for its reply, if any.
@@ -941,7 +1131,6 @@ impl PolicyClientPort {
         self.wait
     }
 }
-
 /// The plant's end of the transition stream to the learner.
 pub struct TransitionPublisher {
     transition_pub: Publisher<Svc, TransitionMsg, ()>,
@@ -1200,40 +1389,60 @@ impl ModelSubscriber {
     }
 }
 
-enum ModelCmd {
-    Publish(ModelHeader, Vec<u8>),
-}
-
-/// The learner's end of the model distribution. It owns a thread (with its own iceoryx2 node)
-/// that publishes and keeps serving the latest model to subscribers that connect later; the
-/// handle itself can be moved between threads.
-pub struct ModelPublisher {
-    cmd: Option<mpsc::Sender<ModelCmd>>,
+/// A publisher on a thread (and iceoryx2 node) of its own that keeps serving its latest sample
+/// to subscribers that connect later: iceoryx2 delivers a service's history only when the
+/// publisher updates its connections, which the thread does every [`HISTORY_REFRESH`]. The
+/// handle can be moved between threads. Commands `C` are handed to the thread one at a time;
+/// [`Self::send`] returns the thread's result.
+struct HistoryThread<C> {
+    cmd: Option<mpsc::Sender<C>>,
     done: mpsc::Receiver<Result<(), IpcError>>,
     thread: Option<JoinHandle<()>>,
     service: String,
 }
 
-impl std::fmt::Debug for ModelPublisher {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ModelPublisher")
-            .field("service", &self.service)
-            .finish()
-    }
-}
-
-impl ModelPublisher {
-    /// Starts the publisher thread with a node named `node_name`.
-    pub fn new(config: &IpcConfig, node_name: &str) -> Result<Self, IpcError> {
-        let names = ServiceNames::new(&config.prefix)?;
-        let service = names.model.clone();
-        let (cmd_tx, cmd_rx) = mpsc::channel::<ModelCmd>();
+impl<C: Send + 'static> HistoryThread<C> {
+    /// Starts the thread: `setup` makes its ports (on the thread: they are `!Send`), then
+    /// `step` runs with `Some(command)` for each command and `None` to refresh the connections.
+    fn spawn<S, Setup, Step>(
+        thread_name: &str,
+        service: String,
+        setup: Setup,
+        mut step: Step,
+    ) -> Result<Self, IpcError>
+    where
+        Setup: FnOnce() -> Result<S, IpcError> + Send + 'static,
+        Step: FnMut(&S, Option<C>) -> Result<(), IpcError> + Send + 'static,
+    {
+        let (cmd_tx, cmd_rx) = mpsc::channel::<C>();
         let (done_tx, done_rx) = mpsc::channel::<Result<(), IpcError>>();
-        let initial = config.model_initial_bytes.max(1);
-        let node_name = node_name.to_string();
         let thread = std::thread::Builder::new()
-            .name("pvi-model-pub".to_string())
-            .spawn(move || model_thread(names, node_name, initial, cmd_rx, done_tx))
+            .name(thread_name.to_string())
+            .spawn(move || {
+                let state = match setup() {
+                    Ok(state) => state,
+                    Err(e) => {
+                        let _ = done_tx.send(Err(e));
+                        return;
+                    }
+                };
+                if done_tx.send(Ok(())).is_err() {
+                    return;
+                }
+                loop {
+                    match cmd_rx.recv_timeout(HISTORY_REFRESH) {
+                        Ok(cmd) => {
+                            if done_tx.send(step(&state, Some(cmd))).is_err() {
+                                return;
+                            }
+                        }
+                        Err(mpsc::RecvTimeoutError::Timeout) => {
+                            let _ = step(&state, None);
+                        }
+                        Err(mpsc::RecvTimeoutError::Disconnected) => return,
+                    }
+                }
+            })
             .map_err(|e| IpcError::CreatePort {
                 service: service.clone(),
                 port: "publisher thread",
@@ -1253,27 +1462,22 @@ impl ModelPublisher {
             }
             Err(_) => {
                 this.stop();
-                Err(IpcError::PublisherThread {
-                    service: this.service.clone(),
-                })
+                Err(this.lost())
             }
         }
     }
 
-    /// Publishes `body` as the latest model; `header.body_len` and `header.checksum` are filled
-    /// in from `body`. Returns once the model is in shared memory.
-    pub fn publish(&self, header: ModelHeader, body: &[u8]) -> Result<(), IpcError> {
-        let lost = || IpcError::PublisherThread {
+    fn lost(&self) -> IpcError {
+        IpcError::PublisherThread {
             service: self.service.clone(),
-        };
-        let mut header = header;
-        let filled = ModelHeader::for_body(header.version, header.format, body);
-        header.body_len = filled.body_len;
-        header.checksum = filled.checksum;
-        let cmd = self.cmd.as_ref().ok_or_else(lost)?;
-        cmd.send(ModelCmd::Publish(header, body.to_vec()))
-            .map_err(|_| lost())?;
-        self.done.recv().map_err(|_| lost())?
+        }
+    }
+
+    /// Hands `cmd` to the thread and returns its outcome.
+    fn send(&self, cmd: C) -> Result<(), IpcError> {
+        let tx = self.cmd.as_ref().ok_or_else(|| self.lost())?;
+        tx.send(cmd).map_err(|_| self.lost())?;
+        self.done.recv().map_err(|_| self.lost())?
     }
 
     fn stop(&mut self) {
@@ -1284,67 +1488,79 @@ impl ModelPublisher {
     }
 }
 
-impl Drop for ModelPublisher {
+impl<C> Drop for HistoryThread<C> {
     fn drop(&mut self) {
-        self.stop();
+        self.cmd = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
-fn model_thread(
-    names: ServiceNames,
-    node_name: String,
-    initial_bytes: usize,
-    cmd_rx: mpsc::Receiver<ModelCmd>,
-    done_tx: mpsc::Sender<Result<(), IpcError>>,
-) {
-    let setup = || -> Result<_, IpcError> {
-        let node = create_node(&node_name)?;
-        let service = open_model_service(&node, &names.model)?;
-        let publisher = service
-            .publisher_builder()
-            .initial_max_slice_len(initial_bytes)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .max_loaned_samples(1)
-            .create()
-            .map_err(|e| port_err(&names.model, "publisher", e))?;
-        let wake = Wake::open(&node, &names.model_wake)?;
-        Ok((node, publisher, wake))
-    };
-    let (_node, publisher, wake) = match setup() {
-        Ok(v) => {
-            if done_tx.send(Ok(())).is_err() {
-                return;
-            }
-            v
-        }
-        Err(e) => {
-            let _ = done_tx.send(Err(e));
-            return;
-        }
-    };
-    loop {
-        match cmd_rx.recv_timeout(MODEL_REFRESH) {
-            Ok(ModelCmd::Publish(header, body)) => {
-                let result = (|| {
-                    let mut sample = publisher
-                        .loan_slice_uninit(body.len())
-                        .map_err(|e| loan_err(&names.model, e))?;
-                    *sample.user_header_mut() = header;
-                    sample
-                        .write_from_slice(&body)
-                        .send()
-                        .map_err(|e| send_err(&names.model, e))?;
-                    wake.notify(&names.model_wake)
-                })();
-                if done_tx.send(result).is_err() {
-                    return;
-                }
-            }
-            Err(mpsc::RecvTimeoutError::Timeout) => {
-                // Delivers the history (latest model) to subscribers that connected meanwhile.
-                let _ = publisher.update_connections();
-            }
-            Err(mpsc::RecvTimeoutError::Disconnected) => return,
-        }
+/// The learner's end of the model distribution. It owns a thread (with its own iceoryx2 node,
+/// a [`HistoryThread`]) that publishes and keeps serving the latest model to subscribers that
+/// connect later; the handle itself can be moved between threads.
+pub struct ModelPublisher {
+    thread: HistoryThread<(ModelHeader, Vec<u8>)>,
+}
+
+impl std::fmt::Debug for ModelPublisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ModelPublisher")
+            .field("service", &self.thread.service)
+            .finish()
+    }
+}
+
+impl ModelPublisher {
+    /// Starts the publisher thread with a node named `node_name`.
+    pub fn new(config: &IpcConfig, node_name: &str) -> Result<Self, IpcError> {
+        let names = ServiceNames::new(&config.prefix)?;
+        let initial_bytes = config.model_initial_bytes.max(1);
+        let node_name = node_name.to_string();
+        let thread = HistoryThread::spawn(
+            "pvi-model-pub",
+            names.model.clone(),
+            move || {
+                let node = create_node(&node_name)?;
+                let service = open_model_service(&node, &names.model)?;
+                let publisher = service
+                    .publisher_builder()
+                    .initial_max_slice_len(initial_bytes)
+                    .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                    .max_loaned_samples(1)
+                    .create()
+                    .map_err(|e| port_err(&names.model, "publisher", e))?;
+                let wake = Wake::open(&node, &names.model_wake)?;
+                Ok((node, publisher, wake, names))
+            },
+            |(_, publisher, wake, names), cmd: Option<(ModelHeader, Vec<u8>)>| {
+                let Some((header, body)) = cmd else {
+                    // Delivers the history (latest model) to subscribers that connected meanwhile.
+                    let _ = publisher.update_connections();
+                    return Ok(());
+                };
+                let mut sample = publisher
+                    .loan_slice_uninit(body.len())
+                    .map_err(|e| loan_err(&names.model, e))?;
+                *sample.user_header_mut() = header;
+                sample
+                    .write_from_slice(&body)
+                    .send()
+                    .map_err(|e| send_err(&names.model, e))?;
+                wake.notify(&names.model_wake)
+            },
+        )?;
+        Ok(Self { thread })
+    }
+
+    /// Publishes `body` as the latest model; `header.body_len` and `header.checksum` are filled
+    /// in from `body`. Returns once the model is in shared memory.
+    pub fn publish(&self, header: ModelHeader, body: &[u8]) -> Result<(), IpcError> {
+        let mut header = header;
+        let filled = ModelHeader::for_body(header.version, header.format, body);
+        header.body_len = filled.body_len;
+        header.checksum = filled.checksum;
+        self.thread.send((header, body.to_vec()))
     }
 }

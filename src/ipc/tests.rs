@@ -20,14 +20,22 @@ fn unique_prefix(tag: &str) -> String {
 #[test]
 fn service_names_follow_prefix() {
     let n = ServiceNames::new("stack-a").expect("valid prefix");
-    assert_eq!(n.policy_query, "stack-a/policy/query");
-    assert_eq!(n.policy_reply, "stack-a/policy/reply");
+    assert_eq!(
+        n.policy_query(0xab),
+        "stack-a/policy/00000000000000ab/query"
+    );
+    assert_eq!(
+        n.policy_reply(0xab),
+        "stack-a/policy/00000000000000ab/reply"
+    );
+    assert_eq!(n.policy_announce, "stack-a/policy/announce");
     assert_eq!(n.policy_query_wake, "stack-a/policy/query/wake");
     assert_eq!(n.transitions, "stack-a/learner/transitions");
     assert_eq!(n.episodes, "stack-a/learner/episodes");
     assert_eq!(n.model, "stack-a/learner/model");
     let m = ServiceNames::new("robot/run.2").expect("nested prefix");
-    assert_eq!(m.policy_query, "robot/run.2/policy/query");
+    assert!(m.policy_query(u64::MAX).starts_with("robot/run.2/policy/"));
+    assert!(services::service_name(&m.policy_query(u64::MAX)).is_ok());
     // No two services share a name, and no name leaks across prefixes.
     let mut all: Vec<&str> = n.all().to_vec();
     all.sort_unstable();
@@ -128,9 +136,22 @@ fn query_reply_round_trip_spin_then_block() {
 }
 
 #[test]
-fn reply_wait_times_out_without_server() {
+fn a_client_without_a_server_is_refused_naming_the_announcement() {
     let cfg = IpcConfig::with_prefix(unique_prefix("noserver")).with_wait(WaitStrategy::Block);
     let node = IpcNode::new(&cfg, "test-plant").expect("node");
+    let e = node.policy_client().unwrap_err();
+    assert!(matches!(&e, IpcError::NoServer { service } if service.ends_with("/policy/announce")));
+    assert!(
+        e.to_string().contains("no policy server announced itself"),
+        "{e}"
+    );
+}
+
+#[test]
+fn reply_wait_times_out_when_the_server_does_not_answer() {
+    let cfg = IpcConfig::with_prefix(unique_prefix("silent")).with_wait(WaitStrategy::Block);
+    let node = IpcNode::new(&cfg, "test-both").expect("node");
+    let _server = node.policy_server().expect("server");
     let mut client = node.policy_client().expect("client");
     let t0 = Instant::now();
     let r = client
@@ -145,6 +166,7 @@ fn reply_wait_times_out_without_server() {
 fn invalid_state_refused_before_sending() {
     let cfg = IpcConfig::with_prefix(unique_prefix("nan"));
     let node = IpcNode::new(&cfg, "test-plant").expect("node");
+    let _server = node.policy_server().expect("server");
     let mut client = node.policy_client().expect("client");
     let e = client.send_query(&[f64::NAN]).unwrap_err();
     assert!(matches!(
@@ -155,6 +177,45 @@ fn invalid_state_refused_before_sending() {
         }
     ));
     assert!(client.pending().is_none());
+}
+
+/// A query from `client` answered by `server` with `action`.
+fn answered(client: &mut PolicyClientPort, server: &mut PolicyServerPort, action: f64) -> bool {
+    let seq = client.send_query(&[action]).expect("send");
+    let Some(q) = server.try_receive_query().expect("recv") else {
+        return false;
+    };
+    let reply = ActionReply::new(q.seq, &[action], ReplyStatus::Ok, 1).expect("reply");
+    server.send_reply(&reply).expect("send reply");
+    client
+        .try_receive_reply()
+        .expect("recv reply")
+        .is_some_and(|r| r.seq == seq && r.action() == [action])
+}
+
+#[test]
+fn a_client_follows_a_new_server_and_a_renewed_one() {
+    let cfg = IpcConfig::with_prefix(unique_prefix("follow")).with_wait(WaitStrategy::BusySpin);
+    let node = IpcNode::new(&cfg, "test-both").expect("node");
+    let mut server = node.policy_server().expect("server");
+    let mut client = node.policy_client().expect("client");
+    assert_eq!(client.server_incarnation(), server.incarnation());
+    assert!(!client.follow_server(&node).expect("nothing new"));
+    assert!(answered(&mut client, &mut server, 1.0));
+    // The server renews its boards (as after losing a plant): the client's next query is lost
+    // until it follows the announcement, which it does at once.
+    let old = server.incarnation();
+    server.renew(&node).expect("renew");
+    assert_ne!(server.incarnation(), old);
+    assert!(!answered(&mut client, &mut server, 2.0));
+    assert!(client.follow_server(&node).expect("follow"));
+    assert_eq!(client.server_incarnation(), server.incarnation());
+    assert!(answered(&mut client, &mut server, 3.0));
+    // A new server (a restarted process) announces itself; the client follows it too.
+    drop(server);
+    let mut second = node.policy_server().expect("second server");
+    assert!(client.follow_server(&node).expect("follow"));
+    assert!(answered(&mut client, &mut second, 4.0));
 }
 
 #[test]
@@ -236,9 +297,9 @@ fn two_stacks_side_by_side_do_not_mix() {
     let b = IpcConfig::with_prefix(unique_prefix("b")).with_wait(WaitStrategy::BusySpin);
     let na = IpcNode::new(&a, "a").expect("node a");
     let nb = IpcNode::new(&b, "b").expect("node b");
-    let mut client_a = na.policy_client().expect("client a");
     let mut server_a = na.policy_server().expect("server a");
     let mut server_b = nb.policy_server().expect("server b");
+    let mut client_a = na.policy_client().expect("client a");
     client_a.send_query(&[3.0]).expect("send");
     assert!(server_b.try_receive_query().expect("recv b").is_none());
     assert!(server_a.try_receive_query().expect("recv a").is_some());

@@ -196,16 +196,18 @@ pub fn wait_until<R>(
 }
 
 /// One blocking wait on the event listener (wake-ups carry no data; the caller re-polls).
+///
+/// A wait interrupted by a signal (EINTR) is a wake-up like any other: the caller re-polls and
+/// waits again until its deadline. That covers a process stopped (SIGSTOP, Ctrl-Z) and resumed
+/// (SIGCONT), which interrupts the wait without any handler; a stop request (SIGTERM, SIGINT)
+/// is a flag the process's own loop checks, never the wait's outcome.
 fn block_on(
     listener: &Listener<Svc>,
     event_service: &str,
     timeout: Duration,
 ) -> Result<(), IpcError> {
     match listener.timed_wait(|_| {}, timeout) {
-        Ok(_) => Ok(()),
-        Err(ListenerWaitError::InterruptSignal) => Err(IpcError::Interrupted {
-            service: event_service.to_string(),
-        }),
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(IpcError::Wait {
             service: event_service.to_string(),
             detail: format!("{e:?}"),

@@ -212,11 +212,7 @@ pub fn run_learner(
     let mut last_check = Instant::now();
     println!("learner: listening on `{}`", node.names().transitions);
     while !stop.load(Ordering::Relaxed) {
-        match subscriber.wait(Some(Instant::now() + Duration::from_millis(100))) {
-            Ok(_) => {}
-            Err(crate::ipc::IpcError::Interrupted { .. }) => break,
-            Err(e) => return Err(e.into()),
-        }
+        subscriber.wait(Some(Instant::now() + Duration::from_millis(100)))?;
         inbox.clear();
         let (_, bad) = subscriber.drain_transitions(&mut inbox)?;
         report.transitions_refused += bad;

@@ -96,7 +96,7 @@ fn connect_policy(
     let started = Instant::now();
     let mut told = false;
     let state_dim = config.task().state_dim();
-    let service = node.names().policy_reply.clone();
+    let service = node.names().policy_announce.clone();
     let mut port: Option<PolicyClientPort> = None;
     loop {
         let error = match port.as_mut() {
@@ -109,7 +109,10 @@ fn connect_policy(
             },
             Some(p) => match probe(p, state_dim, Duration::from_millis(300))? {
                 Some(_) => break,
-                None => "no answer to a probe query".to_string(),
+                None => {
+                    follow_policy(node, p);
+                    "no answer to a probe query".to_string()
+                }
             },
         };
         if config.stack.on_missing_peer == PeerPolicy::Fail {
@@ -148,8 +151,7 @@ pub fn run_plant(
         eprintln!("plant: removed the resources of {removed} dead iceoryx2 node(s)");
     }
     let node = IpcNode::new(ipc, "plant")?;
-    let mut client = Some(connect_policy(&node, config, stop)?);
-    let mut consecutive_misses = 0u32;
+    let mut client = connect_policy(&node, config, stop)?;
     let transitions = node.transition_publisher()?;
     let models = node.model_subscriber()?;
     let task = config.task();
@@ -242,9 +244,14 @@ pub fn run_plant(
         if model_version > 0 {
             // The robot is at rest: wait (without a deadline miss) until the policy server
             // answers with the new model, so no decision meets a server busy installing it.
-            if let Some(c) = client.as_mut() {
-                wait_for_policy_model(c, ds, model_version, config.stack.peer_timeout_s, stop)?;
-            }
+            wait_for_policy_model(
+                &node,
+                &mut client,
+                ds,
+                model_version,
+                config.stack.peer_timeout_s,
+                stop,
+            )?;
         }
         let (mut episode_return, mut misses, mut reached) = (0.0, 0u64, false);
         let mut step = 0u32;
@@ -262,25 +269,18 @@ pub fn run_plant(
                     .with_position(episode as u32, step);
                 let sent = Instant::now();
                 report.queries += 1;
-                let reply = match client.as_mut() {
-                    Some(c) => {
-                        c.send(query)?;
-                        c.wait_reply(sent + deadline)?
-                    }
-                    None => None,
-                };
-                match reply {
+                client.send(query)?;
+                match client.wait_reply(sent + deadline)? {
                     Some(reply) if reply.action().len() == da => {
                         recorder.record(sent.elapsed().as_nanos() as u64);
                         action.copy_from_slice(reply.action());
                         model_version = reply.model_version;
-                        consecutive_misses = 0;
                     }
                     _ => {
                         action.copy_from_slice(&safe);
                         misses += 1;
-                        consecutive_misses += 1;
-                        reconnect_policy(&node, ipc, &mut client, consecutive_misses);
+                        // A restarted server announced new boards: the next query goes there.
+                        follow_policy(&node, &mut client);
                     }
                 }
                 plant.apply(&action)?;
@@ -377,37 +377,23 @@ pub fn run_plant(
     Ok(report)
 }
 
-/// Decisions in a row without an answer after which the plant lets go of the policy services.
-const RECONNECT_AFTER_MISSES: u32 = 2;
-
-/// After [`RECONNECT_AFTER_MISSES`] unanswered decisions, drops the policy ports so that the
-/// services of a dead server can be removed and a restarted server can create them afresh (a
-/// killed blackboard writer's handle stays registered while any port holds the service); then,
-/// at every further unanswered decision, cleans up dead nodes and opens new ports. The control
-/// loop keeps running with the safe action meanwhile.
-fn reconnect_policy(
-    node: &IpcNode,
-    ipc: &crate::ipc::IpcConfig,
-    client: &mut Option<PolicyClientPort>,
-    misses: u32,
-) {
-    if misses < RECONNECT_AFTER_MISSES {
-        return;
-    }
-    if client.take().is_some() {
-        eprintln!(
-            "plant: no answer from the policy server for {misses} decisions; applying the safe action and reconnecting"
-        );
-        return;
-    }
-    let _ = cleanup_stale_nodes(ipc);
-    if let Ok(port) = node.policy_client() {
-        *client = Some(port);
+/// Moves `client` to the boards of a newly announced policy server (restarted, or renewed after
+/// losing a plant), and says so; a server that is only slow or stopped announced nothing, and
+/// the port stays. A failure to open the new boards is tried again at the next call.
+fn follow_policy(node: &IpcNode, client: &mut PolicyClientPort) {
+    match client.follow_server(node) {
+        Ok(true) => eprintln!(
+            "plant: following the policy server to its new incarnation {:016x}",
+            client.server_incarnation()
+        ),
+        Ok(false) => {}
+        Err(e) => eprintln!("plant: cannot follow the policy server yet: {e}"),
     }
 }
 
 /// Sends probe queries until a reply computed with model `version` (or newer) arrives.
 fn wait_for_policy_model(
+    node: &IpcNode,
     client: &mut PolicyClientPort,
     state_dim: usize,
     version: u64,
@@ -416,8 +402,10 @@ fn wait_for_policy_model(
 ) -> Result<(), StackError> {
     let started = Instant::now();
     loop {
-        if probe(client, state_dim, Duration::from_millis(50))?.is_some_and(|v| v >= version) {
-            return Ok(());
+        match probe(client, state_dim, Duration::from_millis(50))? {
+            Some(v) if v >= version => return Ok(()),
+            Some(_) => {}
+            None => follow_policy(node, client),
         }
         if stop.load(Ordering::Relaxed) {
             return Err(StackError::Peer(

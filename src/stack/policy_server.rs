@@ -24,13 +24,10 @@ const PLANT_CHECK_EVERY: Duration = Duration::from_millis(200);
 /// How long a server that lost its plant waits for another process cleaning up the dead node.
 const CLEANUP_WAIT: Duration = Duration::from_millis(500);
 
-/// Follows the plant on the query board: notices when it is lost, and whether the board is fit
-/// for the plant that comes next.
+/// Follows the plant on the query board and tells when the server must renew its boards.
 #[derive(Debug)]
 struct PlantTracker {
     watch: PeerWatch,
-    /// A plant was lost and none has sent a query since.
-    awaiting_restart: bool,
     /// `(episode, step)` of the run's last decision.
     last_decision: (u32, u32),
     /// The last query was the run's last decision: a plant leaving now has finished.
@@ -42,7 +39,6 @@ impl PlantTracker {
     fn new(last_decision: (u32, u32)) -> Self {
         Self {
             watch: PeerWatch::new(),
-            awaiting_restart: false,
             last_decision,
             finished: false,
         }
@@ -51,13 +47,13 @@ impl PlantTracker {
     /// A query arrived: a plant is connected.
     fn saw_query(&mut self, query: &ActionQuery) {
         self.watch.saw_traffic();
-        self.awaiting_restart = false;
         self.finished = (query.episode, query.step) == self.last_decision;
     }
 
-    /// Checks the nodes on the query board; whether the server must let go of the boards and
-    /// reopen them (the plant died, or the board still holds a dead plant's writer entry).
-    fn must_reopen(&mut self, port: &PolicyServerPort, report: &mut PolicyReport) -> bool {
+    /// Checks the nodes on the query board; whether the plant is gone, in which case the server
+    /// renews its boards: a killed plant's writer entry stays taken on the old query board
+    /// (iceoryx2 0.10), so the plant that comes next needs a new one.
+    fn lost(&mut self, port: &PolicyServerPort, report: &mut PolicyReport) -> bool {
         // Listing can fail while another process removes a node; the next check tries again.
         let Ok(clients) = port.clients() else {
             return false;
@@ -69,38 +65,18 @@ impl PlantTracker {
                 true
             }
             PeerEvent::Lost { died } => {
-                if self.awaiting_restart {
-                    // A restarted plant attached but never got to query: try a fresh board.
-                    eprintln!(
-                        "policy: the plant left before its first query; reopening the query board"
-                    );
+                report.plant_losses += 1;
+                let how = if died {
+                    "its node is dead"
                 } else {
-                    report.plant_losses += 1;
-                    let how = if died {
-                        "its node is dead"
-                    } else {
-                        "no live node on the query board"
-                    };
-                    eprintln!(
-                        "policy: lost the plant ({how}); keeping model and state, reopening the query board for a restarted plant"
-                    );
-                }
-                self.awaiting_restart = true;
+                    "no live node on the query board"
+                };
+                eprintln!(
+                    "policy: lost the plant ({how}); keeping model and state, announcing new boards for a restarted plant"
+                );
                 true
             }
-            PeerEvent::Arrived(_) => false,
-            // The board reopened after a loss may still be the old one (another process held it
-            // while this server let go): a restarted plant could not write to it.
-            PeerEvent::Unchanged if self.awaiting_restart && clients.alive.is_empty() => {
-                let stuck = !port.query_board_is_writable();
-                if stuck {
-                    eprintln!(
-                        "policy: the query board still holds the dead plant's entry; reopening it"
-                    );
-                }
-                stuck
-            }
-            PeerEvent::Unchanged => false,
+            PeerEvent::Arrived(_) | PeerEvent::Unchanged => false,
         }
     }
 }
@@ -172,7 +148,7 @@ pub fn run_policy_server(
         eprintln!("policy: removed the resources of {removed} dead iceoryx2 node(s)");
     }
     let node = IpcNode::new(ipc, "policy")?;
-    let mut server = Some(node.policy_server()?);
+    let mut port = node.policy_server()?;
     let mut last_check = Instant::now();
     let models = node.model_subscriber()?;
     let task = config.task();
@@ -216,7 +192,7 @@ pub fn run_policy_server(
     }
     println!(
         "policy: serving on `{}` ({:?} wait)",
-        node.names().policy_query,
+        port.query_service(),
         ipc.wait
     );
     let mut recorder = LatencyRecorder::new();
@@ -248,17 +224,6 @@ pub fn run_policy_server(
     };
     while !stop.load(Ordering::Relaxed) {
         install(&mut controller, &mut version, &mut report)?;
-        let Some(port) = server.as_mut() else {
-            // Reopening after a lost plant: retry until the boards can be taken again.
-            match node.policy_server() {
-                Ok(port) => {
-                    server = Some(port);
-                    println!("policy: serving again on `{}`", node.names().policy_query);
-                }
-                Err(_) => std::thread::sleep(IDLE_WAIT),
-            }
-            continue;
-        };
         let query = match port.wait_query(Some(Instant::now() + IDLE_WAIT)) {
             Ok(Some(query)) => {
                 plant.saw_query(&query);
@@ -267,14 +232,12 @@ pub fn run_policy_server(
             Ok(None) => {
                 if last_check.elapsed() >= PLANT_CHECK_EVERY {
                     last_check = Instant::now();
-                    if plant.must_reopen(port, &mut report) {
-                        // Remove the dead plant's node (all of its resources) and let go of the
-                        // boards (a dead writer's entry stays registered while any port holds
-                        // them) so that a restarted plant finds them new; the model and the
-                        // controller are kept.
+                    if plant.lost(&port, &mut report) {
+                        // Remove the dead plant's node (all of its resources), then announce
+                        // new boards; the model and the controller are kept.
                         port.clean_up_dead_clients(CLEANUP_WAIT);
-                        report.skipped_queries += port.skipped_queries();
-                        server = None;
+                        port.renew(&node)?;
+                        println!("policy: serving on `{}`", port.query_service());
                     }
                 }
                 continue;
@@ -283,7 +246,6 @@ pub fn run_policy_server(
                 report.invalid_queries += 1;
                 continue;
             }
-            Err(crate::ipc::IpcError::Interrupted { .. }) => break,
             Err(e) => return Err(e.into()),
         };
         // A model published while we waited is installed before it could be missed.
@@ -330,7 +292,7 @@ pub fn run_policy_server(
             last_report = Instant::now();
         }
     }
-    report.skipped_queries += server.as_ref().map_or(0, |p| p.skipped_queries());
+    report.skipped_queries = port.skipped_queries();
     report.compute = recorder.summary();
     println!("policy: compute over the run: {}", report.compute);
     let hgrm = run_dir.join("policy-compute.hgrm");
