@@ -218,7 +218,8 @@ fn experiment(
     json: bool,
     overrides: &[String],
 ) -> Result<(), String> {
-    let config: RunConfig = pvi::config::load(config_path, overrides).map_err(|e| e.to_string())?;
+    let config: RunConfig =
+        pvi::stack::check::load_run_config(config_path, overrides).map_err(|e| e.to_string())?;
     let seeds: Vec<u64> = (first..first + count).collect();
     let summary = pvi::learn::run_experiment(&config, &seeds).map_err(|e| e.to_string())?;
     if json {

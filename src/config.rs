@@ -481,7 +481,16 @@ impl Source<'_> {
     }
 
     fn invalid(&self, e: ValidationError) -> ConfigError {
-        let path: Vec<String> = e.key.split('.').map(str::to_string).collect();
+        // An array element (`learner.value.lengthscales[0]`) is where its array is.
+        let path: Vec<String> = e
+            .key
+            .split('.')
+            .map(|seg| {
+                seg.split_once('[')
+                    .map_or(seg, |(name, _)| name)
+                    .to_string()
+            })
+            .collect();
         let (line, origin) = self.locate(&path);
         ConfigError::Invalid {
             file: self.name.to_string(),
@@ -503,6 +512,20 @@ pub fn from_str_with_overrides<T>(
 where
     T: DeserializeOwned + Validate,
 {
+    from_str_validated(text, source_name, overrides, |v: &T| v.validate())
+}
+
+/// [`from_str_with_overrides`] with `validate` in place of [`Validate::validate`]: its errors
+/// are located like those of `Validate` (file and line, or the override).
+pub fn from_str_validated<T>(
+    text: &str,
+    source_name: &str,
+    overrides: &[String],
+    validate: impl FnOnce(&T) -> Result<(), ValidationError>,
+) -> Result<T, ConfigError>
+where
+    T: DeserializeOwned,
+{
     let parsed = overrides
         .iter()
         .map(|o| parse_override(o))
@@ -519,7 +542,7 @@ where
         overrides: paths,
     };
     let value = T::deserialize(table).map_err(|e| source.de_error(e))?;
-    value.validate().map_err(|e| source.invalid(e))?;
+    validate(&value).map_err(|e| source.invalid(e))?;
     Ok(value)
 }
 
@@ -528,6 +551,18 @@ where
 pub fn load<T>(path: &Path, overrides: &[String]) -> Result<T, ConfigError>
 where
     T: DeserializeOwned + Validate,
+{
+    load_validated(path, overrides, |v: &T| v.validate())
+}
+
+/// [`load`] with `validate` in place of [`Validate::validate`] (errors located the same way).
+pub fn load_validated<T>(
+    path: &Path,
+    overrides: &[String],
+    validate: impl FnOnce(&T) -> Result<(), ValidationError>,
+) -> Result<T, ConfigError>
+where
+    T: DeserializeOwned,
 {
     // Check the command line before touching the file.
     for o in overrides {
@@ -538,7 +573,7 @@ where
         file: name.clone(),
         source,
     })?;
-    from_str_with_overrides(&text, &name, overrides)
+    from_str_validated(&text, &name, overrides, validate)
 }
 
 /// The file at `path` as an untyped table with `overrides` applied: the effective config, e.g.

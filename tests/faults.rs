@@ -44,7 +44,9 @@ struct Run {
 }
 
 impl Run {
-    fn start(name: &str) -> Self {
+    /// `pvi run` on the robot task, 3 episodes, every child restarted on failure after 1 s
+    /// (the plant too), with `extra` arguments.
+    fn start(name: &str, extra: &[&str]) -> Self {
         let dir = scratch(name);
         let out = std::fs::File::create(dir.join("stdout.txt")).unwrap();
         let err = std::fs::File::create(dir.join("stderr.txt")).unwrap();
@@ -55,12 +57,14 @@ impl Run {
             .arg(&dir)
             .args(["--set", "episodes.count=3"])
             .args(["--set", "stack.restart.policy=on-failure"])
+            .args(["--set", "stack.restart.plant=on-failure"])
             .args(["--set", "stack.restart.backoff_ms=1000"])
             .args(["--set", "stack.peer_timeout_s=60"])
             .args([
                 "--set",
                 &format!("stack.ipc.prefix=pvi-fault-{name}-{}", std::process::id()),
             ])
+            .args(extra)
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
@@ -158,11 +162,18 @@ impl Drop for Run {
     }
 }
 
-/// The checks every faulted run must pass: completed, and the learner has what the plant sent.
+/// The checks every faulted run must pass: the learner has what the plant sent, every query
+/// is accounted for, and the summary says whether the run is complete.
 fn check_accounts(run: &Run, published: std::ops::RangeInclusive<u64>) -> serde_json::Value {
     let summary = run.summary();
     let out = run.output();
-    assert!(summary["completed"].as_bool().unwrap(), "{summary}\n{out}");
+    let cut = summary["cut_episodes"].as_array().unwrap();
+    assert_eq!(
+        summary["completed"].as_bool().unwrap(),
+        cut.is_empty(),
+        "{summary}\n{out}"
+    );
+    assert_eq!(summary["incomplete"].is_null(), cut.is_empty(), "{summary}");
     let sent = summary["transitions_published"].as_u64().unwrap();
     assert!(published.contains(&sent), "{sent} published: {summary}");
     assert_eq!(
@@ -170,6 +181,23 @@ fn check_accounts(run: &Run, published: std::ops::RangeInclusive<u64>) -> serde_
         sent,
         "{summary}\n{out}"
     );
+    // Every query the plant sent was answered in time or missed, over every incarnation.
+    let (queries, answered, misses) = (
+        summary["queries"].as_u64().unwrap(),
+        summary["queries_answered"].as_u64().unwrap(),
+        summary["deadline_misses"].as_u64().unwrap(),
+    );
+    assert_eq!(queries, answered + misses, "{summary}");
+    assert_eq!(summary["roundtrip"]["count"].as_u64(), Some(answered));
+    assert_eq!(summary["compute"]["count"].as_u64(), Some(answered));
+    // One row per episode, each episode once.
+    let rows: Vec<u64> = summary["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["episode"].as_u64().unwrap())
+        .collect();
+    assert_eq!(rows, vec![1, 2, 3], "{summary}");
     // The plant's log holds exactly what it published; the learner's CSV what it learned from.
     let (data, report) = read_log(&run.dir.join("plant-transitions.log")).unwrap();
     assert_eq!(data.len() as u64, sent);
@@ -180,9 +208,15 @@ fn check_accounts(run: &Run, published: std::ops::RangeInclusive<u64>) -> serde_
     summary
 }
 
+/// The final position error of the last episode, m.
+fn last_error_m(summary: &serde_json::Value) -> f64 {
+    let rows = summary["episodes"].as_array().unwrap();
+    rows.last().unwrap()["final_error_m"].as_f64().unwrap()
+}
+
 #[test]
 fn a_killed_policy_server_is_restarted_and_reloads_the_model() {
-    let mut run = Run::start("policy");
+    let mut run = Run::start("policy", &[]);
     let old = run.kill_mid_episode_2("policy");
     run.wait_until("a new policy pid", Duration::from_secs(30), |dir| {
         json(&dir.join("pids.json"))
@@ -193,7 +227,7 @@ fn a_killed_policy_server_is_restarted_and_reloads_the_model() {
     let out = run.output();
     assert!(status.success(), "{out}");
     assert!(
-        out.contains("pvi run: policy exited with signal 9; restart 1/3 in 1000 ms"),
+        out.contains("pvi run: policy exited with signal 9; restart 1 (in a row 1/3) in 1000 ms"),
         "{out}"
     );
     assert!(
@@ -217,13 +251,13 @@ fn a_killed_policy_server_is_restarted_and_reloads_the_model() {
 
 #[test]
 fn a_killed_learner_is_restarted_and_recovers_what_it_missed() {
-    let mut run = Run::start("learner");
+    let mut run = Run::start("learner", &[]);
     run.kill_mid_episode_2("learner");
     let status = run.finish(Duration::from_secs(120));
     let out = run.output();
     assert!(status.success(), "{out}");
     assert!(
-        out.contains("pvi run: learner exited with signal 9; restart 1/3 in 1000 ms"),
+        out.contains("pvi run: learner exited with signal 9; restart 1 (in a row 1/3) in 1000 ms"),
         "{out}"
     );
     assert!(out.contains("[learner] learner: resumed from"), "{out}");
@@ -252,13 +286,13 @@ fn a_killed_learner_is_restarted_and_recovers_what_it_missed() {
 
 #[test]
 fn a_killed_plant_is_restarted_and_runs_the_remaining_episodes() {
-    let mut run = Run::start("plant");
+    let mut run = Run::start("plant", &[]);
     run.kill_mid_episode_2("plant");
     let status = run.finish(Duration::from_secs(120));
     let out = run.output();
     assert!(status.success(), "{out}");
     assert!(
-        out.contains("pvi run: plant exited with signal 9; restart 1/3 in 1000 ms"),
+        out.contains("pvi run: plant exited with signal 9; restart 1 (in a row 1/3) in 1000 ms"),
         "{out}"
     );
     assert!(
@@ -271,14 +305,17 @@ fn a_killed_plant_is_restarted_and_runs_the_remaining_episodes() {
     let (_, report) = read_log(&run.dir.join("plant-transitions.log")).unwrap();
     let ended: Vec<u32> = report.episode_ends.iter().map(|(e, _)| *e).collect();
     assert_eq!(ended, vec![0, 1, 2]);
-    // Episodes 1 and 3 ran to the end; 2 was cut short.
-    let rows: Vec<u64> = summary["episodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["episode"].as_u64().unwrap())
-        .collect();
-    assert_eq!(rows, vec![1, 3], "{summary}");
+    // Episodes 1 and 3 ran to the end; 2 was cut short, and the summary says so.
+    assert_eq!(summary["cut_episodes"], serde_json::json!([2]), "{summary}");
+    assert_eq!(summary["episodes"][1]["cut"].as_bool(), Some(true));
+    assert_eq!(summary["completed"].as_bool(), Some(false));
+    assert!(
+        summary["incomplete"]
+            .as_str()
+            .unwrap()
+            .contains("episode(s) [2]"),
+        "{summary}"
+    );
     let model = pvi::model::LearnedModel::load_json(&run.dir.join("model.json")).unwrap();
     assert_eq!(model.version, 2, "a model was learned from the cut episode");
     // The policy server and the learner noticed (dead-node detection) and kept their state:
@@ -308,7 +345,7 @@ fn ended(pid: i32) -> bool {
 
 #[test]
 fn a_killed_supervisor_takes_its_children_down_cleanly() {
-    let mut run = Run::start("supervisor");
+    let mut run = Run::start("supervisor", &[]);
     run.wait_until("episode 2 under way", Duration::from_secs(90), |dir| {
         dir.join("model.json").exists()
             && read_log(&dir.join("plant-transitions.log"))
@@ -435,4 +472,192 @@ fn a_process_whose_terminal_hung_up_stops_cleanly_without_its_output() {
     assert!(status.success(), "{status}");
     assert!(json(&dir.join("policy-summary.json")).is_some());
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Episodes the plant has finished (rows of `plant-summary.json`).
+fn episodes_done(dir: &Path) -> usize {
+    json(&dir.join("plant-summary.json"))
+        .and_then(|p| p["episodes"].as_array().map(|e| e.len()))
+        .unwrap_or(0)
+}
+
+/// Transitions of episode `index` (from 0) in the plant's log.
+fn logged_in_episode(dir: &Path, index: u32) -> usize {
+    read_log(&dir.join("plant-transitions.log")).map_or(0, |(data, _)| {
+        data.episodes().iter().filter(|e| **e == index).count()
+    })
+}
+
+#[test]
+fn two_policy_kills_mid_episode_and_between_episodes_cost_two_restarts() {
+    let mut run = Run::start("policy2", &["--set", "stack.restart.max_restarts=3"]);
+    let first = run.kill_mid_episode_2("policy");
+    // The second kill between episodes 2 and 3: the plant waits for the next model (the
+    // learner fits), then for the policy server to answer with it.
+    run.wait_until(
+        "episode 2 done, episode 3 not begun, a new policy server",
+        Duration::from_secs(60),
+        |dir| {
+            episodes_done(dir) == 2
+                && logged_in_episode(dir, 2) == 0
+                && json(&dir.join("pids.json"))
+                    .and_then(|p| p["policy"].as_i64())
+                    .is_some_and(|p| p > 0 && p as i32 != first)
+        },
+    );
+    kill(run.pid("policy"), libc::SIGKILL);
+    let status = run.finish(Duration::from_secs(120));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    // One kill, one restart: no restarted server failed to take over its services.
+    assert_eq!(
+        out.matches("pvi run: policy exited with").count(),
+        2,
+        "{out}"
+    );
+    assert!(out.contains("restart 2 (in a row 2/3)"), "{out}");
+    assert!(!out.contains("HandleAlreadyExists"), "{out}");
+    assert!(
+        out.contains("[plant] plant: following the policy server to its new incarnation"),
+        "{out}"
+    );
+    let summary = check_accounts(&run, 24..=24);
+    assert_eq!(summary["restarts"]["policy"].as_u64(), Some(2), "{summary}");
+    assert_eq!(summary["restarts"]["learner"].as_u64(), Some(0));
+    assert_eq!(summary["restarts"]["plant"].as_u64(), Some(0));
+    assert!(summary["completed"].as_bool().unwrap());
+    // The run still learned: the last episode ends within 2 cm.
+    assert!(last_error_m(&summary) <= 0.02, "{summary}");
+}
+
+#[test]
+fn a_frozen_policy_server_and_a_frozen_learner_carry_on_when_resumed() {
+    let mut run = Run::start("frozen", &[]);
+    // The policy server stopped (SIGSTOP) for 1.5 s in the middle of episode 2: the plant
+    // applies the safe action meanwhile; resumed (SIGCONT), the server answers again.
+    run.wait_until("the plant in episode 2", Duration::from_secs(90), |dir| {
+        dir.join("model.json").exists() && (1..=3).contains(&logged_in_episode(dir, 1))
+    });
+    let policy = run.pid("policy");
+    kill(policy, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(1500));
+    kill(policy, libc::SIGCONT);
+    // The learner stopped for 2 s while it fits after episode 2; the plant waits for the model.
+    run.wait_until("episode 2 done", Duration::from_secs(60), |dir| {
+        episodes_done(dir) >= 2
+    });
+    let learner = run.pid("learner");
+    kill(learner, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(2000));
+    kill(learner, libc::SIGCONT);
+    let status = run.finish(Duration::from_secs(120));
+    let out = run.output();
+    assert!(status.success(), "{out}");
+    assert!(!out.contains("exited with"), "no child ended: {out}");
+    let summary = check_accounts(&run, 24..=24);
+    assert_eq!(
+        summary["restarts"],
+        serde_json::json!({"plant": 0, "learner": 0, "policy": 0}),
+        "{summary}"
+    );
+    // The same processes ran the whole run.
+    assert_eq!(run.pid("policy"), policy);
+    assert_eq!(run.pid("learner"), learner);
+    let plant = json(&run.dir.join("plant-summary.json")).unwrap();
+    assert!(
+        plant["episodes"][1]["deadline_misses"].as_u64().unwrap() > 0,
+        "{plant}"
+    );
+    assert!(last_error_m(&summary) <= 0.02, "{summary}");
+}
+
+/// The names of the iceoryx2 services whose name starts with `prefix`.
+fn services_under(prefix: &str) -> Vec<String> {
+    use iceoryx2::prelude::CallbackProgression;
+    use iceoryx2::service::Service as _;
+    let mut names = Vec::new();
+    iceoryx2::service::ipc::Service::list(iceoryx2::config::Config::global_config(), |s| {
+        let name = s.static_details.name().as_str().to_string();
+        if name.starts_with(prefix) {
+            names.push(name);
+        }
+        CallbackProgression::Continue
+    })
+    .unwrap();
+    names
+}
+
+#[test]
+fn random_kills_of_random_children_for_a_whole_run_lose_nothing() {
+    use rand::{Rng, SeedableRng};
+    let prefix = format!("pvi-fault-chaos-{}", std::process::id());
+    let mut run = Run::start(
+        "chaos",
+        &[
+            "--set",
+            "stack.restart.max_restarts=20",
+            "--set",
+            "stack.restart.backoff_ms=100",
+            "--set",
+            "stack.restart.max_backoff_ms=400",
+        ],
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+    let mut kills = std::collections::BTreeMap::<&str, u64>::new();
+    let mut pids = std::collections::BTreeSet::new();
+    let until = Instant::now() + Duration::from_secs(150);
+    let status = loop {
+        // A kill every 1.5 to 3.5 s, of a child picked at random (a child waiting for its
+        // restart is skipped).
+        let pause = Duration::from_millis(rng.random_range(1500..3500));
+        let next = Instant::now() + pause;
+        let mut finished = None;
+        while Instant::now() < next {
+            if let Some(status) = run.child.as_mut().unwrap().try_wait().unwrap() {
+                finished = Some(status);
+                break;
+            }
+            for name in ["plant", "learner", "policy"] {
+                pids.insert(run.pid(name));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        if let Some(status) = finished {
+            break status;
+        }
+        assert!(
+            Instant::now() < until,
+            "the run did not end\n{}",
+            run.output()
+        );
+        // Only while the episodes run: once the plant is done, `pvi run` stops its children.
+        if episodes_done(&run.dir) >= 3 {
+            continue;
+        }
+        let name = ["plant", "learner", "policy"][rng.random_range(0..3)];
+        let pid = run.pid(name);
+        if pid > 0 && !ended(pid) {
+            kill(pid, libc::SIGKILL);
+            *kills.entry(name).or_default() += 1;
+        }
+    };
+    let out = run.output();
+    assert!(status.success(), "kills {kills:?}\n{out}");
+    let summary = check_accounts(&run, 17..=24);
+    for name in ["plant", "learner", "policy"] {
+        assert_eq!(
+            summary["restarts"][name].as_u64(),
+            Some(kills.get(name).copied().unwrap_or(0)),
+            "{name}: kills {kills:?}, {summary}\n{out}"
+        );
+    }
+    assert!(kills.values().sum::<u64>() >= 3, "kills {kills:?}");
+    // No process of the run is left, and no iceoryx2 service of its prefix.
+    pids.remove(&0);
+    for pid in &pids {
+        assert!(ended(*pid), "process {pid} still running");
+    }
+    let left = services_under(&prefix);
+    assert!(left.is_empty(), "services left: {left:?}");
+    println!("chaos: kills {kills:?}; summary {summary}");
 }

@@ -5,8 +5,8 @@ use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::prelude::CallbackProgression;
 
 use super::error::IpcError;
-use super::services::Svc;
 use super::IpcConfig;
+use super::Svc;
 
 /// Removes the resources of every dead iceoryx2 node (of any stack: a dead node is garbage
 /// whoever owned it) and returns how many nodes were cleaned up by this call.

@@ -64,6 +64,9 @@ pub use wait::WaitStrategy;
 
 use serde::{Deserialize, Serialize};
 
+/// The iceoryx2 service variant used by every port (inter-process, single-threaded ports).
+pub type Svc = iceoryx2::service::ipc::Service;
+
 /// Settings shared by all processes of one stack.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -56,10 +56,7 @@ use super::messages::{
 };
 use super::peers::{peers_of, Peers};
 use super::wait::{wait_until, WaitStrategy};
-use super::IpcConfig;
-
-/// The iceoryx2 service variant used by every port (inter-process, single-threaded ports).
-pub type Svc = iceoryx2::service::ipc::Service;
+use super::{IpcConfig, Svc};
 
 /// Readers a query or reply blackboard supports.
 const BOARD_MAX_READERS: usize = 4;

@@ -25,32 +25,63 @@ pub enum RestartPolicy {
 }
 
 /// The `[stack.restart]` table: how `pvi run` restarts the plant, learner and policy server.
+///
+/// A child that dies waits `backoff_ms` before its first restart, twice that before the next
+/// one and so on, never more than `max_backoff_ms`. A child that ran `reset_after_s` before it
+/// died starts afresh: its wait is `backoff_ms` again and its restarts in a row count from 0.
+/// The run ends when a child dies after `max_restarts` restarts in a row.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RestartConfig {
-    /// Whether to restart.
+    /// Whether to restart the policy server and the learner (default: on failure; both reload
+    /// their state from the run folder).
     pub policy: RestartPolicy,
-    /// Restarts allowed per process in a run.
+    /// Whether to restart the plant (default: never). On real hardware a plant that died left
+    /// the robot stopped by its own watchdog, wherever it was; a person should look before it
+    /// drives again. The simulator configs restart it.
+    pub plant: RestartPolicy,
+    /// Restarts in a row allowed per process (a child that ran `reset_after_s` is not in a row).
     pub max_restarts: u32,
-    /// Wait before the first restart of a process, ms; doubled on each further one.
+    /// Wait before the first restart of a process, ms; doubled on each further one in a row.
     pub backoff_ms: u64,
+    /// Longest wait before a restart, ms.
+    pub max_backoff_ms: u64,
+    /// A child that ran this long before it died counts as having run well, s.
+    pub reset_after_s: f64,
 }
 
 impl Default for RestartConfig {
     fn default() -> Self {
         Self {
-            policy: RestartPolicy::Never,
+            policy: RestartPolicy::OnFailure,
+            plant: RestartPolicy::Never,
             max_restarts: 3,
             backoff_ms: 200,
+            max_backoff_ms: 5_000,
+            reset_after_s: 30.0,
         }
     }
 }
 
 impl RestartConfig {
-    /// The wait before restart number `n` (from 1).
+    /// The wait before restart number `n` in a row (from 1): doubling from `backoff_ms`,
+    /// capped at `max_backoff_ms`.
     pub fn backoff(&self, n: u32) -> std::time::Duration {
         let factor = 1u64 << n.saturating_sub(1).min(20);
-        std::time::Duration::from_millis(self.backoff_ms.saturating_mul(factor))
+        let ms = self
+            .backoff_ms
+            .saturating_mul(factor)
+            .min(self.max_backoff_ms);
+        std::time::Duration::from_millis(ms)
+    }
+
+    /// The restart policy of the child `name` (`"plant"`, `"learner"` or `"policy"`).
+    pub fn policy_of(&self, name: &str) -> RestartPolicy {
+        if name == "plant" {
+            self.plant
+        } else {
+            self.policy
+        }
     }
 }
 
@@ -99,18 +130,30 @@ impl StackConfig {
             self.action_deadline_ms,
             0.001..=10_000.0,
         )?;
-        check_range("peer_timeout_s", self.peer_timeout_s, 0.0..=86_400.0)?;
+        check_range("peer_timeout_s", self.peer_timeout_s, 0.1..=86_400.0)?;
         check_range("report_every_s", self.report_every_s, 0.1..=86_400.0)?;
+        let r = &self.restart;
+        check_range("restart.max_restarts", r.max_restarts, 0..=1000)?;
+        check_range("restart.backoff_ms", r.backoff_ms, 0..=600_000)?;
         check_range(
-            "restart.max_restarts",
-            self.restart.max_restarts as f64,
-            0.0..=1000.0,
+            "restart.max_backoff_ms",
+            r.max_backoff_ms,
+            r.backoff_ms..=600_000,
+        )?;
+        check_range("restart.reset_after_s", r.reset_after_s, 0.1..=86_400.0)?;
+        check_range(
+            "ipc.transition_buffer",
+            self.ipc.transition_buffer,
+            1..=1 << 20,
         )?;
         check_range(
-            "restart.backoff_ms",
-            self.restart.backoff_ms as f64,
-            0.0..=600_000.0,
+            "ipc.model_initial_bytes",
+            self.ipc.model_initial_bytes,
+            1..=1 << 30,
         )?;
+        if let crate::ipc::WaitStrategy::SpinThenBlock { spin_ns } = self.ipc.wait {
+            check_range("ipc.wait.spinthenblock.spin_ns", spin_ns, 0..=1_000_000_000)?;
+        }
         crate::ipc::ServiceNames::new(&self.ipc.prefix)
             .map(|_| ())
             .map_err(|e| ValidationError::new("ipc.prefix", e.to_string()))
@@ -124,14 +167,22 @@ mod tests {
     #[test]
     fn the_restart_table_parses_and_the_backoff_doubles() {
         let c: StackConfig = toml::from_str(
-            "[restart]\npolicy = \"on-failure\"\nmax_restarts = 2\nbackoff_ms = 150\n",
+            "[restart]\npolicy = \"never\"\nplant = \"on-failure\"\nmax_restarts = 2\nbackoff_ms = 150\nmax_backoff_ms = 1000\n",
         )
         .unwrap();
-        assert_eq!(c.restart.policy, RestartPolicy::OnFailure);
+        assert_eq!(c.restart.policy_of("policy"), RestartPolicy::Never);
+        assert_eq!(c.restart.policy_of("learner"), RestartPolicy::Never);
+        assert_eq!(c.restart.policy_of("plant"), RestartPolicy::OnFailure);
         assert_eq!(c.restart.max_restarts, 2);
-        let waits: Vec<u128> = (1..=3).map(|n| c.restart.backoff(n).as_millis()).collect();
-        assert_eq!(waits, vec![150, 300, 600]);
-        assert_eq!(StackConfig::default().restart.policy, RestartPolicy::Never);
+        let waits: Vec<u128> = (1..=6).map(|n| c.restart.backoff(n).as_millis()).collect();
+        assert_eq!(waits, vec![150, 300, 600, 1000, 1000, 1000]);
+        // Defaults: policy server and learner restart, the plant does not; the wait is capped.
+        let d = StackConfig::default().restart;
+        assert_eq!(d.policy_of("policy"), RestartPolicy::OnFailure);
+        assert_eq!(d.policy_of("learner"), RestartPolicy::OnFailure);
+        assert_eq!(d.policy_of("plant"), RestartPolicy::Never);
+        assert_eq!(d.backoff(100).as_millis(), 5000);
+        assert!(StackConfig::default().validate().is_ok());
         assert!(toml::from_str::<StackConfig>("[restart]\npolicy = \"always\"\n").is_err());
     }
 }

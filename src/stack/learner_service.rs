@@ -2,8 +2,8 @@
 //! dynamics, picks support points, runs value iteration, writes the model to disk and
 //! publishes it (the policy server and the plant pick it up; a late subscriber gets the latest).
 
-use super::{write_json, StackError};
-use crate::data::log::{read_log_with_dims, LogError, LogReadReport, TransitionLog};
+use super::{log_error, read_json, write_json, StackError, LEARNER_LOG, PLANT_LOG};
+use crate::data::log::{read_log_with_dims, LogReadReport, TransitionLog};
 use crate::data::transitions::Transitions;
 use crate::ipc::{
     cleanup_stale_nodes, EpisodeKind, IpcNode, ModelHeader, ModelPublisher, PeerEvent, PeerWatch,
@@ -76,23 +76,8 @@ pub struct LearnerReport {
     pub steps: Vec<LearnerStep>,
 }
 
-/// The learner's own log of every accepted transition (and an end marker per learned episode).
-pub const LEARNER_LOG: &str = "learner-transitions.log";
-/// The plant's log of every published transition (and an end marker per episode).
-pub const PLANT_LOG: &str = "plant-transitions.log";
-
 /// One transition of an episode still being collected, by step.
 type Pending = BTreeMap<u32, (Vec<f64>, Vec<f64>, Vec<f64>)>;
-
-pub(crate) fn log_error(e: LogError) -> StackError {
-    let path = e.path().display().to_string();
-    let text = e.to_string();
-    let message = text
-        .strip_prefix(&format!("{path}: "))
-        .unwrap_or(&text)
-        .to_string();
-    StackError::File { path, message }
-}
 
 /// Reads the plant's log if it exists (a missing log is no data).
 fn read_plant_log(
@@ -141,7 +126,7 @@ pub fn run_learner(
     if log_path.exists() {
         let (data, log) = read_log_with_dims(&log_path, ds, da).map_err(log_error)?;
         if let Ok(Some(previous)) =
-            super::supervisor::read_json::<LearnerReport>(&run_dir.join("learner-summary.json"))
+            read_json::<LearnerReport>(&run_dir.join("learner-summary.json"))
         {
             report = previous;
         }

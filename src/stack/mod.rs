@@ -2,6 +2,7 @@
 //! server, each a function the thin binaries in `bins/` call, plus the supervisor behind
 //! `pvi run`. They talk over the iceoryx2 services of [`crate::ipc`].
 
+pub mod check;
 pub mod config;
 pub mod learner_service;
 pub mod plant_loop;
@@ -59,4 +60,34 @@ pub fn write_json<T: serde::Serialize>(
 ) -> Result<(), StackError> {
     let bytes = serde_json::to_vec_pretty(value).map_err(|e| StackError::file(path, e))?;
     crate::durable::write_atomically(path, &bytes).map_err(|e| StackError::file(path, e))
+}
+
+/// Reads the JSON file at `path`; `None` if it does not exist.
+pub(crate) fn read_json<T: for<'de> serde::Deserialize<'de>>(
+    path: &std::path::Path,
+) -> Result<Option<T>, StackError> {
+    match std::fs::read(path) {
+        Ok(bytes) => serde_json::from_slice(&bytes)
+            .map(Some)
+            .map_err(|e| StackError::file(path, e)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(StackError::file(path, e)),
+    }
+}
+
+/// The learner's own log of every accepted transition (and an end marker per learned episode).
+pub const LEARNER_LOG: &str = "learner-transitions.log";
+/// The plant's log of every published transition (and an end marker per episode).
+pub const PLANT_LOG: &str = "plant-transitions.log";
+
+/// A transitions-log error as a file error (its message without the path, which the error
+/// names already).
+pub(crate) fn log_error(e: crate::data::log::LogError) -> StackError {
+    let path = e.path().display().to_string();
+    let text = e.to_string();
+    let message = text
+        .strip_prefix(&format!("{path}: "))
+        .unwrap_or(&text)
+        .to_string();
+    StackError::File { path, message }
 }

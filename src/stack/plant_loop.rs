@@ -3,7 +3,7 @@
 //! arrives by the deadline), applies it and, at the end of the decision interval, publishes
 //! the transition; it runs the episodes and waits for the learner's model between them.
 
-use super::{write_json, PeerPolicy, StackError};
+use super::{log_error, read_json, write_json, PeerPolicy, StackError};
 use crate::ipc::{cleanup_stale_nodes, EpisodeEvent, IpcNode, PolicyClientPort, TransitionMsg};
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::{EpisodeRow, RunConfig, TaskKind};
@@ -22,8 +22,25 @@ pub struct PlantReport {
     pub queries: u64,
     /// Queries whose action did not arrive by the deadline (the safe action was applied).
     pub deadline_misses: u64,
+    /// Queries answered by the deadline (every other query is a deadline miss).
+    #[serde(default)]
+    pub answered: u64,
     /// Round trips (query sent to action received), ns.
     pub roundtrip: LatencySummary,
+    /// Compute time of the answered queries, as the policy server reported it in each reply
+    /// (so every incarnation of the server is in it), ns.
+    #[serde(default)]
+    pub compute: LatencySummary,
+    /// Episodes (from 1) cut short when the plant died in them: ended in the log as far as they
+    /// got (the learner learns from them), not run again.
+    #[serde(default)]
+    pub cut_episodes: Vec<usize>,
+    /// The round-trip histogram as (value, count) pairs, so that a restarted plant carries it on.
+    #[serde(default)]
+    pub roundtrip_histogram: Vec<[u64; 2]>,
+    /// The compute-time histogram as (value, count) pairs.
+    #[serde(default)]
+    pub compute_histogram: Vec<[u64; 2]>,
     /// Control ticks that started late by more than one period.
     pub overruns: u64,
     /// Whether every episode ran (false when stopped early).
@@ -54,6 +71,10 @@ pub struct PlantEpisode {
     pub deadline_misses: u64,
     /// Version of the model the policy server answered with at the end of the episode.
     pub model_version: u64,
+    /// The plant died in this episode, which was ended where it was (see
+    /// [`PlantReport::cut_episodes`]); its return and error are not known.
+    #[serde(default)]
+    pub cut: bool,
 }
 
 impl From<&PlantEpisode> for EpisodeRow {
@@ -69,6 +90,30 @@ impl From<&PlantEpisode> for EpisodeRow {
             success: p.success,
         }
     }
+}
+
+/// The non-empty buckets of `h` as (value, count) pairs.
+fn buckets(h: &hdrhistogram::Histogram<u64>) -> Vec<[u64; 2]> {
+    h.iter_recorded()
+        .map(|v| [v.value_iterated_to(), v.count_at_value()])
+        .collect()
+}
+
+/// Records the (value, count) pairs of an earlier incarnation's histogram into `recorder`.
+fn replay(recorder: &mut LatencyRecorder, pairs: &[[u64; 2]]) {
+    for &[value, count] in pairs {
+        for _ in 0..count {
+            recorder.record(value);
+        }
+    }
+}
+
+/// Brings the figures of `report` up to date with the recorders (before it is written).
+fn settle(report: &mut PlantReport, roundtrip: &LatencyRecorder, compute: &LatencyRecorder) {
+    report.roundtrip = roundtrip.summary();
+    report.compute = compute.summary();
+    report.roundtrip_histogram = buckets(roundtrip.histogram());
+    report.compute_histogram = buckets(compute.histogram());
 }
 
 /// Sends one probe query; the reply's model version if a policy server answered in `wait`.
@@ -163,6 +208,7 @@ pub fn run_plant(
     let report_every = Duration::from_secs_f64(config.stack.report_every_s);
 
     let mut recorder = LatencyRecorder::new();
+    let mut compute = LatencyRecorder::new();
     let mut observation = vec![0.0; spec.state_dim];
     let mut truth = vec![0.0; spec.state_dim];
     let (mut state, mut next) = (vec![0.0; ds], vec![0.0; ds]);
@@ -173,7 +219,12 @@ pub fn run_plant(
         episodes: Vec::new(),
         queries: 0,
         deadline_misses: 0,
+        answered: 0,
         roundtrip: LatencySummary::default(),
+        compute: LatencySummary::default(),
+        cut_episodes: Vec::new(),
+        roundtrip_histogram: Vec::new(),
+        compute_histogram: Vec::new(),
         overruns: 0,
         completed: false,
         transitions_published: 0,
@@ -185,15 +236,15 @@ pub fn run_plant(
 
     // A restarted plant resumes after the last episode of its log; an episode cut short by
     // the crash is ended (as far as it got) and the next one starts.
-    let log_path = run_dir.join(super::learner_service::PLANT_LOG);
+    let log_path = run_dir.join(super::PLANT_LOG);
     let mut first_episode = 0usize;
     if log_path.exists() {
-        let (data, log) = crate::data::log::read_log_with_dims(&log_path, ds, da)
-            .map_err(super::learner_service::log_error)?;
-        if let Ok(Some(previous)) =
-            super::supervisor::read_json::<PlantReport>(&run_dir.join("plant-summary.json"))
-        {
+        let (data, log) =
+            crate::data::log::read_log_with_dims(&log_path, ds, da).map_err(log_error)?;
+        if let Ok(Some(previous)) = read_json::<PlantReport>(&run_dir.join("plant-summary.json")) {
             report = previous;
+            replay(&mut recorder, &report.roundtrip_histogram);
+            replay(&mut compute, &report.compute_histogram);
         }
         report.resumed += 1;
         report.completed = false;
@@ -201,13 +252,11 @@ pub fn run_plant(
         let last_ended = log.episode_ends.iter().map(|(ep, _)| *ep).max();
         let last_seen = data.episodes().iter().copied().max();
         let mut log_file = crate::data::log::TransitionLog::create_or_append(&log_path, ds, da)
-            .map_err(super::learner_service::log_error)?;
+            .map_err(log_error)?;
         if let Some(cut) = last_seen.filter(|ep| last_ended.is_none_or(|e| *ep > e)) {
             let steps = data.episodes().iter().filter(|e| **e == cut).count() as u32;
-            log_file
-                .append_episode_end(cut, steps)
-                .map_err(super::learner_service::log_error)?;
-            log_file.sync().map_err(super::learner_service::log_error)?;
+            log_file.append_episode_end(cut, steps).map_err(log_error)?;
+            log_file.sync().map_err(log_error)?;
             let end = EpisodeEvent::end(cut, steps, 0, 0.0)
                 .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
             transitions.send_episode_event(&end)?;
@@ -215,6 +264,20 @@ pub fn run_plant(
                 "plant: episode {} was cut short after {steps} transitions; ended it",
                 cut + 1
             );
+            let cut = cut as usize + 1;
+            if !report.cut_episodes.contains(&cut) {
+                report.cut_episodes.push(cut);
+                report.episodes.push(PlantEpisode {
+                    episode: cut,
+                    transitions: published,
+                    final_error_m: None,
+                    episode_return: 0.0,
+                    success: false,
+                    deadline_misses: 0,
+                    model_version: 0,
+                    cut: true,
+                });
+            }
         }
         first_episode = [last_ended, last_seen]
             .into_iter()
@@ -228,8 +291,8 @@ pub fn run_plant(
             log.torn_tail_bytes
         );
     }
-    let mut log = crate::data::log::TransitionLog::create_or_append(&log_path, ds, da)
-        .map_err(super::learner_service::log_error)?;
+    let mut log =
+        crate::data::log::TransitionLog::create_or_append(&log_path, ds, da).map_err(log_error)?;
     let mut stopped = false;
 
     'episodes: for episode in first_episode..config.episodes.count {
@@ -273,6 +336,8 @@ pub fn run_plant(
                 match client.wait_reply(sent + deadline)? {
                     Some(reply) if reply.action().len() == da => {
                         recorder.record(sent.elapsed().as_nanos() as u64);
+                        compute.record(reply.compute_ns);
+                        report.answered += 1;
                         action.copy_from_slice(reply.action());
                         model_version = reply.model_version;
                     }
@@ -306,7 +371,7 @@ pub fn run_plant(
                 .with_model_version(model_version);
                 // Logged first: what the plant published is in its log even if it dies now.
                 log.append(episode as u32, step, &state, &action, &next)
-                    .map_err(super::learner_service::log_error)?;
+                    .map_err(log_error)?;
                 transitions.send_transition(&msg)?;
                 published += 1;
                 state.copy_from_slice(&next);
@@ -341,6 +406,7 @@ pub fn run_plant(
             },
             deadline_misses: misses,
             model_version,
+            cut: false,
         };
         println!(
             "plant: episode {} done: return {:.3}, final error {}, deadline misses {}",
@@ -351,22 +417,27 @@ pub fn run_plant(
             misses
         );
         log.append_episode_end(episode as u32, step)
-            .map_err(super::learner_service::log_error)?;
-        log.sync().map_err(super::learner_service::log_error)?;
+            .map_err(log_error)?;
+        log.sync().map_err(log_error)?;
         let end = EpisodeEvent::end(episode as u32, step, misses as u32, episode_return)
             .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
         transitions.send_episode_event(&end)?;
         report.episodes.push(row);
         report.transitions_published = published;
+        settle(&mut report, &recorder, &compute);
         // Kept current, so a restarted plant carries the earlier episodes on.
         write_json(&run_dir.join("plant-summary.json"), &report)?;
     }
     report.transitions_published = published;
     report.completed = !stopped;
-    report.roundtrip = recorder.summary();
+    settle(&mut report, &recorder, &compute);
     println!("plant: round trip over the run: {}", report.roundtrip);
     let hgrm = run_dir.join("plant-roundtrip.hgrm");
     recorder
+        .write_hgrm(&hgrm)
+        .map_err(|e| StackError::file(&hgrm, e))?;
+    let hgrm = run_dir.join("plant-compute.hgrm");
+    compute
         .write_hgrm(&hgrm)
         .map_err(|e| StackError::file(&hgrm, e))?;
     let hlog = run_dir.join("plant-roundtrip.hlog");

@@ -36,11 +36,12 @@ pub struct ProcessSetup {
 }
 
 impl ProcessArgs {
-    /// Loads and validates the config (with the overrides); returns it with the seed (`--seed`,
-    /// else `episodes.seed`).
+    /// Loads the config (with the overrides) and checks the whole of it
+    /// ([`super::check::check_run_config`]); returns it with the seed (`--seed`, else
+    /// `episodes.seed`).
     pub fn load(&self) -> Result<(RunConfig, u64), String> {
-        let config: RunConfig =
-            crate::config::load(&self.config, &self.overrides).map_err(|e| e.to_string())?;
+        let config = super::check::load_run_config(&self.config, &self.overrides)
+            .map_err(|e| e.to_string())?;
         let seed = self.seed.unwrap_or(config.episodes.seed);
         Ok((config, seed))
     }

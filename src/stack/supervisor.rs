@@ -4,14 +4,14 @@
 
 use super::learner_service::LearnerReport;
 use super::plant_loop::PlantReport;
-use super::policy_server::PolicyReport;
-use super::{write_json, RestartPolicy, StackError};
+use super::{read_json, write_json, RestartPolicy, StackError};
 use crate::latency::LatencySummary;
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// One episode of a stack run.
@@ -30,18 +30,23 @@ pub struct SummaryEpisode {
     pub success: bool,
     /// Learner seconds spent on the model that drove this episode (0 for random episodes).
     pub learner_seconds: f64,
+    /// The plant died in this episode, which ended where it was: return, error and success
+    /// are not known (see [`RunSummary::cut_episodes`]).
+    #[serde(default)]
+    pub cut: bool,
 }
 
 /// The run's `summary.json`.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct RunSummary {
     /// Per episode.
     pub episodes: Vec<SummaryEpisode>,
-    /// Action queries the plant sent.
+    /// Action queries the plant sent (over every plant incarnation; a plant that died loses the
+    /// counts of the episode it died in).
     pub queries: u64,
-    /// Queries answered by the policy server.
+    /// Queries answered by the deadline, by any incarnation of the policy server.
     pub queries_answered: u64,
-    /// Queries whose action missed the deadline.
+    /// Queries whose action missed the deadline (`queries = queries_answered + deadline_misses`).
     pub deadline_misses: u64,
     /// Round trip p50, ns.
     pub roundtrip_p50_ns: u64,
@@ -51,12 +56,19 @@ pub struct RunSummary {
     pub compute_p50_ns: u64,
     /// Policy compute p99, ns.
     pub compute_p99_ns: u64,
-    /// Full round-trip percentiles.
+    /// Full round-trip percentiles (over every incarnation of plant and policy server).
     pub roundtrip: LatencySummary,
-    /// Full compute percentiles.
+    /// Full compute percentiles, as the replies reported them (every policy-server incarnation).
     pub compute: LatencySummary,
-    /// Whether every episode ran.
+    /// Whether every episode ran to its end and no process failed.
     pub completed: bool,
+    /// Why the run is not complete, if it is not: the first failure (which process, and its
+    /// last error: the file and the reason), or the episodes that were cut short.
+    #[serde(default)]
+    pub incomplete: Option<String>,
+    /// Episodes (from 1) cut short because the plant died in them; they are not run again.
+    #[serde(default)]
+    pub cut_episodes: Vec<usize>,
     /// Restarts of each child by the supervisor.
     #[serde(default)]
     pub restarts: Restarts,
@@ -103,8 +115,28 @@ struct Supervised {
     name: &'static str,
     child: Child,
     forwarders: Vec<std::thread::JoinHandle<()>>,
+    /// The last line the child wrote to standard error (its error message when it failed).
+    last_error: Arc<Mutex<Option<String>>>,
+    /// When this incarnation started.
+    started: Instant,
+    /// Restarts in a row (reset when an incarnation ran `reset_after_s`).
+    in_a_row: u32,
     /// Set while the child is dead and waiting for its restart.
     restart_at: Option<Instant>,
+}
+
+impl Supervised {
+    /// "learner exited with status 1 (learner: /run/model.json: No space left on device)".
+    /// (The last line is its reason only when the child exited by itself, not by a signal.)
+    fn failure(&self, status: std::process::ExitStatus) -> String {
+        let last = status
+            .code()
+            .and_then(|_| self.last_error.lock().ok().and_then(|l| l.clone()));
+        match last {
+            Some(line) => format!("{} exited with {} ({line})", self.name, describe(status)),
+            None => format!("{} exited with {}", self.name, describe(status)),
+        }
+    }
 }
 
 fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervised, StackError> {
@@ -119,6 +151,7 @@ fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervis
         .spawn()
         .map_err(|e| StackError::Peer(format!("cannot start {}: {e}", program.display())))?;
     let mut forwarders = Vec::new();
+    let last_error = Arc::new(Mutex::new(None));
     if let Some(out) = child.stdout.take() {
         forwarders.push(std::thread::spawn(move || {
             for line in BufReader::new(out).lines().map_while(Result::ok) {
@@ -127,9 +160,15 @@ fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervis
         }));
     }
     if let Some(err) = child.stderr.take() {
+        let last = Arc::clone(&last_error);
         forwarders.push(std::thread::spawn(move || {
             for line in BufReader::new(err).lines().map_while(Result::ok) {
                 eprintln!("[{name}] {line}");
+                if !line.trim().is_empty() {
+                    if let Ok(mut l) = last.lock() {
+                        *l = Some(line);
+                    }
+                }
             }
         }));
     }
@@ -138,6 +177,9 @@ fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervis
         name,
         child,
         forwarders,
+        last_error,
+        started: Instant::now(),
+        in_a_row: 0,
         restart_at: None,
     })
 }
@@ -238,8 +280,8 @@ pub fn run_stack(
     std::fs::create_dir_all(run_dir).map_err(|e| StackError::file(run_dir, e))?;
     // A fresh run: the files a restarted process resumes from belong to an earlier run.
     for name in [
-        super::learner_service::PLANT_LOG,
-        super::learner_service::LEARNER_LOG,
+        super::PLANT_LOG,
+        super::LEARNER_LOG,
         "model.json",
         "plant-summary.json",
         "learner-summary.json",
@@ -269,21 +311,30 @@ pub fn run_stack(
         args.push("--set".into());
         args.push(o.clone());
     }
-    let config: crate::learn::RunConfig =
-        crate::config::load(config_path, overrides).map_err(|e| StackError::Peer(e.to_string()))?;
+    let config = super::check::load_run_config(config_path, overrides)
+        .map_err(|e| StackError::Peer(e.to_string()))?;
     let restart = config.stack.restart.clone();
     let programs = [
         ("policy", sibling("policy")?),
         ("learner", sibling("learner")?),
         ("plant", sibling("plant")?),
     ];
+    let summary_path = run_dir.join("summary.json");
+    // Room for the summary, kept until it is written: a run that fills the disk still ends
+    // with one.
+    let reserve = crate::durable::Reserve::new(&summary_path, summary_room(&config))
+        .map_err(|e| StackError::file(run_dir, format!("cannot set room aside: {e}")))?;
     let mut children = Vec::new();
     for (name, program) in &programs {
         children.push(spawn(name, program, &args)?);
     }
-    write_pids(run_dir, &children)?;
+    note_pids(run_dir, &children);
     let mut restarts = Restarts::default();
+    // The first failure of any child, even one that was restarted: what the run reports when
+    // it fails.
+    let mut first_failure: Option<String> = None;
     let mut failure = None;
+    let reset_after = Duration::from_secs_f64(restart.reset_after_s);
     loop {
         if stop.load(Ordering::Relaxed) {
             failure = Some("interrupted".to_string());
@@ -299,7 +350,9 @@ pub fn run_stack(
                         .find(|(n, _)| *n == c.name)
                         .unwrap_or(&programs[0])
                         .1;
+                    let in_a_row = c.in_a_row;
                     *c = spawn(c.name, program, &args)?;
+                    c.in_a_row = in_a_row;
                     respawned = true;
                 }
                 continue;
@@ -307,38 +360,42 @@ pub fn run_stack(
             let Ok(Some(status)) = c.child.try_wait() else {
                 continue;
             };
+            for f in c.forwarders.drain(..) {
+                let _ = f.join();
+            }
             if c.name == "plant" && status.success() {
                 plant_done = true;
                 continue;
             }
-            let count = restarts.of(c.name);
-            if restart.policy == RestartPolicy::OnFailure && *count < restart.max_restarts {
-                *count += 1;
-                let wait = restart.backoff(*count);
+            let what = c.failure(status);
+            first_failure.get_or_insert_with(|| what.clone());
+            if c.started.elapsed() >= reset_after {
+                c.in_a_row = 0;
+            }
+            if restart.policy_of(c.name) == RestartPolicy::OnFailure
+                && c.in_a_row < restart.max_restarts
+            {
+                c.in_a_row += 1;
+                *restarts.of(c.name) += 1;
+                let wait = restart.backoff(c.in_a_row);
                 println!(
-                    "pvi run: {} exited with {}; restart {}/{} in {} ms",
-                    c.name,
-                    describe(status),
-                    count,
+                    "pvi run: {what}; restart {} (in a row {}/{}) in {} ms",
+                    restarts.of(c.name),
+                    c.in_a_row,
                     restart.max_restarts,
                     wait.as_millis()
                 );
-                for f in c.forwarders.drain(..) {
-                    let _ = f.join();
-                }
                 c.restart_at = Some(Instant::now() + wait);
-            } else if c.name == "plant" {
-                failure = Some(format!("plant exited with {}", describe(status)));
             } else {
-                failure = Some(format!(
-                    "{} exited with {} before the plant finished",
-                    c.name,
-                    describe(status)
-                ));
+                failure = Some(if c.name == "plant" {
+                    what
+                } else {
+                    format!("{what} before the plant finished")
+                });
             }
         }
         if respawned {
-            write_pids(run_dir, &children)?;
+            note_pids(run_dir, &children);
         }
         if plant_done || failure.is_some() {
             break;
@@ -355,34 +412,68 @@ pub fn run_stack(
             stop_child(c, Duration::from_secs(10));
         }
     }
-    let mut summary = summarise(run_dir)?;
+    // The iceoryx2 resources of the children that were killed.
+    if let Err(e) = crate::ipc::cleanup_stale_nodes(&config.stack.ipc) {
+        eprintln!("pvi run: {e}");
+    }
+    let (mut summary, unreadable) = match summarise(run_dir) {
+        Ok(summary) => (summary, None),
+        Err(e) => (RunSummary::default(), Some(e.to_string())),
+    };
     summary.restarts = restarts;
-    write_json(&run_dir.join("summary.json"), &summary)?;
-    match failure {
-        Some(reason) => Err(StackError::Peer(format!(
-            "{reason}; partial summary in {}",
-            run_dir.join("summary.json").display()
+    let failure = match (failure, unreadable) {
+        (Some(f), _) => Some(f),
+        (None, Some(u)) => Some(format!("a report could not be read: {u}")),
+        (None, None) => None,
+    };
+    // The first failure is the cause: a later one (a child stopped by the failed run) follows
+    // from it.
+    let failure = failure.map(|f| match &first_failure {
+        Some(first) if *first != f && !f.starts_with(first.as_str()) => {
+            format!("{first} (then: {f})")
+        }
+        _ => f,
+    });
+    if let Some(f) = &failure {
+        summary.completed = false;
+        summary.incomplete = Some(f.clone());
+    } else if !summary.cut_episodes.is_empty() {
+        summary.completed = false;
+        summary.incomplete = Some(format!(
+            "the plant died in episode(s) {:?}, which ended where they were and were not run again",
+            summary.cut_episodes
+        ));
+    }
+    reserve.release();
+    let written = write_json(&summary_path, &summary);
+    match (failure, written) {
+        (None, Ok(())) => Ok(summary),
+        (Some(reason), Ok(())) => Err(StackError::Peer(format!(
+            "{reason}; summary (completed: false) in {}",
+            summary_path.display()
         ))),
-        None => Ok(summary),
+        (Some(reason), Err(e)) => Err(StackError::Peer(format!("{reason}; and no summary: {e}"))),
+        (None, Err(e)) => Err(e),
     }
 }
 
-pub(crate) fn read_json<T: for<'de> Deserialize<'de>>(
-    path: &Path,
-) -> Result<Option<T>, StackError> {
-    match std::fs::read(path) {
-        Ok(bytes) => serde_json::from_slice(&bytes)
-            .map(Some)
-            .map_err(|e| StackError::file(path, e)),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(StackError::file(path, e)),
+/// Bytes set aside for `summary.json`: its fixed part and a row per episode, with room to spare.
+fn summary_room(config: &crate::learn::RunConfig) -> usize {
+    16 * 1024 + 512 * config.episodes.count
+}
+
+/// Writes `pids.json` (see [`write_pids`]); a failure is reported and the run goes on (the
+/// file is for people and tests watching the run).
+fn note_pids(run_dir: &Path, children: &[Supervised]) {
+    if let Err(e) = write_pids(run_dir, children) {
+        eprintln!("pvi run: cannot update pids.json: {e}");
     }
 }
 
-/// Builds the run summary from the three processes' reports in `run_dir`.
+/// Builds the run summary from the three processes' reports in `run_dir`. A report that is
+/// missing counts as empty; one that cannot be read is an error naming the file.
 pub fn summarise(run_dir: &Path) -> Result<RunSummary, StackError> {
     let plant: Option<PlantReport> = read_json(&run_dir.join("plant-summary.json"))?;
-    let policy: Option<PolicyReport> = read_json(&run_dir.join("policy-summary.json"))?;
     let learner: Option<LearnerReport> = read_json(&run_dir.join("learner-summary.json"))?;
     let learner_in = learner.as_ref().map_or(0, |l| l.transitions_in_data_set);
     let steps = learner.map(|l| l.steps).unwrap_or_default();
@@ -401,16 +492,17 @@ pub fn summarise(run_dir: &Path) -> Result<RunSummary, StackError> {
                         .iter()
                         .find(|s| s.after_episode + 1 == e.episode)
                         .map_or(0.0, |s| s.seconds),
+                    cut: e.cut,
                 })
                 .collect()
         })
         .unwrap_or_default();
     let roundtrip = plant.as_ref().map(|p| p.roundtrip).unwrap_or_default();
-    let compute = policy.as_ref().map(|p| p.compute).unwrap_or_default();
+    let compute = plant.as_ref().map(|p| p.compute).unwrap_or_default();
     Ok(RunSummary {
         episodes,
         queries: plant.as_ref().map_or(0, |p| p.queries),
-        queries_answered: policy.as_ref().map_or(0, |p| p.queries),
+        queries_answered: plant.as_ref().map_or(0, |p| p.answered),
         deadline_misses: plant.as_ref().map_or(0, |p| p.deadline_misses),
         roundtrip_p50_ns: roundtrip.p50_ns,
         roundtrip_p99_ns: roundtrip.p99_ns,
@@ -421,6 +513,11 @@ pub fn summarise(run_dir: &Path) -> Result<RunSummary, StackError> {
         transitions_published: plant.as_ref().map_or(0, |p| p.transitions_published),
         transitions_in_learner: learner_in,
         restarts: Restarts::default(),
-        completed: plant.is_some_and(|p| p.completed),
+        cut_episodes: plant
+            .as_ref()
+            .map(|p| p.cut_episodes.clone())
+            .unwrap_or_default(),
+        incomplete: None,
+        completed: plant.is_some_and(|p| p.completed && p.cut_episodes.is_empty()),
     })
 }
