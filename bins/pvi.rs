@@ -38,6 +38,14 @@ enum Command {
         /// Seed of the random restarts.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Most transitions to fit: the fit's memory grows as the square of their number, its
+        /// time as the cube. A larger file is refused, unless --subset is given.
+        #[arg(long, default_value_t = pvi::stack::check::MAX_LEARNER_TRANSITIONS)]
+        max_transitions: usize,
+        /// Fit an evenly spaced subset (every k-th transition, in file order) of at most
+        /// --max-transitions transitions when the file has more.
+        #[arg(long)]
+        subset: bool,
     },
     /// Learn a task in one process (Algorithm 1) and write the run folder (default
     /// runs/learn-<unix seconds>).
@@ -73,7 +81,9 @@ fn main() -> ExitCode {
             out,
             restarts,
             seed,
-        } => fit(&transitions, &out, restarts, seed),
+            max_transitions,
+            subset,
+        } => fit(&transitions, &out, restarts, seed, max_transitions, subset),
         Command::Learn(args) => learn(&args),
         Command::Run(args) => run(&args),
         Command::Experiment {
@@ -98,8 +108,44 @@ fn fit(
     out: &std::path::Path,
     restarts: usize,
     seed: u64,
+    max_transitions: usize,
+    subset: bool,
 ) -> Result<(), String> {
-    let data = read_csv(transitions).map_err(|e| e.to_string())?;
+    let mut data = read_csv(transitions).map_err(|e| e.to_string())?;
+    if max_transitions == 0 {
+        return Err("--max-transitions must be at least 1".into());
+    }
+    if data.len() > max_transitions {
+        let n = data.len();
+        let inputs = data.state_dim() + data.action_dim();
+        if !subset {
+            let gb = (inputs * n * n * 8) as f64 / 1e9;
+            return Err(format!(
+                "{}: {n} transitions, more than --max-transitions {max_transitions}: the fit's memory grows as the square of the transitions (the pairwise differences of the {inputs} inputs alone would take {gb:.1} GB); raise --max-transitions, or pass --subset to fit every {}-th transition ({} of {n})",
+                transitions.display(),
+                n.div_ceil(max_transitions),
+                n.div_ceil(n.div_ceil(max_transitions)),
+            ));
+        }
+        let step = n.div_ceil(max_transitions);
+        let mut kept =
+            pvi::data::transitions::Transitions::new(data.state_dim(), data.action_dim());
+        for i in (0..n).step_by(step) {
+            kept.push_in_episode(
+                data.episode(i),
+                data.state(i),
+                data.action(i),
+                data.next_state(i),
+            )
+            .map_err(|e| format!("{}: {e}", transitions.display()))?;
+        }
+        println!(
+            "fitting every {step}-th transition of {}: {} of {n} (--subset)",
+            transitions.display(),
+            kept.len()
+        );
+        data = kept;
+    }
     let config = DynamicsFitConfig {
         restarts,
         seed,

@@ -85,3 +85,59 @@ fn malformed_transitions_are_refused_naming_file_row_and_column() {
     assert!(!dir.join("never.json").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn fit_refuses_more_transitions_than_its_limit_or_fits_a_chosen_subset() {
+    let dir = scratch("limit");
+    let out = dir.join("model.json");
+    let csv = fixtures().join("transitions_small.csv");
+    let rows = std::fs::read_to_string(&csv).unwrap().lines().count() - 1;
+    assert!(rows > 10, "{rows} rows");
+    // Over the limit: refused, naming the file, the count, the limit and the two ways out.
+    let refused = Command::new(env!("CARGO_BIN_EXE_pvi"))
+        .args(["fit", "--transitions"])
+        .arg(&csv)
+        .arg("--out")
+        .arg(&out)
+        .args(["--max-transitions", "10"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains(&format!(
+            "{}: {rows} transitions, more than --max-transitions 10",
+            csv.display()
+        )) && stderr.contains("--subset"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
+    // --subset: every k-th transition, at most the limit, said so.
+    let fitted = Command::new(env!("CARGO_BIN_EXE_pvi"))
+        .args(["fit", "--transitions"])
+        .arg(&csv)
+        .arg("--out")
+        .arg(&out)
+        .args(["--max-transitions", "10", "--subset"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&fitted.stdout);
+    assert!(
+        fitted.status.success(),
+        "{}",
+        String::from_utf8_lossy(&fitted.stderr)
+    );
+    let step = rows.div_ceil(10);
+    let kept = rows.div_ceil(step);
+    assert!(kept <= 10);
+    assert!(
+        stdout.contains(&format!("fitting every {step}-th transition"))
+            && stdout.contains(&format!("{kept} of {rows}")),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains(&format!("on {kept} transitions")),
+        "{stdout}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

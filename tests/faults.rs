@@ -661,3 +661,80 @@ fn random_kills_of_random_children_for_a_whole_run_lose_nothing() {
     assert!(left.is_empty(), "services left: {left:?}");
     println!("chaos: kills {kills:?}; summary {summary}");
 }
+
+/// A tmpfs of `size` mounted at `dir` (this test runs as root), unmounted when dropped.
+struct Tmpfs {
+    dir: PathBuf,
+}
+
+impl Tmpfs {
+    fn mount(dir: &Path, size: &str) -> Self {
+        std::fs::create_dir_all(dir).unwrap();
+        let status = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir)
+            .status()
+            .expect("mount(8)");
+        assert!(
+            status.success(),
+            "cannot mount a tmpfs at {} (root needed)",
+            dir.display()
+        );
+        Tmpfs {
+            dir: dir.to_path_buf(),
+        }
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.dir).status();
+    }
+}
+
+#[test]
+fn a_full_disk_ends_the_run_with_the_first_failure_and_an_incomplete_summary() {
+    let outer = scratch("disk-full");
+    let dir = outer.join("run");
+    let _disk = Tmpfs::mount(&dir, "200k");
+    let out = Command::new(env!("CARGO_BIN_EXE_pvi"))
+        .args(["run", "--config"])
+        .arg(config())
+        .args(["--seed", "0", "--run-dir"])
+        .arg(&dir)
+        .args(["--set", "episodes.count=3"])
+        .args(["--set", "stack.restart.backoff_ms=100"])
+        .args([
+            "--set",
+            &format!("stack.ipc.prefix=pvi-fault-disk-{}", std::process::id()),
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // The final line is the first failure: which process, which file, why.
+    let last = stderr.lines().last().unwrap();
+    println!("final line: {last}");
+    assert!(last.starts_with("pvi: "), "{stderr}");
+    assert!(
+        ["plant", "learner", "policy"]
+            .iter()
+            .any(|p| last.contains(&format!("{p} exited with status 1 ({p}: {}", dir.display()))),
+        "{last}"
+    );
+    assert!(last.contains("No space left on device"), "{last}");
+    assert!(last.contains("summary (completed: false)"), "{last}");
+    // The summary is there, says the run is incomplete, and why.
+    let summary = json(&dir.join("summary.json")).expect("summary.json");
+    assert_eq!(summary["completed"].as_bool(), Some(false), "{summary}");
+    let why = summary["incomplete"].as_str().unwrap();
+    assert!(why.contains("No space left on device"), "{summary}");
+    // No temporary file is left behind.
+    let left: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp-") || n.ends_with(".reserve"))
+        .collect();
+    assert!(left.is_empty(), "left: {left:?}\n{stderr}");
+}

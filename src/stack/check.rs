@@ -15,11 +15,12 @@ use crate::policy::SearchConfig;
 use std::ops::Bound::{Excluded, Included};
 use std::path::Path;
 
-/// Most transitions a learner's data set may hold (`episodes.count` × `task.decisions`). The
-/// dynamics fit keeps the pairwise squared differences of every GP input column and several
-/// n × n matrices per state dimension, so its memory grows as n² (≈ 0.9 GB at 4000 inputs for
-/// the robot, 9 inputs) and its time as n³ (a 500-point fit takes ≈ 24 s); past this limit a
-/// run is refused at start rather than aborted for lack of memory later.
+/// Most transitions a learner's data set may hold (`episodes.count` × `task.decisions`), and
+/// the default limit of `pvi fit`. The dynamics fit keeps the pairwise squared differences of
+/// every GP input column and several n × n matrices per state dimension, so its memory grows
+/// as n² (the differences alone: 9 inputs × 4000² × 8 B ≈ 1.2 GB for the robot) and its time
+/// as n³ (a 500-point fit takes ≈ 24 s); past this limit a run is refused at start rather than
+/// aborted for lack of memory later (a 34,752-row fit asked for 43 GB at once).
 pub const MAX_LEARNER_TRANSITIONS: usize = 4000;
 
 /// Loads the run config at `path` with `overrides` and checks the whole of it (see the module

@@ -320,15 +320,23 @@ pub fn run_learner(
                     "learner: learning from {} transitions after episode {next} …",
                     learner.data().len()
                 );
+                // The config bounds what a run collects; a log from elsewhere could hold more.
+                let limit = super::check::MAX_LEARNER_TRANSITIONS;
+                if learner.data().len() > limit {
+                    return Err(StackError::Peer(format!(
+                        "{} transitions to learn from, more than the learner's limit of {limit} (the dynamics fit's memory grows as their square); is {} from another run?",
+                        learner.data().len(),
+                        log_path.display()
+                    )));
+                }
                 let (mut model, stats) = learner.learn()?;
                 // A restarted learner numbers on from the model it reloaded.
                 version += 1;
                 model.version = version;
                 let path = run_dir.join("model.json");
-                model
-                    .save_json(&path)
-                    .map_err(|e| StackError::file(&path, e))?;
                 let body = model.to_json_bytes();
+                crate::durable::write_atomically(&path, &body)
+                    .map_err(|e| StackError::file(&path, e))?;
                 let header = ModelHeader::for_body(model.version, MODEL_FORMAT_JSON, &body)
                     .with_dims(ds as u32, da as u32)
                     .with_episode(ep);
