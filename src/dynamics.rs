@@ -38,6 +38,78 @@ pub struct DynamicsFitConfig {
     /// Indices `[x, y, θ]` of a planar pose in the state: the position change is then modelled
     /// in the frame of the heading at the start of the transition and rotated back to the world.
     pub planar_pose: Option<[usize; 3]>,
+    /// A linear map of the action into the GP input: the GPs see `M a` instead of `a`.
+    pub action_map: Option<ActionMap>,
+}
+
+/// Most action dimensions an [`ActionMap`] may map (the gradient is chained on the stack).
+pub const MAX_MAPPED_ACTIONS: usize = 8;
+
+/// A linear map `M` of the action into the GP input (`action_dim` × `action_dim`).
+///
+/// The map changes what the kernel measures distance in, not what the model can express: a
+/// robot's drive saturates along its body axes (a velocity ramp, a braking limit), which in wheel
+/// speeds is a diagonal across all three inputs and in the body twist is one input each.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ActionMap {
+    /// A map the run resolves from the plant (see [`NamedActionMap`]).
+    Named(NamedActionMap),
+    /// The matrix, one row per GP action input.
+    Matrix(Vec<Vec<f64>>),
+}
+
+/// Action maps the run derives from the plant's own description.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NamedActionMap {
+    /// An omni-drive's wheel speeds to its body twist `(vx, vy, ω)`, from the drive geometry.
+    BodyTwist,
+}
+
+impl ActionMap {
+    /// The row-major `action_dim` × `action_dim` matrix, or why there is none.
+    pub fn matrix(&self, action_dim: usize) -> Result<Vec<f64>, String> {
+        match self {
+            ActionMap::Named(NamedActionMap::BodyTwist) => Err(
+                "\"body-twist\" is resolved from an omni-drive plant's geometry; this task has none"
+                    .into(),
+            ),
+            ActionMap::Matrix(rows) => {
+                if rows.len() != action_dim || rows.iter().any(|r| r.len() != action_dim) {
+                    return Err(format!(
+                        "must be {action_dim} rows of {action_dim} numbers (the action dimension)"
+                    ));
+                }
+                let flat: Vec<f64> = rows.iter().flatten().copied().collect();
+                check_action_map(&flat, action_dim)?;
+                Ok(flat)
+            }
+        }
+    }
+}
+
+/// A row-major action map: `action_dim²` finite numbers, at most [`MAX_MAPPED_ACTIONS`] actions.
+fn check_action_map(map: &[f64], action_dim: usize) -> Result<(), String> {
+    if action_dim > MAX_MAPPED_ACTIONS {
+        return Err(format!(
+            "maps {action_dim} actions; at most {MAX_MAPPED_ACTIONS} can be mapped"
+        ));
+    }
+    if map.len() != action_dim * action_dim {
+        return Err(format!(
+            "has {} entries for {action_dim} actions ({} expected)",
+            map.len(),
+            action_dim * action_dim
+        ));
+    }
+    if let Some(i) = map.iter().position(|v| !v.is_finite()) {
+        return Err(format!("entry {i} is {}", map[i]));
+    }
+    if map.iter().all(|v| *v == 0.0) {
+        return Err("is all zeros: the GPs would not see the action".into());
+    }
+    Ok(())
 }
 
 impl Default for DynamicsFitConfig {
@@ -52,6 +124,7 @@ impl Default for DynamicsFitConfig {
             ridge: 1e-2,
             intercept: true,
             planar_pose: None,
+            action_map: None,
         }
     }
 }
@@ -143,6 +216,8 @@ pub struct DynamicsModel {
     action_dim: usize,
     state_inputs: Vec<usize>,
     planar_pose: Option<[usize; 3]>,
+    /// Row-major map of the action into the GP input, if any.
+    action_map: Option<Vec<f64>>,
     dims: Vec<DimensionModel>,
 }
 
@@ -162,7 +237,19 @@ impl DynamicsModel {
         }
         let state_inputs = resolve_state_inputs(config.state_inputs.as_deref(), ds)?;
         let dim = state_inputs.len() + da;
-        let inputs = Self::inputs_of(data, &state_inputs);
+        let action_map = match &config.action_map {
+            Some(m) => Some(
+                m.matrix(da)
+                    .map_err(|r| GpError::InvalidValue(format!("dynamics.action_map {r}")))?,
+            ),
+            None => None,
+        };
+        let mut inputs = Self::inputs_of(data, &state_inputs);
+        if let Some(map) = &action_map {
+            for row in inputs.chunks_exact_mut(dim) {
+                map_action(map, &mut row[state_inputs.len()..]);
+            }
+        }
         let planar_pose = config.planar_pose;
         check_planar_pose(planar_pose, ds)?;
         let dims = (0..ds)
@@ -185,7 +272,25 @@ impl DynamicsModel {
                 Ok(DimensionModel { mean, gp })
             })
             .collect::<Result<Vec<_>, GpError>>()?;
-        Self::from_parts(ds, da, state_inputs, planar_pose, dims)
+        let model = Self::from_parts(ds, da, state_inputs, planar_pose, dims)?;
+        match action_map {
+            Some(map) => model.with_action_map(map),
+            None => Ok(model),
+        }
+    }
+
+    /// The same model with the GPs seeing `M a` instead of the action `a` (`map` row-major,
+    /// `action_dim` × `action_dim`; the training inputs must already be mapped).
+    pub fn with_action_map(mut self, map: Vec<f64>) -> Result<Self, GpError> {
+        check_action_map(&map, self.action_dim)
+            .map_err(|r| GpError::InvalidValue(format!("action map {r}")))?;
+        self.action_map = Some(map);
+        Ok(self)
+    }
+
+    /// The row-major map of the action into the GP input, if any.
+    pub fn action_map(&self) -> Option<&[f64]> {
+        self.action_map.as_deref()
     }
 
     /// A model from already built parts, checking that their shapes agree.
@@ -238,6 +343,7 @@ impl DynamicsModel {
             action_dim,
             state_inputs,
             planar_pose,
+            action_map: None,
             dims,
         })
     }
@@ -302,6 +408,9 @@ impl DynamicsModel {
             *o = s[*d];
         }
         x[k..].copy_from_slice(a);
+        if let Some(map) = &self.action_map {
+            map_action(map, &mut x[k..]);
+        }
     }
 
     /// Mean and variance of the next state for state `s` and action `a`.
@@ -361,6 +470,11 @@ impl DynamicsModel {
             };
             mean[j] = s[j] + prior + mu;
             var[j] = v;
+            if let Some(map) = &self.action_map {
+                // ∂/∂a_c = Σ_r M_rc ∂/∂(Ma)_r.
+                pull_back(map, &mut d_mean[j * da..(j + 1) * da]);
+                pull_back(map, &mut d_var[j * da..(j + 1) * da]);
+            }
         }
         if let Some(pose @ [px, py, pt]) = self.planar_pose {
             // The action gradients rotate like the mean and the variance.
@@ -376,6 +490,26 @@ impl DynamicsModel {
             }
         }
     }
+}
+
+/// `a ← M a` in place (`map` row-major, `a.len()` ≤ [`MAX_MAPPED_ACTIONS`]).
+fn map_action(map: &[f64], a: &mut [f64]) {
+    let da = a.len();
+    let mut out = [0.0; MAX_MAPPED_ACTIONS];
+    for (r, o) in out[..da].iter_mut().enumerate() {
+        *o = (0..da).map(|c| map[r * da + c] * a[c]).sum();
+    }
+    a.copy_from_slice(&out[..da]);
+}
+
+/// `g ← Mᵀ g` in place: a gradient over the mapped inputs becomes one over the action.
+fn pull_back(map: &[f64], g: &mut [f64]) {
+    let da = g.len();
+    let mut out = [0.0; MAX_MAPPED_ACTIONS];
+    for (c, o) in out[..da].iter_mut().enumerate() {
+        *o = (0..da).map(|r| map[r * da + c] * g[r]).sum();
+    }
+    g.copy_from_slice(&out[..da]);
 }
 
 /// Rotates a heading-frame prediction of the position change to the world frame; the variance

@@ -80,6 +80,10 @@ pub struct TrainingData {
     /// `[x, y, θ]` of a planar pose whose position change is modelled in the heading frame.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub planar_pose: Option<[usize; 3]>,
+    /// Row-major `action_dim` × `action_dim` map `M` of the action into the GP input, if any
+    /// (the rows of `inputs` then hold `[s_I; M a]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_map: Option<Vec<f64>>,
     /// One row `[s_I; a]` per transition.
     pub inputs: Vec<Vec<f64>>,
     /// `targets[j][i]`: the GP target of transition `i`, `s'_j − s_j` minus the linear mean
@@ -250,6 +254,7 @@ impl LearnedModel {
             training: TrainingData {
                 state_inputs: (!all_states).then(|| self.dynamics.state_inputs().to_vec()),
                 planar_pose: self.dynamics.planar_pose(),
+                action_map: self.dynamics.action_map().map(<[f64]>::to_vec),
                 inputs,
                 targets: dims.iter().map(|m| m.gp.targets().to_vec()).collect(),
             },
@@ -420,9 +425,14 @@ impl LearnedModel {
                 gp,
             });
         }
-        let dynamics =
+        let mut dynamics =
             DynamicsModel::from_parts(ds, da, state_inputs, file.training.planar_pose, gps)
                 .map_err(|e| invalid("dynamics", e.to_string()))?;
+        if let Some(map) = file.training.action_map {
+            dynamics = dynamics
+                .with_action_map(map)
+                .map_err(|e| invalid("training.action_map", e.to_string()))?;
+        }
         let policy = match file.policy {
             None => None,
             Some(p) => Some(Self::policy_from_record(p, ds, da).map_err(|r| invalid(&r.0, r.1))?),

@@ -6,7 +6,7 @@
 
 use nalgebra::{DMatrix, DVector};
 use pvi::data::transitions::Transitions;
-use pvi::dynamics::{DynamicsFitConfig, DynamicsModel, LinearMean};
+use pvi::dynamics::{ActionMap, DynamicsFitConfig, DynamicsModel, LinearMean};
 use pvi::gp::GpHyperparameters;
 use pvi::model::{LearnedModel, Policy, RewardSpec};
 use pvi::plan::Plan;
@@ -118,7 +118,50 @@ fn combinations() -> Vec<(String, DynamicsFitConfig)> {
             }
         }
     }
+    // The robot config's set-up with the GPs seeing the body twist instead of the wheels.
+    for linear_mean in [false, true] {
+        out.push((
+            format!("linear_mean={linear_mean} state_inputs=[3, 4, 5] planar_pose action_map=body-twist"),
+            DynamicsFitConfig {
+                restarts: 1,
+                max_iterations: 100,
+                state_inputs: Some(vec![3, 4, 5]),
+                linear_mean,
+                intercept: false,
+                planar_pose: Some([0, 1, 2]),
+                action_map: Some(ActionMap::Matrix(body_twist_rows())),
+                ..Default::default()
+            },
+        ));
+    }
     out
+}
+
+/// The wheel → body-twist matrix of [`body_velocity`], one row per twist component.
+fn body_twist_rows() -> Vec<Vec<f64>> {
+    let columns: Vec<[f64; 3]> = (0..3)
+        .map(|c| {
+            let mut e = [0.0; 3];
+            e[c] = 1.0;
+            body_velocity(e)
+        })
+        .collect();
+    (0..3)
+        .map(|r| (0..3).map(|c| columns[c][r]).collect())
+        .collect()
+}
+
+/// The GP's action inputs for action `a`: `M a` when the model maps its actions.
+fn gp_action(model: &DynamicsModel, a: &[f64]) -> Vec<f64> {
+    match model.action_map() {
+        None => a.to_vec(),
+        Some(m) => {
+            let da = a.len();
+            (0..da)
+                .map(|r| (0..da).map(|c| m[r * da + c] * a[c]).sum())
+                .collect()
+        }
+    }
 }
 
 fn predict(model: &DynamicsModel, s: &[f64], a: &[f64]) -> (Vec<f64>, Vec<f64>) {
@@ -159,7 +202,7 @@ fn roundoff(model: &DynamicsModel, s: &[f64], a: &[f64]) -> (Vec<f64>, Vec<f64>)
         .state_inputs()
         .iter()
         .map(|d| s[*d])
-        .chain(a.iter().copied())
+        .chain(gp_action(model, a))
         .collect();
     let (mut dm, mut dv) = (Vec::new(), Vec::new());
     for (j, m) in model.dims().iter().enumerate() {
@@ -644,6 +687,16 @@ fn model_file_round_trips_with_every_option_combination() {
             "{label}"
         );
         assert_eq!(loaded.dynamics.planar_pose(), config.planar_pose, "{label}");
+        assert_eq!(
+            loaded.dynamics.action_map(),
+            model.dynamics.action_map(),
+            "{label}"
+        );
+        assert_eq!(
+            model.dynamics.action_map().is_some(),
+            config.action_map.is_some(),
+            "{label}"
+        );
         for (a, b) in model.dynamics.dims().iter().zip(loaded.dynamics.dims()) {
             assert_eq!(a.mean, b.mean, "{label}");
         }
@@ -673,4 +726,90 @@ fn model_file_round_trips_with_every_option_combination() {
         }
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `action_map = "body-twist"` in the robot config resolves to the drive geometry's wheel →
+/// body map (checked against this file's closed form), and is refused for a task without an
+/// omni-drive, naming the key.
+#[test]
+fn the_body_twist_action_map_is_the_drive_geometry() {
+    use pvi::config::ConfigError;
+    use pvi::learn::RunConfig;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let robot: RunConfig = pvi::config::load(&dir.join("robotino.toml"), &[]).unwrap();
+    let learner = pvi::learn::run::learner_config_for_seed(&robot, 3);
+    let Some(ActionMap::Matrix(rows)) = learner.dynamics.action_map else {
+        panic!("not resolved: {:?}", learner.dynamics.action_map);
+    };
+    for (r, (got, want)) in rows.iter().zip(body_twist_rows()).enumerate() {
+        for c in 0..3 {
+            assert!(
+                close(got[c], want[c], 1e-12, 1e-18),
+                "row {r} column {c}: {} vs {}",
+                got[c],
+                want[c]
+            );
+        }
+    }
+    let e = pvi::config::load::<RunConfig>(
+        &dir.join("mountain-car.toml"),
+        &["learner.dynamics.action_map=\"body-twist\"".into()],
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&e, ConfigError::Invalid { key, .. } if key == "learner.dynamics.action_map"),
+        "{e:?}"
+    );
+    let e = pvi::config::load::<RunConfig>(
+        &dir.join("robotino.toml"),
+        &["learner.dynamics.action_map=[[1.0, 0.0], [0.0, 1.0]]".into()],
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("learner.dynamics.action_map") && e.to_string().contains("3 rows"),
+        "{e}"
+    );
+}
+
+/// A model file whose action map has the wrong size or is all zeros is refused, naming the
+/// field; the map is what the predictions use (dropping it changes them).
+#[test]
+fn a_damaged_action_map_in_the_model_file_is_refused() {
+    let config = combinations().pop().unwrap().1;
+    let model = model_with_policy(
+        DynamicsModel::fit(&robot_data(30, 71), &config).unwrap(),
+        72,
+    );
+    let base: serde_json::Value = serde_json::from_slice(&model.to_json_bytes()).unwrap();
+    type Edit = fn(&mut serde_json::Value);
+    let edits: [(&str, Edit); 2] = [
+        ("one entry short", |m| {
+            m.as_array_mut().unwrap().pop();
+        }),
+        ("all zeros", |m| {
+            for v in m.as_array_mut().unwrap() {
+                *v = 0.0.into();
+            }
+        }),
+    ];
+    for (what, edit) in edits {
+        let mut v = base.clone();
+        edit(&mut v["training"]["action_map"]);
+        let e = LearnedModel::from_json_bytes(&serde_json::to_vec(&v).unwrap(), "edited")
+            .err()
+            .unwrap_or_else(|| panic!("{what}: accepted"));
+        assert!(e.to_string().contains("training.action_map"), "{what}: {e}");
+    }
+    // Without the map the same inputs predict differently: the map is not decoration.
+    let mut v = base;
+    v["training"].as_object_mut().unwrap().remove("action_map");
+    let unmapped =
+        LearnedModel::from_json_bytes(&serde_json::to_vec(&v).unwrap(), "edited").unwrap();
+    let (s, a) = ([0.1, 0.0, 0.2, 0.3, -0.1, 0.2], [1200.0, -800.0, 400.0]);
+    let (m1, _) = predict(&model.dynamics, &s, &a);
+    let (m2, _) = predict(&unmapped.dynamics, &s, &a);
+    assert!(
+        m1.iter().zip(&m2).any(|(x, y)| (x - y).abs() > 1e-6),
+        "{m1:?} vs {m2:?}"
+    );
 }

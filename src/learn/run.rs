@@ -6,8 +6,10 @@ use super::learner::{LearnError, Learner, LearnerConfig};
 use super::task::{Task, TaskConfig, TaskKind};
 use crate::config::{check_range, Validate, ValidationError};
 use crate::data::transitions::Transitions;
+use crate::dynamics::{ActionMap, NamedActionMap};
 use crate::model::LearnedModel;
 use crate::plant::mountain_car::{MountainCar, MountainCarConfig};
+use crate::plant::robotino::kinematics::OmniDriveKinematics;
 use crate::plant::robotino::{RobotinoRest, RobotinoRestConfig, RobotinoSim, RobotinoSimConfig};
 use crate::plant::{Plant, PlantError};
 use crate::policy::{Controller, ControllerConfig};
@@ -109,6 +111,23 @@ impl Validate for RunConfig {
         self.learner
             .validate(task.state_dim())
             .map_err(|e| e.within("learner"))?;
+        if let Some(map) = &self.learner.dynamics.action_map {
+            let resolved = match map {
+                ActionMap::Named(NamedActionMap::BodyTwist) => match self.body_twist_map() {
+                    Some(rows) => ActionMap::Matrix(rows),
+                    None => {
+                        return Err(ValidationError::new(
+                            "learner.dynamics.action_map",
+                            "\"body-twist\" needs task.kind = \"robotino\" (an omni-drive)",
+                        ))
+                    }
+                },
+                matrix => matrix.clone(),
+            };
+            resolved
+                .matrix(task.action_dim())
+                .map_err(|r| ValidationError::new("learner.dynamics.action_map", r))?;
+        }
         Ok(())
     }
 }
@@ -132,6 +151,22 @@ impl RunConfig {
                 Task::new(&self.task, &[-limit; 3], &[limit; 3], 1.0 / control_hz)
             }
         }
+    }
+
+    /// The robot's wheel-speed → body-twist map `J⁻¹` (rows `vx`, `vy`, `ω` per rpm of each
+    /// wheel), from `[plant.robotino.geometry]`, which describes the robot behind either backend;
+    /// `None` for a task without an omni-drive or an invalid geometry.
+    pub fn body_twist_map(&self) -> Option<Vec<Vec<f64>>> {
+        if self.task.kind != TaskKind::Robotino {
+            return None;
+        }
+        let kinematics = OmniDriveKinematics::new(self.plant.robotino.geometry).ok()?;
+        let j_inv = kinematics.inverse_matrix();
+        Some(
+            (0..3)
+                .map(|r| (0..3).map(|c| j_inv[(r, c)]).collect())
+                .collect(),
+        )
     }
 
     /// The plant of the configured backend.
@@ -197,10 +232,16 @@ pub fn exploration_seed(seed: u64) -> u64 {
     seed ^ 0x5eed
 }
 
-/// The learner settings of a run seed (the GP restarts are seeded from it).
+/// The learner settings of a run seed (the GP restarts are seeded from it), with a named
+/// action map resolved from the plant.
 pub fn learner_config_for_seed(config: &RunConfig, seed: u64) -> LearnerConfig {
     let mut learner = config.learner.clone();
     learner.dynamics.seed = learner.dynamics.seed.wrapping_add(seed);
+    if let Some(ActionMap::Named(NamedActionMap::BodyTwist)) = learner.dynamics.action_map {
+        if let Some(rows) = config.body_twist_map() {
+            learner.dynamics.action_map = Some(ActionMap::Matrix(rows));
+        }
+    }
     learner
 }
 
