@@ -22,6 +22,18 @@
 //!   and as fast as the client. The 200 ms rule counts simulated time: after 200 ms of
 //!   simulated periods (10 at 50 Hz) without a POST the command becomes zero.
 //!
+//! Faults, for tests only (`--test-faults`; the real robot has nothing of the kind): every
+//! response then carries `Connection: close` (each request opens its own connection, so a
+//! closed listener is seen at once), and
+//!
+//! - `POST /test/fault` with `{"refuse_ms": MS}` closes the listening socket (connections are
+//!   refused) for MS milliseconds, at once or, with `"at_reading": SEQ`, right after answering
+//!   the odometry reading SEQ; with `{"hang": N}` the next N requests to `/data/...` get no
+//!   answer (they are closed after 5 s).
+//! - `GET /test/fault` → `{"outages": N, "refusing": BOOL, "first_command_after_outage":
+//!   [vx, vy, omega] or null}`: refusals started so far, whether one is under way or
+//!   scheduled, and the first command POSTed after the latest outage (or hung request) ended.
+//!
 //! It prints `robotino-sim listening on http://ADDR:PORT ...` on stdout once it listens (with
 //! `--port 0` the port is the one the system chose), and stops cleanly on SIGTERM or Ctrl-C.
 
@@ -69,6 +81,10 @@ struct Args {
     /// per odometry GET).
     #[arg(long, value_enum, default_value_t = Clock::Realtime)]
     clock: Clock,
+    /// Serve `/test/fault` (refuse connections for a while, leave requests unanswered) and
+    /// close every connection after its response. For tests of the bridge only.
+    #[arg(long)]
+    test_faults: bool,
 }
 
 /// The robot stops when it receives no command for this long.
@@ -86,6 +102,10 @@ struct Robot {
     command_live: bool,
     last_post_wall: Instant,
     last_post_seq: u64,
+    /// An outage ended and no command came since (`--test-faults`).
+    awaiting_first_command: bool,
+    /// The first command after the latest outage.
+    first_command_after_outage: Option<[f64; 3]>,
 }
 
 impl Robot {
@@ -105,6 +125,8 @@ impl Robot {
             command_live: false,
             last_post_wall: Instant::now(),
             last_post_seq: 0,
+            awaiting_first_command: false,
+            first_command_after_outage: None,
         })
     }
 
@@ -137,6 +159,9 @@ impl Robot {
         self.command_live = true;
         self.last_post_wall = Instant::now();
         self.last_post_seq = self.seq;
+        if std::mem::take(&mut self.awaiting_first_command) {
+            self.first_command_after_outage = Some(body);
+        }
         Ok(())
     }
 
@@ -241,6 +266,97 @@ fn handle(robot: &Mutex<Robot>, request: &mut tiny_http::Request) -> Reply {
     }
 }
 
+/// The test-only faults (`--test-faults`) and what they did.
+#[derive(Default)]
+struct Faults {
+    /// Refuse connections for this many ms, before the next request.
+    refuse_now: Option<u64>,
+    /// Refuse connections for `.1` ms once the odometry reading `.0` has been answered.
+    refuse_at: Option<(u64, u64)>,
+    /// Requests to `/data/...` to leave unanswered.
+    hang: u64,
+    /// The unanswered ones, closed 5 s after they came.
+    held: Vec<(Instant, tiny_http::Request)>,
+    /// Refusals so far.
+    outages: u64,
+    /// When a refusal under way ends.
+    reopen_at: Option<Instant>,
+}
+
+impl Faults {
+    /// Counts a refusal of `ms` milliseconds (the listener is closed) and when it ends.
+    fn start_outage(&mut self, robot: &Mutex<Robot>, ms: u64) {
+        self.outages += 1;
+        self.reopen_at = Some(Instant::now() + Duration::from_millis(ms));
+        let mut r = lock(robot);
+        r.awaiting_first_command = true;
+        r.first_command_after_outage = None;
+    }
+
+    /// `POST /test/fault` (schedule a fault) and `GET /test/fault` (what happened).
+    fn control(&mut self, robot: &Mutex<Robot>, request: &mut tiny_http::Request) -> Reply {
+        if *request.method() == tiny_http::Method::Get {
+            let r = lock(robot);
+            let body = serde_json::json!({
+                "outages": self.outages,
+                "refusing": self.refuse_now.is_some() || self.refuse_at.is_some(),
+                "first_command_after_outage": r.first_command_after_outage,
+            });
+            return (200, body.to_string());
+        }
+        let mut body = String::new();
+        if let Err(e) = request.as_reader().take(4096).read_to_string(&mut body) {
+            return (400, format!("cannot read the body: {e}"));
+        }
+        let v: serde_json::Value = match serde_json::from_str(&body) {
+            Ok(v) => v,
+            Err(e) => return (400, format!("expected a JSON object: {e}")),
+        };
+        let field = |k: &str| v.get(k).and_then(serde_json::Value::as_u64);
+        match (field("refuse_ms"), field("at_reading"), field("hang")) {
+            (Some(ms), None, None) => self.refuse_now = Some(ms),
+            (Some(ms), Some(at), None) => self.refuse_at = Some((at, ms)),
+            (None, None, Some(n)) => self.hang += n,
+            _ => {
+                return (
+                    400,
+                    "expected {\"refuse_ms\": MS[, \"at_reading\": SEQ]} or {\"hang\": N}"
+                        .to_string(),
+                )
+            }
+        }
+        lock(robot).first_command_after_outage = None;
+        (200, String::new())
+    }
+}
+
+/// Closes the listening socket of `server` and waits (up to 2 s) until connections to `addr`
+/// are refused (tiny_http's accept thread lets go of it a moment later).
+fn close_listener(server: Option<tiny_http::Server>, addr: std::net::SocketAddr) {
+    drop(server);
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_secs(2) {
+        match std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(100)) {
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => break,
+            _ => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+}
+
+/// Listens on `addr` again after a refusal (retrying for up to 5 s).
+fn listen_again(addr: std::net::SocketAddr) -> Result<tiny_http::Server, String> {
+    let t = Instant::now();
+    loop {
+        match tiny_http::Server::http(addr) {
+            Ok(s) => return Ok(s),
+            Err(e) if t.elapsed() > Duration::from_secs(5) => {
+                return Err(format!("cannot listen on {addr} again: {e}"))
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+}
+
 /// Advances the simulator with wall-clock time until `stop` is set.
 fn realtime_loop(robot: Arc<Mutex<Robot>>, stop: Arc<AtomicBool>, period: Duration) {
     let mut start = Instant::now();
@@ -292,8 +408,24 @@ fn run(args: Args) -> Result<(), String> {
         let (robot, stop) = (Arc::clone(&robot), Arc::clone(&stop));
         std::thread::spawn(move || realtime_loop(robot, stop, period))
     });
+    let mut faults = Faults::default();
+    // None while connections are refused (`--test-faults`).
+    let mut server = Some(server);
     while !stop.load(Ordering::Relaxed) {
-        let mut request = match server.recv_timeout(Duration::from_millis(50)) {
+        faults
+            .held
+            .retain(|(t, _)| t.elapsed() < Duration::from_secs(5));
+        let Some(listening) = server.as_ref() else {
+            match faults.reopen_at {
+                Some(t) if Instant::now() < t => std::thread::sleep(Duration::from_millis(2)),
+                _ => {
+                    server = Some(listen_again(addr)?);
+                    faults.reopen_at = None;
+                }
+            }
+            continue;
+        };
+        let mut request = match listening.recv_timeout(Duration::from_millis(50)) {
             Ok(Some(r)) => r,
             Ok(None) => continue,
             Err(e) => {
@@ -301,7 +433,31 @@ fn run(args: Args) -> Result<(), String> {
                 continue;
             }
         };
-        let (status, body) = handle(&robot, &mut request);
+        let (status, body) = if !args.test_faults {
+            handle(&robot, &mut request)
+        } else if request.url().starts_with("/test/fault") {
+            let reply = faults.control(&robot, &mut request);
+            if let Some(ms) = faults.refuse_now.take() {
+                // Refused before the test hears back, so its next request is refused.
+                close_listener(server.take(), addr);
+                faults.start_outage(&robot, ms);
+            }
+            reply
+        } else if faults.hang > 0 && request.url().starts_with("/data/") {
+            faults.hang -= 1;
+            lock(&robot).awaiting_first_command = true;
+            faults.held.push((Instant::now(), request));
+            continue;
+        } else {
+            let reply = handle(&robot, &mut request);
+            if let Some((at, ms)) = faults.refuse_at {
+                if request.url().starts_with("/data/odometry") && lock(&robot).seq >= at {
+                    faults.refuse_at = None;
+                    faults.refuse_now = Some(ms);
+                }
+            }
+            reply
+        };
         let content_type = if status == 200 {
             "application/json"
         } else {
@@ -311,8 +467,17 @@ fn run(args: Args) -> Result<(), String> {
         if let Ok(h) = tiny_http::Header::from_bytes("Content-Type", content_type) {
             response = response.with_header(h);
         }
+        if args.test_faults {
+            if let Ok(h) = tiny_http::Header::from_bytes("Connection", "close") {
+                response = response.with_header(h);
+            }
+        }
         // A client that went away is not our problem.
         let _ = request.respond(response);
+        if let Some(ms) = faults.refuse_now.take() {
+            close_listener(server.take(), addr);
+            faults.start_outage(&robot, ms);
+        }
     }
     if let Some(t) = ticker {
         let _ = t.join();

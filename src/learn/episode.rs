@@ -18,10 +18,15 @@ pub struct EpisodeResult {
     pub final_error_m: Option<f64>,
     /// Mountain car: whether `x ≥ 0.45` was reached at any tick.
     pub reached_goal: bool,
-    /// The true final observation.
+    /// The true final observation (the last one seen, in a cut episode).
     pub final_truth: Vec<f64>,
     /// Decisions where the controller fell back to the safe action.
     pub safe_fallbacks: usize,
+    /// Why the episode was cut short: the robot became unavailable
+    /// ([`PlantError::Unavailable`]). The transitions are those made until then, the final
+    /// error and truth are not known, and the caller waits for the robot
+    /// ([`Plant::wait_available`]) before the next episode.
+    pub cut: Option<String>,
 }
 
 /// Per-episode figures, as printed and written to the run folder.
@@ -46,7 +51,8 @@ pub struct EpisodeRow {
     pub success: bool,
 }
 
-/// Runs one episode of `task` on `plant` with `controller`.
+/// Runs one episode of `task` on `plant` with `controller`. A robot that becomes unavailable
+/// ends the episode where it got ([`EpisodeResult::cut`]; at the reset: with no transition).
 pub fn run_episode(
     plant: &mut dyn Plant,
     task: &Task,
@@ -63,22 +69,45 @@ pub fn run_episode(
     let mut episode_return = 0.0;
     let mut reached_goal = false;
     let mut safe_fallbacks = 0;
-    plant.reset()?;
+    let unavailable = |reason: String| EpisodeResult {
+        transitions: Transitions::new(ds, da),
+        episode_return: 0.0,
+        final_error_m: None,
+        reached_goal: false,
+        final_truth: Vec::new(),
+        safe_fallbacks: 0,
+        cut: Some(reason),
+    };
+    match plant.reset() {
+        Ok(()) => {}
+        Err(PlantError::Unavailable(reason)) => return Ok(unavailable(reason)),
+        Err(e) => return Err(e),
+    }
     controller.reset_episode();
     plant.observe(&mut observation)?;
     task.state_of(&observation, &mut state);
-    for step in 0..task.decisions {
+    let mut cut = None;
+    'decisions: for step in 0..task.decisions {
         let decision = controller.act(&state, step, &mut action);
         if decision.source == ActionSource::Safe {
             safe_fallbacks += 1;
         }
-        plant.apply(&action)?;
-        for _ in 0..task.decision_every {
-            plant.tick()?;
-            plant.ground_truth(&mut truth)?;
-            reached_goal |= task.at_goal(&truth);
+        let held = plant.apply(&action).and_then(|()| {
+            for _ in 0..task.decision_every {
+                plant.tick()?;
+                plant.ground_truth(&mut truth)?;
+                reached_goal |= task.at_goal(&truth);
+            }
+            plant.observe(&mut observation)
+        });
+        match held {
+            Ok(()) => {}
+            Err(PlantError::Unavailable(reason)) => {
+                cut = Some(reason);
+                break 'decisions;
+            }
+            Err(e) => return Err(e),
         }
-        plant.observe(&mut observation)?;
         task.state_of(&observation, &mut next);
         transitions
             .push_in_episode(episode, &state, &action, &next)
@@ -86,13 +115,25 @@ pub fn run_episode(
         episode_return += task.reward_of(&next);
         state.copy_from_slice(&next);
     }
-    plant.ground_truth(&mut truth)?;
+    if cut.is_none() {
+        match plant.ground_truth(&mut truth) {
+            Ok(()) => {}
+            Err(PlantError::Unavailable(reason)) => cut = Some(reason),
+            Err(e) => return Err(e),
+        }
+    }
+    let final_error_m = if cut.is_some() {
+        None
+    } else {
+        task.position_error(&truth)
+    };
     Ok(EpisodeResult {
         transitions,
         episode_return,
-        final_error_m: task.position_error(&truth),
+        final_error_m,
         reached_goal,
         final_truth: truth,
         safe_fallbacks,
+        cut,
     })
 }

@@ -12,6 +12,7 @@ use crate::plant::robotino::{RobotinoRest, RobotinoRestConfig, RobotinoSim, Robo
 use crate::plant::{Plant, PlantError};
 use crate::policy::{Controller, ControllerConfig};
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::AtomicBool;
 use thiserror::Error;
 
 /// Which plant backend drives the task.
@@ -235,12 +236,31 @@ pub fn learn(
         }
         let result = run_episode(plant.as_mut(), &task, &mut controller, episode as u32)?;
         learner.add(&result.transitions)?;
-        let success = match task.kind {
-            TaskKind::MountainCar => result.reached_goal,
-            TaskKind::Robotino => result
-                .final_error_m
-                .is_some_and(|e| e <= config.episodes.success_error_m),
-        };
+        if let Some(reason) = &result.cut {
+            // The robot stopped on its own watchdog; its transitions until then are kept.
+            eprintln!(
+                "pvi: the robot is unavailable in episode {}: {reason}",
+                episode + 1
+            );
+            eprintln!(
+                "pvi: episode {} ended after {} of {} decisions (cut); waiting for the robot to answer again …",
+                episode + 1,
+                result.transitions.len(),
+                task.decisions
+            );
+            let waited = plant.wait_available(&AtomicBool::new(false))?;
+            eprintln!(
+                "pvi: the robot answers again after {:.1} s; zero velocity sent, next episode",
+                waited.as_secs_f64()
+            );
+        }
+        let success = result.cut.is_none()
+            && match task.kind {
+                TaskKind::MountainCar => result.reached_goal,
+                TaskKind::Robotino => result
+                    .final_error_m
+                    .is_some_and(|e| e <= config.episodes.success_error_m),
+            };
         let row = EpisodeRow {
             episode: episode + 1,
             transitions: learner.data().len(),

@@ -7,6 +7,8 @@
 pub mod mountain_car;
 pub mod robotino;
 
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
 use thiserror::Error;
 
 /// Static facts about a plant: dimensions, action box and control period.
@@ -38,6 +40,12 @@ pub enum PlantError {
     /// The backend (hardware link, remote simulator) failed.
     #[error("plant backend failed: {0}")]
     Backend(String),
+    /// The robot does not answer (connection refused, timed out or lost, also after the
+    /// backend's bounded retry): it stopped on its own watchdog, and the backend sent zero
+    /// velocity where it could. The episode cannot go on, but the run can, once
+    /// [`Plant::wait_available`] reports the robot back.
+    #[error("robot unavailable: {0}")]
+    Unavailable(String),
 }
 
 /// A controllable system: simulator or hardware bridge.
@@ -56,6 +64,17 @@ pub trait Plant: Send {
     /// state); a hardware bridge reports its measurement. Results are judged on this.
     fn ground_truth(&mut self, out: &mut [f64]) -> Result<(), PlantError> {
         self.observe(out)
+    }
+    /// After [`PlantError::Unavailable`]: waits until the robot answers again (polling with a
+    /// bounded back-off, up to the backend's give-up time, or until `stop` is set), sends it zero
+    /// velocity as its first command and returns how long it waited. The next
+    /// [`Plant::reset`] starts an episode from where the robot stands. A backend that never
+    /// reports the condition cannot wait for it: the default is an error.
+    fn wait_available(&mut self, stop: &AtomicBool) -> Result<Duration, PlantError> {
+        let _ = stop;
+        Err(PlantError::Backend(
+            "this plant backend cannot wait for an unavailable plant".into(),
+        ))
     }
     /// The action that brings the plant to a safe stop.
     fn safe_action(&self, out: &mut [f64]) {

@@ -181,6 +181,16 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
         rest.rest_omega_radps,
         (Excluded(0.0), Included(100.0)),
     )?;
+    check_range(
+        &k("reconnect_timeout_s"),
+        rest.reconnect_timeout_s,
+        (
+            Excluded(0.0),
+            Included(crate::plant::robotino::rest::MAX_RECONNECT_TIMEOUT_S),
+        ),
+    )?;
+    // The integer keys (request timeout, retry budget below the robot's 200 ms watchdog,
+    // keep-alive, polls, rest detection) are bounded by the bridge's own check.
     rest.validate()
         .map_err(|m| field_error("plant.robotino_rest", m))?;
 

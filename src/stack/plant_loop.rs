@@ -7,7 +7,7 @@ use super::{log_error, read_json, write_json, PeerPolicy, StackError};
 use crate::ipc::{cleanup_stale_nodes, EpisodeEvent, IpcNode, PolicyClientPort, TransitionMsg};
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::{EpisodeRow, RunConfig, TaskKind};
-use crate::plant::Plant;
+use crate::plant::{Plant, PlantError};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -31,8 +31,9 @@ pub struct PlantReport {
     /// (so every incarnation of the server is in it), ns.
     #[serde(default)]
     pub compute: LatencySummary,
-    /// Episodes (from 1) cut short when the plant died in them: ended in the log as far as they
-    /// got (the learner learns from them), not run again.
+    /// Episodes (from 1) cut short when the plant died in them, or when the robot became
+    /// unavailable in them ([`PlantError::Unavailable`]): ended in the log as far as they got
+    /// (the learner learns from them), not run again.
     #[serde(default)]
     pub cut_episodes: Vec<usize>,
     /// The round-trip histogram as (value, count) pairs, so that a restarted plant carries it on.
@@ -71,8 +72,9 @@ pub struct PlantEpisode {
     pub deadline_misses: u64,
     /// Version of the model the policy server answered with at the end of the episode.
     pub model_version: u64,
-    /// The plant died in this episode, which was ended where it was (see
-    /// [`PlantReport::cut_episodes`]); its return and error are not known.
+    /// The plant died in this episode, or the robot became unavailable in it; it was ended
+    /// where it was (see [`PlantReport::cut_episodes`]); its error is not known (the return is
+    /// that of the decisions it made, 0 when the plant died).
     #[serde(default)]
     pub cut: bool,
 }
@@ -301,7 +303,24 @@ pub fn run_plant(
             model_version = wait_for_model(&models, wanted, config.stack.peer_timeout_s, stop)?;
         }
         transitions.send_episode_event(&EpisodeEvent::start(episode as u32))?;
-        plant.reset()?;
+        // A robot gone between episodes (while the learner fitted, say) is waited for; the
+        // episode then starts where it stands.
+        loop {
+            match plant.reset() {
+                Ok(()) => break,
+                Err(PlantError::Unavailable(reason)) => {
+                    eprintln!(
+                        "plant: the robot is unavailable before episode {}: {reason}; waiting for it to answer again …",
+                        episode + 1
+                    );
+                    if !await_robot(plant, stop)? {
+                        stopped = true;
+                        break 'episodes;
+                    }
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
         plant.observe(&mut observation)?;
         task.state_of(&observation, &mut state);
         if model_version > 0 {
@@ -318,6 +337,22 @@ pub fn run_plant(
         }
         let (mut episode_return, mut misses, mut reached) = (0.0, 0u64, false);
         let mut step = 0u32;
+        // Why the robot stopped answering in this episode, if it did.
+        let mut outage: Option<String> = None;
+        // A plant call; a robot that does not answer ends the tick loop (an unlabelled break:
+        // use it directly in the loop's body).
+        macro_rules! robot {
+            ($outage:ident, $call:expr) => {
+                match $call {
+                    Ok(v) => v,
+                    Err(PlantError::Unavailable(reason)) => {
+                        $outage = Some(reason);
+                        break;
+                    }
+                    Err(e) => return Err(e.into()),
+                }
+            };
+        }
         let start = Instant::now();
         let ticks = task.decisions * task.decision_every;
         for tick in 0..ticks {
@@ -348,13 +383,13 @@ pub fn run_plant(
                         follow_policy(&node, &mut client);
                     }
                 }
-                plant.apply(&action)?;
+                robot!(outage, plant.apply(&action));
             }
-            plant.tick()?;
-            plant.ground_truth(&mut truth)?;
+            robot!(outage, plant.tick());
+            robot!(outage, plant.ground_truth(&mut truth));
             reached |= task.at_goal(&truth);
             if tick % task.decision_every == task.decision_every - 1 {
-                plant.observe(&mut observation)?;
+                robot!(outage, plant.observe(&mut observation));
                 task.state_of(&observation, &mut next);
                 let reward = task.reward_of(&next);
                 episode_return += reward;
@@ -390,9 +425,55 @@ pub fn run_plant(
                 last_report = Instant::now();
             }
         }
-        plant.apply(&safe)?;
-        plant.ground_truth(&mut truth)?;
+        if outage.is_none() {
+            match plant
+                .apply(&safe)
+                .and_then(|()| plant.ground_truth(&mut truth))
+            {
+                Ok(()) => {}
+                Err(PlantError::Unavailable(reason)) => outage = Some(reason),
+                Err(e) => return Err(e.into()),
+            }
+        }
         report.deadline_misses += misses;
+        if let Some(reason) = outage {
+            // The robot stopped on its own watchdog (the bridge retried within it, and sent
+            // zero velocity where it could): end the episode where it got, and wait.
+            eprintln!(
+                "plant: the robot is unavailable in episode {}: {reason}",
+                episode + 1
+            );
+            eprintln!(
+                "plant: episode {} ended after {step} of {} decisions (cut); waiting for the robot to answer again …",
+                episode + 1,
+                task.decisions
+            );
+            log.append_episode_end(episode as u32, step)
+                .map_err(log_error)?;
+            log.sync().map_err(log_error)?;
+            let end = EpisodeEvent::end(episode as u32, step, misses as u32, episode_return)
+                .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
+            transitions.send_episode_event(&end)?;
+            report.cut_episodes.push(episode + 1);
+            report.episodes.push(PlantEpisode {
+                episode: episode + 1,
+                transitions: published,
+                final_error_m: None,
+                episode_return,
+                success: false,
+                deadline_misses: misses,
+                model_version,
+                cut: true,
+            });
+            report.transitions_published = published;
+            settle(&mut report, &recorder, &compute);
+            write_json(&run_dir.join("plant-summary.json"), &report)?;
+            if !await_robot(plant, stop)? {
+                stopped = true;
+                break 'episodes;
+            }
+            continue 'episodes;
+        }
         let row = PlantEpisode {
             episode: episode + 1,
             transitions: published,
@@ -446,6 +527,22 @@ pub fn run_plant(
         .map_err(|e| StackError::file(&hlog, e))?;
     write_json(&run_dir.join("plant-summary.json"), &report)?;
     Ok(report)
+}
+
+/// After [`PlantError::Unavailable`]: waits for the robot ([`Plant::wait_available`], up to the
+/// backend's give-up time) and says when it is back. `Ok(false)`: stopped meanwhile.
+fn await_robot(plant: &mut dyn Plant, stop: &AtomicBool) -> Result<bool, StackError> {
+    match plant.wait_available(stop) {
+        Ok(waited) => {
+            eprintln!(
+                "plant: the robot answers again after {:.1} s; zero velocity sent, next episode",
+                waited.as_secs_f64()
+            );
+            Ok(true)
+        }
+        Err(_) if stop.load(Ordering::Relaxed) => Ok(false),
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// Moves `client` to the boards of a newly announced policy server (restarted, or renewed after

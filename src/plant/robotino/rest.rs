@@ -62,6 +62,17 @@ use std::time::{Duration, Instant};
 /// The robot stops when it receives no command for this long (Robotino REST API).
 pub const ROBOT_COMMAND_TIMEOUT_MS: u64 = 200;
 
+/// Longest `reconnect_timeout_s` (a day).
+pub const MAX_RECONNECT_TIMEOUT_S: f64 = 86_400.0;
+
+/// First pause between two polls of an unavailable robot; it doubles up to
+/// `reconnect_poll_max_ms`.
+const FIRST_POLL_PAUSE: Duration = Duration::from_millis(20);
+
+/// Pause before retrying a request that failed at once (refused): the robot's network stack
+/// needs a moment, and a tight loop would only burn the budget.
+const RETRY_PAUSE: Duration = Duration::from_millis(5);
+
 /// Names of the seven numbers of an odometry reading, in order.
 pub const ODOMETRY_FIELDS: [&str; 7] = ["x", "y", "rot", "vx", "vy", "omega", "seq"];
 
@@ -76,6 +87,18 @@ pub struct RobotinoRestConfig {
     pub url: String,
     /// Timeout of each HTTP request, end to end, in milliseconds. Default 50.
     pub request_timeout_ms: u64,
+    /// A request that failed for want of the robot (connection refused, reset or lost, no
+    /// answer in time) is sent again while less than this many milliseconds have passed since
+    /// its first attempt (each retry's timeout cut to what is left), so one lost request costs
+    /// no episode; below the robot's 200 ms watchdog. 0: no retry. Default 150.
+    pub retry_budget_ms: u64,
+    /// A robot that stays unavailable past the retry ends the episode (see
+    /// [`PlantError::Unavailable`]); [`Plant::wait_available`] then polls it with a back-off
+    /// doubling from 20 ms to `reconnect_poll_max_ms`, and gives up after this many seconds.
+    /// Default 300.
+    pub reconnect_timeout_s: f64,
+    /// Longest pause between two polls of an unavailable robot, milliseconds. Default 1000.
+    pub reconnect_poll_max_ms: u64,
     /// The keep-alive thread re-sends the command when none was sent for this long, in
     /// milliseconds; must be below the robot's 200 ms. Default 100.
     pub keepalive_ms: u64,
@@ -114,6 +137,9 @@ impl Default for RobotinoRestConfig {
         Self {
             url: "http://127.0.0.1:8080".into(),
             request_timeout_ms: 50,
+            retry_budget_ms: 150,
+            reconnect_timeout_s: 300.0,
+            reconnect_poll_max_ms: 1000,
             keepalive_ms: 100,
             command_timeout_ms: 100,
             control_hz: 50.0,
@@ -148,6 +174,18 @@ impl RobotinoRestConfig {
         let ranges = [
             ("request_timeout_ms", self.request_timeout_ms, 1, 10_000),
             (
+                "retry_budget_ms",
+                self.retry_budget_ms,
+                0,
+                ROBOT_COMMAND_TIMEOUT_MS - 1,
+            ),
+            (
+                "reconnect_poll_max_ms",
+                self.reconnect_poll_max_ms,
+                1,
+                60_000,
+            ),
+            (
                 "keepalive_ms",
                 self.keepalive_ms,
                 1,
@@ -159,7 +197,7 @@ impl RobotinoRestConfig {
         ];
         for (name, v, lo, hi) in ranges {
             if !(lo..=hi).contains(&v) {
-                let why = if name == "keepalive_ms" {
+                let why = if name == "keepalive_ms" || name == "retry_budget_ms" {
                     " (the robot stops after 200 ms without a command)"
                 } else {
                     ""
@@ -171,6 +209,12 @@ impl RobotinoRestConfig {
             return Err(format!(
                 "control_hz must be in (0, 1000], got {}",
                 self.control_hz
+            ));
+        }
+        let t = self.reconnect_timeout_s;
+        if !(t.is_finite() && t > 0.0 && t <= MAX_RECONNECT_TIMEOUT_S) {
+            return Err(format!(
+                "reconnect_timeout_s must be in (0, {MAX_RECONNECT_TIMEOUT_S}], got {t}"
             ));
         }
         for (name, v) in [
@@ -338,6 +382,14 @@ pub struct RestStats {
     pub keepalive_errors: u64,
     /// Resets that gave up waiting for rest.
     pub rest_timeouts: u64,
+    /// Requests sent again after a failure for want of the robot (within `retry_budget_ms`).
+    pub retries: u64,
+    /// Times the robot stayed unavailable past the retry ([`PlantError::Unavailable`]).
+    pub outages: u64,
+    /// Times [`Plant::wait_available`] reached the robot again.
+    pub reconnects: u64,
+    /// Seconds spent in [`Plant::wait_available`].
+    pub reconnect_wait_s: f64,
     /// Ticks whose odometry reading had the sequence number of the one before: the robot
     /// produced no new reading within the tick (e.g. `realtime = false` against a robot or
     /// `robotino-sim --clock realtime`, which then barely moves per tick).
@@ -355,6 +407,11 @@ struct Link {
 struct Shared {
     link: Mutex<Link>,
     stop: AtomicBool,
+    /// The robot did not answer (after the retry): the keep-alive has nothing to keep alive
+    /// (the robot stopped on its own watchdog) and stays quiet until
+    /// [`Plant::wait_available`] has reached it, so that call's zero velocity is the first
+    /// command the robot sees when it is back.
+    offline: AtomicBool,
     watchdog_stops: AtomicU64,
     keepalive_posts: AtomicU64,
     keepalive_errors: AtomicU64,
@@ -367,11 +424,41 @@ impl Shared {
     }
 }
 
-/// The HTTP side: an agent with the timeouts set, and the endpoint URLs.
+/// A failed request: the message (method, URL, what failed), and whether it failed for want of
+/// the robot (refused, reset, lost, timed out: worth a retry) rather than by a wrong answer.
+#[derive(Debug, Clone)]
+struct Failure {
+    message: String,
+    unavailable: bool,
+}
+
+impl Failure {
+    fn answer(message: String) -> Self {
+        Self {
+            message,
+            unavailable: false,
+        }
+    }
+
+    /// The plant error: [`PlantError::Unavailable`] for a robot that does not answer.
+    fn into_plant_error(self) -> PlantError {
+        if self.unavailable {
+            PlantError::Unavailable(self.message)
+        } else {
+            PlantError::Backend(self.message)
+        }
+    }
+}
+
+/// The HTTP side: an agent with the timeouts set, the retry budget, and the endpoint URLs.
 #[derive(Clone)]
 struct Http {
     agent: ureq::Agent,
-    timeout_ms: u64,
+    timeout: Duration,
+    retry_budget: Duration,
+    /// Requests sent again after a failure (shared by the clones).
+    retries: Arc<AtomicU64>,
+    base: String,
     odometry_url: String,
     omnidrive_url: String,
     truth_url: Option<String>,
@@ -390,93 +477,167 @@ impl Http {
         let base = config.url.trim().trim_end_matches('/').to_string();
         Self {
             agent,
-            timeout_ms: config.request_timeout_ms,
+            timeout,
+            retry_budget: Duration::from_millis(config.retry_budget_ms),
+            retries: Arc::new(AtomicU64::new(0)),
             odometry_url: format!("{base}/data/odometry"),
             omnidrive_url: format!("{base}/data/omnidrive"),
             truth_url: config.truth_path.as_ref().map(|p| format!("{base}{p}")),
+            base,
         }
     }
 
-    fn describe(&self, method: &str, url: &str, e: ureq::Error) -> String {
-        let ms = self.timeout_ms;
-        let what = match e {
-            ureq::Error::Timeout(t) => {
-                format!("no answer within {ms} ms (request_timeout_ms; {t} timeout)")
-            }
+    fn describe(&self, method: &str, url: &str, timeout: Duration, e: ureq::Error) -> Failure {
+        let ms = timeout.as_millis();
+        let (what, unavailable) = match e {
+            ureq::Error::Timeout(t) => (
+                format!("no answer within {ms} ms (request_timeout_ms; {t} timeout)"),
+                true,
+            ),
             ureq::Error::Io(io) => match io.kind() {
-                std::io::ErrorKind::ConnectionRefused => {
-                    "connection refused (is the robot or robotino-sim running?)".to_string()
-                }
-                std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock => {
-                    format!("no answer within {ms} ms (request_timeout_ms)")
-                }
+                std::io::ErrorKind::ConnectionRefused => (
+                    "connection refused (is the robot or robotino-sim running?)".to_string(),
+                    true,
+                ),
+                std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock => (
+                    format!("no answer within {ms} ms (request_timeout_ms)"),
+                    true,
+                ),
                 std::io::ErrorKind::ConnectionReset
                 | std::io::ErrorKind::ConnectionAborted
                 | std::io::ErrorKind::BrokenPipe
-                | std::io::ErrorKind::UnexpectedEof => {
-                    format!("connection lost ({io})")
-                }
-                _ => format!("I/O error: {io}"),
+                | std::io::ErrorKind::UnexpectedEof
+                | std::io::ErrorKind::NotConnected
+                | std::io::ErrorKind::HostUnreachable
+                | std::io::ErrorKind::NetworkUnreachable
+                | std::io::ErrorKind::NetworkDown => (format!("connection lost ({io})"), true),
+                _ => (format!("I/O error: {io}"), false),
             },
-            ureq::Error::HostNotFound => "host not found".to_string(),
-            ureq::Error::ConnectionFailed => "connection failed".to_string(),
-            ureq::Error::BadUri(u) => format!("bad URL: {u}"),
-            other => format!("request failed: {other}"),
+            ureq::Error::HostNotFound => ("host not found".to_string(), false),
+            ureq::Error::ConnectionFailed => ("connection failed".to_string(), true),
+            ureq::Error::BadUri(u) => (format!("bad URL: {u}"), false),
+            other => (format!("request failed: {other}"), false),
         };
-        format!("robotino REST {method} {url}: {what}")
+        Failure {
+            message: format!("robotino REST {method} {url}: {what}"),
+            unavailable,
+        }
     }
 
-    fn status_error(method: &str, url: &str, status: u16, body: &str) -> String {
-        format!(
+    fn status_error(method: &str, url: &str, status: u16, body: &str) -> Failure {
+        Failure::answer(format!(
             "robotino REST {method} {url}: HTTP status {status} (expected 200){}",
             if body.trim().is_empty() {
                 String::new()
             } else {
                 format!(", body `{}`", excerpt(body.trim(), 80))
             }
-        )
+        ))
     }
 
-    /// POSTs `[vx, vy, ω]` to `/data/omnidrive`.
-    fn post_command(&self, command: [f64; 3]) -> Result<(), String> {
+    /// Runs `attempt` (given its timeout) and, while it fails for want of the robot and the
+    /// retry budget since the first attempt is not spent, runs it again with the rest of the
+    /// budget as its timeout. The final error says how many attempts failed.
+    fn retrying<T>(
+        &self,
+        mut attempt: impl FnMut(&Self, Duration) -> Result<T, Failure>,
+    ) -> Result<T, Failure> {
+        let first = Instant::now();
+        let mut attempts = 1u32;
+        let mut timeout = self.timeout;
+        loop {
+            let started = Instant::now();
+            match attempt(self, timeout) {
+                Ok(v) => return Ok(v),
+                Err(mut e) => {
+                    // A refusal comes back at once: pause before the next try.
+                    let pause = if started.elapsed() < RETRY_PAUSE {
+                        RETRY_PAUSE
+                    } else {
+                        Duration::ZERO
+                    };
+                    let left = self
+                        .retry_budget
+                        .saturating_sub(first.elapsed())
+                        .saturating_sub(pause);
+                    if !e.unavailable || left < Duration::from_millis(1) {
+                        if attempts > 1 {
+                            e.message = format!(
+                                "{} ({attempts} attempts in {} ms; retry_budget_ms = {})",
+                                e.message,
+                                first.elapsed().as_millis(),
+                                self.retry_budget.as_millis()
+                            );
+                        }
+                        return Err(e);
+                    }
+                    std::thread::sleep(pause);
+                    timeout = self.timeout.min(left);
+                    attempts += 1;
+                    self.retries.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+    }
+
+    /// POSTs `[vx, vy, ω]` to `/data/omnidrive` once, with this timeout.
+    fn post_once(&self, command: [f64; 3], timeout: Duration) -> Result<(), Failure> {
         let url = &self.omnidrive_url;
         let body = serde_json::to_string(&command).map_err(|e| {
-            format!("robotino REST POST {url}: cannot encode command {command:?}: {e}")
+            Failure::answer(format!(
+                "robotino REST POST {url}: cannot encode command {command:?}: {e}"
+            ))
         })?;
         let mut resp = self
             .agent
             .post(url)
+            .config()
+            .timeout_global(Some(timeout))
+            .build()
             .content_type("application/json")
             .send(body.as_str())
-            .map_err(|e| self.describe("POST", url, e))?;
+            .map_err(|e| self.describe("POST", url, timeout, e))?;
         let status = resp.status().as_u16();
         // Read the body so the connection goes back to the pool.
         let text = resp
             .body_mut()
             .read_to_string()
-            .map_err(|e| self.describe("POST", url, e))?;
+            .map_err(|e| self.describe("POST", url, timeout, e))?;
         if status != 200 {
             return Err(Self::status_error("POST", url, status, &text));
         }
         Ok(())
     }
 
-    /// GETs an odometry-format reading from `url`.
-    fn get_reading(&self, url: &str) -> Result<OdometryReading, String> {
+    /// POSTs `[vx, vy, ω]` to `/data/omnidrive`, retried within the budget.
+    fn post_command(&self, command: [f64; 3]) -> Result<(), Failure> {
+        self.retrying(|h, t| h.post_once(command, t))
+    }
+
+    /// GETs an odometry-format reading from `url` once, with this timeout.
+    fn get_once(&self, url: &str, timeout: Duration) -> Result<OdometryReading, Failure> {
         let mut resp = self
             .agent
             .get(url)
+            .config()
+            .timeout_global(Some(timeout))
+            .build()
             .call()
-            .map_err(|e| self.describe("GET", url, e))?;
+            .map_err(|e| self.describe("GET", url, timeout, e))?;
         let status = resp.status().as_u16();
         let text = resp
             .body_mut()
             .read_to_string()
-            .map_err(|e| self.describe("GET", url, e))?;
+            .map_err(|e| self.describe("GET", url, timeout, e))?;
         if status != 200 {
             return Err(Self::status_error("GET", url, status, &text));
         }
-        parse_odometry(&text).map_err(|e| format!("robotino REST GET {url}: {e}"))
+        parse_odometry(&text).map_err(|e| Failure::answer(format!("robotino REST GET {url}: {e}")))
+    }
+
+    /// GETs an odometry-format reading from `url`, retried within the budget.
+    fn get_reading(&self, url: &str) -> Result<OdometryReading, Failure> {
+        self.retrying(|h, t| h.get_once(url, t))
     }
 }
 
@@ -484,6 +645,10 @@ impl Http {
 /// ticks stall, until told to stop.
 fn keepalive_loop(shared: Arc<Shared>, http: Http, keepalive: Duration, command_timeout: Duration) {
     while !shared.stop.load(Ordering::Acquire) {
+        if shared.offline.load(Ordering::Acquire) {
+            std::thread::park_timeout(keepalive);
+            continue;
+        }
         let wake = {
             let mut link = shared.lock();
             let now = Instant::now();
@@ -494,7 +659,8 @@ fn keepalive_loop(shared: Arc<Shared>, http: Http, keepalive: Duration, command_
                 shared.watchdog_stops.fetch_add(1, Ordering::Relaxed);
             }
             if stalled || now.duration_since(link.last_post) >= keepalive {
-                match http.post_command(link.command) {
+                // One attempt: a retry would hold the link (and a tick) for the retry budget.
+                match http.post_once(link.command, http.timeout) {
                     Ok(()) => {
                         link.last_post = Instant::now();
                         shared.keepalive_posts.fetch_add(1, Ordering::Relaxed);
@@ -568,19 +734,22 @@ impl RobotinoRest {
         let tick = 1.0 / config.control_hz;
         let spec = super::robotino_spec(config.motor_limit_rpm, tick, config.realtime);
         let http = Http::new(&config);
-        http.post_command([0.0; 3]).map_err(PlantError::Backend)?;
+        // A robot that is not there at the start is an error (not a wait): check the URL.
+        http.post_command([0.0; 3])
+            .map_err(|e| PlantError::Backend(e.message))?;
         let now = Instant::now();
         let mut get = LatencyStats::default();
         let last = http
             .get_reading(&http.odometry_url)
-            .map_err(PlantError::Backend)?;
+            .map_err(|e| PlantError::Backend(e.message))?;
         get.record(now.elapsed());
         let truth_origin = match &http.truth_url {
             Some(url) => {
                 http.get_reading(url)
                     .map_err(|e| {
                         PlantError::Backend(format!(
-                            "{e} (truth_path is set; a real robot has no truth endpoint)"
+                            "{} (truth_path is set; a real robot has no truth endpoint)",
+                            e.message
                         ))
                     })?
                     .pose
@@ -594,6 +763,7 @@ impl RobotinoRest {
                 last_tick: now,
             }),
             stop: AtomicBool::new(false),
+            offline: AtomicBool::new(false),
             watchdog_stops: AtomicU64::new(0),
             keepalive_posts: AtomicU64::new(0),
             keepalive_errors: AtomicU64::new(0),
@@ -662,6 +832,7 @@ impl RobotinoRest {
             watchdog_stops: self.shared.watchdog_stops.load(Ordering::Relaxed),
             keepalive_posts: self.shared.keepalive_posts.load(Ordering::Relaxed),
             keepalive_errors: self.shared.keepalive_errors.load(Ordering::Relaxed),
+            retries: self.http.retries.load(Ordering::Relaxed),
             ..self.stats
         }
     }
@@ -670,12 +841,12 @@ impl RobotinoRest {
     /// on a missed deadline; the next [`Plant::apply`] sets a new command.
     pub fn stop(&mut self) -> Result<(), PlantError> {
         self.command = [0.0; 3];
-        self.send(false).map_err(PlantError::Backend)
+        self.send(false).map_err(|e| self.fail(e))
     }
 
     /// Sends the held command under the link lock; `tick` marks a control tick for the
     /// watchdog.
-    fn send(&mut self, tick: bool) -> Result<(), String> {
+    fn send(&mut self, tick: bool) -> Result<(), Failure> {
         let mut link = self.shared.lock();
         link.command = self.command;
         let start = Instant::now();
@@ -694,24 +865,35 @@ impl RobotinoRest {
         result
     }
 
-    /// Stops the robot (best effort) and wraps `message` as the error.
-    fn fail(&mut self, message: String) -> PlantError {
+    /// Stops the robot (best effort: one attempt) and turns `failure` into the error; a robot
+    /// that does not answer is marked offline (see [`Plant::wait_available`]).
+    fn fail(&mut self, failure: Failure) -> PlantError {
         self.command = [0.0; 3];
-        let _ = self.send(false);
-        PlantError::Backend(message)
+        {
+            let mut link = self.shared.lock();
+            link.command = [0.0; 3];
+            if self.http.post_once([0.0; 3], self.http.timeout).is_ok() {
+                link.last_post = Instant::now();
+            }
+        }
+        if failure.unavailable {
+            self.shared.offline.store(true, Ordering::Release);
+            self.stats.outages += 1;
+        }
+        failure.into_plant_error()
     }
 
     /// Reads the odometry, checks the sequence number and keeps the reading.
-    fn read_odometry(&mut self) -> Result<OdometryReading, String> {
+    fn read_odometry(&mut self) -> Result<OdometryReading, Failure> {
         let start = Instant::now();
         let r = self.http.get_reading(&self.http.odometry_url)?;
         self.stats.get.record(start.elapsed());
         if r.seq < self.last.seq {
-            return Err(format!(
+            return Err(Failure::answer(format!(
                 "robotino REST GET {}: sequence number went backwards: {} after {} \
                  (robot restarted, or odometry reset by another client?)",
                 self.http.odometry_url, r.seq, self.last.seq
-            ));
+            )));
         }
         self.last = r;
         Ok(r)
@@ -745,7 +927,7 @@ impl RobotinoRest {
         vx.hypot(vy) <= self.config.rest_speed_mps && w.abs() <= self.config.rest_omega_radps
     }
 
-    fn reset_inner(&mut self) -> Result<(), String> {
+    fn reset_inner(&mut self) -> Result<(), Failure> {
         self.command = [0.0; 3];
         self.send(false)?;
         self.restart_schedule();
@@ -880,6 +1062,80 @@ impl Plant for RobotinoRest {
                 Ok(())
             }
             Err(e) => Err(self.fail(e)),
+        }
+    }
+
+    /// Polls the robot (a zero-velocity POST, then an odometry GET, one attempt each) with a
+    /// pause doubling from 20 ms to `reconnect_poll_max_ms`, until both answer, `stop` is set,
+    /// or `reconnect_timeout_s` has passed (an error naming the URL, the time waited and the
+    /// last failure). The zero velocity is the first command the robot gets when it is back
+    /// (the keep-alive is quiet meanwhile). The reading is taken as it is, so a robot that
+    /// restarted (its sequence number and odometry begin again) is accepted; the next
+    /// [`Plant::reset`] takes the pose it stands at as the episode's origin.
+    fn wait_available(&mut self, stop: &AtomicBool) -> Result<Duration, PlantError> {
+        let started = Instant::now();
+        let limit = Duration::from_secs_f64(self.config.reconnect_timeout_s);
+        let max_pause = Duration::from_millis(self.config.reconnect_poll_max_ms);
+        let mut pause = FIRST_POLL_PAUSE.min(max_pause);
+        self.command = [0.0; 3];
+        loop {
+            let attempt = {
+                let mut link = self.shared.lock();
+                link.command = [0.0; 3];
+                let posted = self.http.post_once([0.0; 3], self.http.timeout);
+                if posted.is_ok() {
+                    link.last_post = Instant::now();
+                }
+                posted
+            }
+            .and_then(|()| {
+                self.http
+                    .get_once(&self.http.odometry_url, self.http.timeout)
+            });
+            let last_error = match attempt {
+                Ok(reading) => {
+                    self.last = reading;
+                    let now = Instant::now();
+                    self.shared.lock().last_tick = now;
+                    self.shared.offline.store(false, Ordering::Release);
+                    if let Some(h) = &self.keepalive {
+                        h.thread().unpark();
+                    }
+                    self.schedule_pending = true;
+                    let waited = started.elapsed();
+                    self.stats.reconnects += 1;
+                    self.stats.reconnect_wait_s += waited.as_secs_f64();
+                    return Ok(waited);
+                }
+                Err(e) => e.message,
+            };
+            let waited = started.elapsed();
+            if stop.load(Ordering::Relaxed) {
+                return Err(PlantError::Backend(format!(
+                    "robotino REST {}: stopped while waiting for the robot ({:.1} s; last error: {last_error})",
+                    self.http.base,
+                    waited.as_secs_f64()
+                )));
+            }
+            if waited >= limit {
+                return Err(PlantError::Backend(format!(
+                    "robotino REST {}: the robot did not answer for {:.1} s \
+                     (plant.robotino_rest.reconnect_timeout_s = {}); giving up. Last error: {last_error}",
+                    self.http.base,
+                    waited.as_secs_f64(),
+                    self.config.reconnect_timeout_s
+                )));
+            }
+            // Sleep in slices, so a stop request is seen within 50 ms.
+            let until = Instant::now() + pause.min(limit - waited);
+            while !stop.load(Ordering::Relaxed) {
+                let now = Instant::now();
+                if now >= until {
+                    break;
+                }
+                std::thread::sleep((until - now).min(Duration::from_millis(50)));
+            }
+            pause = (pause * 2).min(max_pause);
         }
     }
 }
