@@ -22,14 +22,13 @@
 //!   and as fast as the client. The 200 ms rule counts simulated time: after 200 ms of
 //!   simulated periods (10 at 50 Hz) without a POST the command becomes zero.
 //!
-//! Faults, for tests only (`--test-faults`; the real robot has nothing of the kind): every
-//! response then carries `Connection: close` (each request opens its own connection, so a
-//! closed listener is seen at once), and
+//! Faults, for tests only (`--test-faults`; the real robot has nothing of the kind):
 //!
-//! - `POST /test/fault` with `{"refuse_ms": MS}` closes the listening socket (connections are
-//!   refused) for MS milliseconds, at once or, with `"at_reading": SEQ`, right after answering
-//!   the odometry reading SEQ; with `{"hang": N}` the next N requests to `/data/...` get no
-//!   answer (they are closed after 5 s).
+//! - `POST /test/fault` with `{"refuse_ms": MS}` closes the listening socket for MS
+//!   milliseconds, at once (before the answer to this request) or, with `"at_reading": SEQ`,
+//!   right after answering the odometry reading SEQ: new connections are refused, and requests
+//!   on connections a client kept open get no answer (as from a robot that went away). With
+//!   `{"hang": N}` the next N requests to `/data/...` get no answer (closed after 5 s).
 //! - `GET /test/fault` → `{"outages": N, "refusing": BOOL, "first_command_after_outage":
 //!   [vx, vy, omega] or null}`: refusals started so far, whether one is under way or
 //!   scheduled, and the first command POSTed after the latest outage (or hung request) ended.
@@ -466,11 +465,6 @@ fn run(args: Args) -> Result<(), String> {
         let mut response = tiny_http::Response::from_string(body).with_status_code(status);
         if let Ok(h) = tiny_http::Header::from_bytes("Content-Type", content_type) {
             response = response.with_header(h);
-        }
-        if args.test_faults {
-            if let Ok(h) = tiny_http::Header::from_bytes("Connection", "close") {
-                response = response.with_header(h);
-            }
         }
         // A client that went away is not our problem.
         let _ = request.respond(response);

@@ -515,8 +515,15 @@ fn bad_answers_give_clear_errors() {
         fake.set(|s| s.mode = mode.clone());
         plant.apply(&[300.0, 0.0, -300.0]).unwrap();
         let t = Instant::now();
-        let err = backend_message(plant.tick().expect_err("a bad answer is an error"));
+        let err = plant.tick().expect_err("a bad answer is an error");
         let took = t.elapsed();
+        // A robot that does not answer is unavailable (after the retry); a wrong answer is
+        // a backend error.
+        let err = match (err, &mode) {
+            (PlantError::Unavailable(m), Odometry::Hang) => m,
+            (PlantError::Unavailable(m), _) => panic!("{mode:?}: unavailable: {m}"),
+            (e, _) => backend_message(e),
+        };
         assert!(err.contains(expected), "{mode:?}: {err}");
         assert!(err.contains(&odometry), "the error names the URL: {err}");
         assert!(err.contains("GET"), "{err}");
@@ -560,7 +567,7 @@ fn bad_answers_give_clear_errors() {
     let t = Instant::now();
     let err = backend_message(RobotinoRest::new(cfg).unwrap_err());
     assert!(
-        err.contains("no answer within 50 ms") && err.contains(&url),
+        err.contains("no answer within") && err.contains("attempts in") && err.contains(&url),
         "{err}"
     );
     assert!(t.elapsed() < Duration::from_secs(2));
@@ -596,7 +603,7 @@ fn bad_answers_give_clear_errors() {
 }
 
 #[test]
-fn emulator_killed_mid_episode_is_an_error_and_keeps_the_data() {
+fn emulator_killed_mid_episode_is_unavailable_and_keeps_the_data() {
     let mut emu = Emulator::stepped(3);
     let mut plant = RobotinoRest::new(emu_config(&emu.url)).unwrap();
     let url = emu.url.clone();
@@ -622,7 +629,10 @@ fn emulator_killed_mid_episode_is_an_error_and_keeps_the_data() {
         data.push_in_episode(0, &s, &action, &next).unwrap();
         s = next;
     }
-    let err = backend_message(failure.expect("ticks fail once robotino-sim is gone"));
+    let err = match failure.expect("ticks fail once robotino-sim is gone") {
+        PlantError::Unavailable(m) => m,
+        other => panic!("expected the robot unavailable, got {other:?}"),
+    };
     assert!(err.contains(&url), "{err}");
     assert!(
         err.contains("connection refused") || err.contains("connection lost"),
@@ -636,8 +646,8 @@ fn emulator_killed_mid_episode_is_an_error_and_keeps_the_data() {
         data.next_state(2)
     );
 
-    // Through `run_episode`: it returns the error (no panic). Its own transitions of the
-    // failed episode are dropped with it; the learner keeps those of earlier episodes.
+    // Through `run_episode`: the episode is cut where it was (no panic, no error), with the
+    // transitions made until then.
     let emu = Emulator::stepped(4);
     let plant = RobotinoRest::new(emu_config(&emu.url)).unwrap();
     let url = emu.url.clone();
@@ -658,9 +668,15 @@ fn emulator_killed_mid_episode_is_an_error_and_keeps_the_data() {
         ControllerConfig::default(),
         0,
     );
-    let err = run_episode(&mut killer, &task, &mut controller, 0).unwrap_err();
-    let err = backend_message(err);
+    let result = run_episode(&mut killer, &task, &mut controller, 0).expect("a cut episode");
+    let err = result.cut.expect("cut");
     assert!(err.contains(&url), "{err}");
+    assert_eq!(
+        result.transitions.len(),
+        1,
+        "30 ticks: one decision of 25 made it"
+    );
+    assert!(result.final_error_m.is_none());
     drop(killer);
 }
 
@@ -1052,4 +1068,216 @@ fn a_killed_plant_leaves_the_robot_to_its_watchdog_which_stops_it() {
         "still moving at {still} m/s 3 s after the kill"
     );
     eprintln!("robot at rest {stopped_after:?} after the plant was killed");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Outages: retry within the watchdog, wait for a robot that comes back (robotino-sim
+// --test-faults)
+
+impl Emulator {
+    /// A stepped emulator that takes `/test/fault` requests.
+    fn faulty(seed: u64) -> Emulator {
+        Emulator::start(&[
+            "--clock",
+            "stepped",
+            "--seed",
+            &seed.to_string(),
+            "--test-faults",
+        ])
+    }
+
+    /// Schedules a fault (`POST /test/fault`).
+    fn fault(&self, body: &str) {
+        let (status, text) = post(&format!("{}/test/fault", self.url), body);
+        assert_eq!(status, 200, "{body}: {text}");
+    }
+
+    /// What the faults did (`GET /test/fault`).
+    fn fault_status(&self) -> serde_json::Value {
+        let (status, text) = get(&format!("{}/test/fault", self.url));
+        assert_eq!(status, 200, "{text}");
+        serde_json::from_str(&text).expect("fault status")
+    }
+}
+
+/// A plant that has the emulator misbehave before given ticks.
+struct FaultAt {
+    inner: RobotinoRest,
+    emu: Emulator,
+    faults: Vec<(usize, &'static str)>,
+    ticks: usize,
+}
+
+impl Plant for FaultAt {
+    fn spec(&self) -> &PlantSpec {
+        self.inner.spec()
+    }
+    fn reset(&mut self) -> Result<(), PlantError> {
+        self.inner.reset()
+    }
+    fn apply(&mut self, action: &[f64]) -> Result<(), PlantError> {
+        self.inner.apply(action)
+    }
+    fn tick(&mut self) -> Result<(), PlantError> {
+        for (_, body) in self.faults.iter().filter(|(t, _)| *t == self.ticks) {
+            self.emu.fault(body);
+        }
+        self.ticks += 1;
+        self.inner.tick()
+    }
+    fn observe(&mut self, out: &mut [f64]) -> Result<(), PlantError> {
+        self.inner.observe(out)
+    }
+    fn ground_truth(&mut self, out: &mut [f64]) -> Result<(), PlantError> {
+        self.inner.ground_truth(out)
+    }
+    fn wait_available(
+        &mut self,
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<Duration, PlantError> {
+        self.inner.wait_available(stop)
+    }
+}
+
+fn robotino_task_and_controller() -> (pvi::learn::Task, Controller) {
+    let config: RunConfig = pvi::config::load(std::path::Path::new(CONFIG), &[]).unwrap();
+    let task = config.task();
+    let controller = Controller::new(
+        task.state_dim(),
+        task.action_box.clone(),
+        ControllerConfig::default(),
+        0,
+    );
+    (task, controller)
+}
+
+/// One request left unanswered (timed out) and one refused: each is retried within the retry
+/// budget, and the episode is the one an undisturbed emulator with the same seed gives,
+/// transition for transition (the stepped emulator advances per answered odometry request).
+#[test]
+fn a_lost_request_is_retried_and_the_episode_is_unaffected() {
+    let config = |url: &str| RobotinoRestConfig {
+        request_timeout_ms: 80,
+        retry_budget_ms: 190,
+        ..emu_config(url)
+    };
+    let mut runs = Vec::new();
+    for faults in [
+        vec![],
+        vec![(30, r#"{"hang": 1}"#), (90, r#"{"refuse_ms": 10}"#)],
+    ] {
+        let emu = Emulator::faulty(11);
+        let inner = RobotinoRest::new(config(&emu.url)).unwrap();
+        let mut plant = FaultAt {
+            inner,
+            emu,
+            faults,
+            ticks: 0,
+        };
+        let (task, mut controller) = robotino_task_and_controller();
+        let result = run_episode(&mut plant, &task, &mut controller, 0).expect("episode");
+        let stats = plant.inner.stats();
+        let status = plant.emu.fault_status();
+        runs.push((result, stats, status));
+    }
+    let (clean, clean_stats, _) = &runs[0];
+    let (faulty, faulty_stats, status) = &runs[1];
+    eprintln!("clean {clean_stats:?}\nfaulty {faulty_stats:?}\n{status}");
+    assert!(
+        clean.cut.is_none() && faulty.cut.is_none(),
+        "{:?}",
+        faulty.cut
+    );
+    assert_eq!(clean_stats.retries, 0);
+    assert!(faulty_stats.retries >= 2, "{faulty_stats:?}");
+    assert_eq!(faulty_stats.outages, 0);
+    assert_eq!(status["outages"], 1, "the refusal happened: {status}");
+    assert_eq!(faulty.transitions.len(), 8);
+    assert_eq!(
+        faulty.transitions, clean.transitions,
+        "the retried requests changed the episode"
+    );
+    assert_eq!(faulty.final_error_m, clean.final_error_m);
+    assert!(faulty.final_error_m.is_some());
+}
+
+/// In-process: a robot refusing connections for 600 ms (past the retry and the 200 ms
+/// watchdog) cuts the episode where it was; `wait_available` polls until it answers, and the
+/// first command it gets then is zero velocity; the next episode runs in full.
+#[test]
+fn a_robot_gone_past_the_watchdog_cuts_the_episode_and_is_waited_for() {
+    let emu = Emulator::faulty(12);
+    let config = RobotinoRestConfig {
+        request_timeout_ms: 80,
+        ..emu_config(&emu.url)
+    };
+    let inner = RobotinoRest::new(config).unwrap();
+    let mut plant = FaultAt {
+        inner,
+        emu,
+        faults: vec![(60, r#"{"refuse_ms": 600}"#)],
+        ticks: 0,
+    };
+    let (task, mut controller) = robotino_task_and_controller();
+    let cut = run_episode(&mut plant, &task, &mut controller, 0).expect("episode");
+    let reason = cut.cut.clone().expect("the episode was cut");
+    assert!(reason.contains(&plant.emu.url), "{reason}");
+    // New connections are refused; one the bridge kept open gets no answer.
+    assert!(
+        reason.contains("connection refused")
+            || reason.contains("connection lost")
+            || reason.contains("no answer within"),
+        "{reason}"
+    );
+    // Ticks 0..59 answered: two decisions of 25 ticks made it.
+    assert_eq!(cut.transitions.len(), 2, "{reason}");
+    assert!(cut.final_error_m.is_none());
+    let stats = plant.inner.stats();
+    assert_eq!(stats.outages, 1, "{stats:?}");
+    assert!(stats.retries >= 1, "retried before giving up: {stats:?}");
+    let waited = plant
+        .wait_available(&AtomicBool::new(false))
+        .expect("the robot comes back");
+    let status = plant.emu.fault_status();
+    eprintln!("{reason}\nwaited {waited:?}\n{status}");
+    assert_eq!(
+        status["first_command_after_outage"],
+        serde_json::json!([0.0, 0.0, 0.0]),
+        "{status}"
+    );
+    assert!(waited < Duration::from_secs(5), "{waited:?}");
+    let next = run_episode(&mut plant, &task, &mut controller, 1).expect("next episode");
+    assert!(next.cut.is_none(), "{:?}", next.cut);
+    assert_eq!(next.transitions.len(), 8);
+    assert_eq!(plant.inner.stats().reconnects, 1);
+}
+
+/// A robot gone for longer than `reconnect_timeout_s`: the wait gives up with an error naming
+/// the URL and the time waited; a stop request ends the wait early.
+#[test]
+fn a_robot_gone_past_the_give_up_time_is_an_error_naming_the_url() {
+    let emu = Emulator::faulty(13);
+    let config = RobotinoRestConfig {
+        reconnect_timeout_s: 0.4,
+        ..emu_config(&emu.url)
+    };
+    let mut plant = RobotinoRest::new(config).unwrap();
+    plant.reset().unwrap();
+    plant.apply(&[500.0, 0.0, -500.0]).unwrap();
+    plant.tick().unwrap();
+    emu.fault(r#"{"refuse_ms": 60000}"#);
+    let err = plant.tick().expect_err("the robot is gone");
+    assert!(matches!(err, PlantError::Unavailable(_)), "{err:?}");
+    let t = Instant::now();
+    let err = backend_message(plant.wait_available(&AtomicBool::new(false)).unwrap_err());
+    let took = t.elapsed();
+    eprintln!("give-up -> {err}");
+    assert!(err.contains(&emu.url), "{err}");
+    assert!(err.contains("did not answer for 0."), "{err}");
+    assert!(err.contains("reconnect_timeout_s = 0.4"), "{err}");
+    assert!(err.contains("connection refused"), "{err}");
+    assert!(took >= Duration::from_millis(400), "{took:?}");
+    let stop = AtomicBool::new(true);
+    let err = backend_message(plant.wait_available(&stop).unwrap_err());
+    assert!(err.contains("stopped while waiting"), "{err}");
 }

@@ -73,6 +73,9 @@ const FIRST_POLL_PAUSE: Duration = Duration::from_millis(20);
 /// needs a moment, and a tight loop would only burn the budget.
 const RETRY_PAUSE: Duration = Duration::from_millis(5);
 
+/// Shortest timeout worth a retry: with less of the budget left the request is not sent again.
+const MIN_RETRY_TIMEOUT: Duration = Duration::from_millis(10);
+
 /// Names of the seven numbers of an odometry reading, in order.
 pub const ODOMETRY_FIELDS: [&str; 7] = ["x", "y", "rot", "vx", "vy", "omega", "seq"];
 
@@ -535,9 +538,10 @@ impl Http {
         ))
     }
 
-    /// Runs `attempt` (given its timeout) and, while it fails for want of the robot and the
-    /// retry budget since the first attempt is not spent, runs it again with the rest of the
-    /// budget as its timeout. The final error says how many attempts failed.
+    /// Runs `attempt` (given its timeout) and, while it fails for want of the robot and at
+    /// least [`MIN_RETRY_TIMEOUT`] of the retry budget since the first attempt is left, runs it
+    /// again with the rest of the budget as its timeout. The error is the first failure's (the
+    /// cause), with how many attempts failed.
     fn retrying<T>(
         &self,
         mut attempt: impl FnMut(&Self, Duration) -> Result<T, Failure>,
@@ -545,11 +549,16 @@ impl Http {
         let first = Instant::now();
         let mut attempts = 1u32;
         let mut timeout = self.timeout;
+        let mut cause: Option<Failure> = None;
         loop {
             let started = Instant::now();
             match attempt(self, timeout) {
                 Ok(v) => return Ok(v),
-                Err(mut e) => {
+                Err(e) => {
+                    let mut e = match cause.take() {
+                        Some(c) if e.unavailable => c,
+                        _ => e,
+                    };
                     // A refusal comes back at once: pause before the next try.
                     let pause = if started.elapsed() < RETRY_PAUSE {
                         RETRY_PAUSE
@@ -560,7 +569,7 @@ impl Http {
                         .retry_budget
                         .saturating_sub(first.elapsed())
                         .saturating_sub(pause);
-                    if !e.unavailable || left < Duration::from_millis(1) {
+                    if !e.unavailable || left < MIN_RETRY_TIMEOUT.min(self.timeout) {
                         if attempts > 1 {
                             e.message = format!(
                                 "{} ({attempts} attempts in {} ms; retry_budget_ms = {})",
@@ -571,6 +580,7 @@ impl Http {
                         }
                         return Err(e);
                     }
+                    cause = Some(e);
                     std::thread::sleep(pause);
                     timeout = self.timeout.min(left);
                     attempts += 1;
@@ -857,6 +867,13 @@ impl RobotinoRest {
         let end = Instant::now();
         if result.is_ok() {
             link.last_post = end;
+            // The robot answers: the keep-alive has a command to keep alive again.
+            self.shared.offline.store(false, Ordering::Release);
+        }
+        if tick {
+            // A tick that spent its time on a retry is still a tick: the keep-alive must not
+            // take the wait for a stall and stop the robot right after it.
+            link.last_tick = end;
         }
         drop(link);
         if tick && result.is_ok() {
