@@ -1281,3 +1281,110 @@ fn a_robot_gone_past_the_give_up_time_is_an_error_naming_the_url() {
     let err = backend_message(plant.wait_available(&stop).unwrap_err());
     assert!(err.contains("stopped while waiting"), "{err}");
 }
+
+/// `pvi run` on the bridge with the stepped emulator, `--set`s added.
+fn pvi_run_on(emu: &Emulator, dir: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    let _ = std::fs::remove_dir_all(dir);
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_pvi"));
+    cmd.args(["run", "--config", CONFIG, "--seed", "0", "--run-dir"])
+        .arg(dir)
+        .args(["--set", &format!("plant.robotino_rest.url={}", emu.url)])
+        .args(["--set", "plant.robotino_rest.realtime=false"])
+        .args(["--set", "plant.robotino_rest.request_timeout_ms=200"])
+        .args(["--set", "plant.robotino_rest.truth_path=\"/data/truth\""])
+        .args([
+            "--set",
+            &format!(
+                "stack.ipc.prefix=pvi-rest-{}-{}",
+                std::process::id(),
+                dir.file_name().unwrap().to_string_lossy()
+            ),
+        ]);
+    for s in extra {
+        cmd.args(["--set", s]);
+    }
+    cmd.output().expect("run pvi")
+}
+
+/// The plant process: the robot refuses connections for 800 ms in the middle of episode 1; the
+/// plant says so, ends the episode (cut), waits, the robot's first command when it is back is
+/// zero velocity, and the run goes on to its last episode and exits successfully.
+#[test]
+fn the_stack_waits_for_a_robot_that_went_away() {
+    let emu = Emulator::faulty(3);
+    // Reading 100: tick ~97 of episode 1's 200 (the reset takes a few readings).
+    emu.fault(r#"{"refuse_ms": 800, "at_reading": 100}"#);
+    let dir = std::env::temp_dir().join(format!("pvi-rest-outage-{}", std::process::id()));
+    let out = pvi_run_on(&emu, &dir, &["episodes.count=2"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let all = format!("stdout:\n{stdout}\nstderr:\n{stderr}");
+    assert!(out.status.success(), "{all}");
+    for line in stderr.lines().filter(|l| l.contains("robot")) {
+        eprintln!("{line}");
+    }
+    assert!(
+        stderr.contains("plant: the robot is unavailable in episode 1")
+            && stderr.contains(&emu.url),
+        "{all}"
+    );
+    assert!(
+        stderr
+            .contains("plant: episode 1 ended after 3 of 8 decisions (cut); waiting for the robot"),
+        "{all}"
+    );
+    assert!(
+        stderr.contains("plant: the robot answers again after"),
+        "{all}"
+    );
+    let status = emu.fault_status();
+    assert_eq!(status["outages"], 1, "{status}");
+    assert_eq!(
+        status["first_command_after_outage"],
+        serde_json::json!([0.0, 0.0, 0.0]),
+        "the first command after the outage: {status}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["cut_episodes"], serde_json::json!([1]), "{summary}");
+    let episodes = summary["episodes"].as_array().expect("episodes");
+    assert_eq!(episodes.len(), 2, "{summary}");
+    assert_eq!(episodes[0]["cut"], true, "{summary}");
+    assert_eq!(episodes[1]["cut"], false, "{summary}");
+    assert!(episodes[1]["final_error_m"].is_f64(), "{summary}");
+    // The cut episode's three transitions and the full second episode's eight.
+    assert_eq!(summary["transitions_published"], 11, "{summary}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The plant process: a robot gone for longer than `reconnect_timeout_s` ends the run, with an
+/// error naming the URL and the time waited as `pvi run`'s final line.
+#[test]
+fn the_stack_gives_up_on_a_robot_gone_too_long() {
+    let emu = Emulator::faulty(4);
+    emu.fault(r#"{"refuse_ms": 60000, "at_reading": 30}"#);
+    let dir = std::env::temp_dir().join(format!("pvi-rest-gone-{}", std::process::id()));
+    let out = pvi_run_on(
+        &emu,
+        &dir,
+        &[
+            "episodes.count=1",
+            "plant.robotino_rest.reconnect_timeout_s=0.5",
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    let last = stderr.lines().last().unwrap_or_default();
+    eprintln!("final line: {last}");
+    assert!(
+        last.contains("plant") && last.contains(&emu.url) && last.contains("did not answer for 0."),
+        "final line: {last}\n{stderr}"
+    );
+    assert!(last.contains("reconnect_timeout_s = 0.5"), "{last}");
+    assert!(
+        stderr.contains("plant: the robot is unavailable in episode 1"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -45,11 +45,17 @@
 //! nothing to send. [`RobotinoRest::stop`] stops at once; any error, and dropping the plant,
 //! also send zero velocity (best effort).
 //!
-//! # Errors
+//! # Errors, retries and outages
 //!
-//! Every [`PlantError::Backend`] names the method and URL and what failed: connection refused,
-//! no answer within the timeout, an HTTP status other than 200, malformed JSON, the wrong
-//! number of entries, a non-finite number, or a sequence number going backwards.
+//! Every error names the method and URL and what failed: connection refused, no answer within
+//! the timeout, an HTTP status other than 200, malformed JSON, the wrong number of entries, a
+//! non-finite number, or a sequence number going backwards. A request that failed for want of
+//! the robot (refused, reset, lost, timed out) is sent again while `retry_budget_ms` (below the
+//! robot's 200 ms watchdog) since its first attempt is not spent, so one lost request costs
+//! nothing. If the robot stays silent, the call fails with [`PlantError::Unavailable`] (any
+//! other failure is [`PlantError::Backend`]): the robot has stopped on its watchdog, the
+//! keep-alive goes quiet, and [`Plant::wait_available`] polls until the robot answers
+//! (zero velocity first) or `reconnect_timeout_s` has passed.
 
 use super::kinematics::{pose_relative_to, OmniDriveGeometry, OmniDriveKinematics};
 use crate::plant::{Plant, PlantError, PlantSpec};
@@ -1227,6 +1233,11 @@ mod tests {
         };
         bad(|c| c.keepalive_ms = 200, "keepalive_ms");
         bad(|c| c.keepalive_ms = 0, "keepalive_ms");
+        bad(|c| c.retry_budget_ms = 200, "retry_budget_ms");
+        bad(|c| c.reconnect_timeout_s = 0.0, "reconnect_timeout_s");
+        bad(|c| c.reconnect_timeout_s = f64::NAN, "reconnect_timeout_s");
+        bad(|c| c.reconnect_timeout_s = 1e9, "reconnect_timeout_s");
+        bad(|c| c.reconnect_poll_max_ms = 0, "reconnect_poll_max_ms");
         bad(|c| c.request_timeout_ms = 0, "request_timeout_ms");
         bad(|c| c.url = "robot:80".into(), "url");
         bad(|c| c.url = "http://".into(), "url");
