@@ -259,15 +259,25 @@ pub fn run_plant(
             let steps = data.episodes().iter().filter(|e| **e == cut).count() as u32;
             log_file.append_episode_end(cut, steps).map_err(log_error)?;
             log_file.sync().map_err(log_error)?;
-            let end = EpisodeEvent::end(cut, steps, 0, 0.0)
-                .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
+            // The summary row is written before the log's episode end: a row means the
+            // episode finished and only its end marker and event were lost with the crash.
+            let finished = report
+                .episodes
+                .iter()
+                .find(|r| r.episode == cut as usize + 1 && !r.cut);
+            let end = match finished {
+                Some(r) => {
+                    EpisodeEvent::end(cut, steps, r.deadline_misses as u32, r.episode_return)
+                }
+                None => EpisodeEvent::end(cut, steps, 0, 0.0),
+            }
+            .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
             transitions.send_episode_event(&end)?;
-            eprintln!(
-                "plant: episode {} was cut short after {steps} transitions; ended it",
-                cut + 1
-            );
             let cut = cut as usize + 1;
-            if !report.cut_episodes.contains(&cut) {
+            if finished.is_some() {
+                eprintln!("plant: episode {cut} had finished; recorded its end");
+            } else if !report.cut_episodes.contains(&cut) {
+                eprintln!("plant: episode {cut} was cut short after {steps} transitions; ended it");
                 report.cut_episodes.push(cut);
                 report.episodes.push(PlantEpisode {
                     episode: cut,
@@ -497,17 +507,18 @@ pub fn run_plant(
                 .map_or("-".into(), |e| format!("{e:.4} m")),
             misses
         );
+        report.episodes.push(row);
+        report.transitions_published = published;
+        settle(&mut report, &recorder, &compute);
+        // Kept current, so a restarted plant carries the earlier episodes on; written before
+        // the log's episode end, so a crash between the two loses neither (see the resume).
+        write_json(&run_dir.join("plant-summary.json"), &report)?;
         log.append_episode_end(episode as u32, step)
             .map_err(log_error)?;
         log.sync().map_err(log_error)?;
         let end = EpisodeEvent::end(episode as u32, step, misses as u32, episode_return)
             .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
         transitions.send_episode_event(&end)?;
-        report.episodes.push(row);
-        report.transitions_published = published;
-        settle(&mut report, &recorder, &compute);
-        // Kept current, so a restarted plant carries the earlier episodes on.
-        write_json(&run_dir.join("plant-summary.json"), &report)?;
     }
     report.transitions_published = published;
     report.completed = !stopped;
