@@ -49,6 +49,8 @@ pub enum StopReason {
     IterationCap,
     /// The objective at the start point was not finite.
     NonFiniteStart,
+    /// The caller's stop condition (a compute budget) fired before another evaluation.
+    Stopped,
 }
 
 /// Result of one minimisation: the objective at the returned point and how it ended.
@@ -119,9 +121,28 @@ impl BoundedLbfgs {
         lo: &[f64],
         hi: &[f64],
         options: &LbfgsOptions,
+        f: F,
+    ) -> LbfgsReport
+    where
+        F: FnMut(&[f64], &mut [f64]) -> f64,
+    {
+        self.minimize_until(x, lo, hi, options, || false, f)
+    }
+
+    /// [`Self::minimize`] that asks `should_stop()` before every evaluation after the first and, when
+    /// it says yes, returns the best point accepted so far ([`StopReason::Stopped`]): an
+    /// anytime minimisation under a compute budget.
+    pub fn minimize_until<S, F>(
+        &mut self,
+        x: &mut [f64],
+        lo: &[f64],
+        hi: &[f64],
+        options: &LbfgsOptions,
+        mut should_stop: S,
         mut f: F,
     ) -> LbfgsReport
     where
+        S: FnMut() -> bool,
         F: FnMut(&[f64], &mut [f64]) -> f64,
     {
         let n = self.dim;
@@ -170,8 +191,13 @@ impl BoundedLbfgs {
                 1.0
             };
             let mut accepted = false;
+            let mut stopped = false;
             let mut trial_value = f64::INFINITY;
             for _ in 0..=options.max_backtracks {
+                if should_stop() {
+                    stopped = true;
+                    break;
+                }
                 for i in 0..n {
                     self.x_trial[i] = (x[i] + step * self.direction[i]).clamp(lo[i], hi[i]);
                 }
@@ -190,6 +216,10 @@ impl BoundedLbfgs {
                     break;
                 }
                 step *= 0.5;
+            }
+            if stopped {
+                stop = StopReason::Stopped;
+                break;
             }
             if !accepted {
                 if self.stored > 0 {
@@ -346,6 +376,49 @@ mod tests {
             (x[0] - 1.0).abs() < 1e-5 && (x[1] - 1.0).abs() < 1e-5,
             "{x:?} {report:?}"
         );
+    }
+
+    #[test]
+    fn a_stop_condition_returns_the_best_accepted_point_after_that_many_evaluations() {
+        let options = LbfgsOptions {
+            max_iterations: 500,
+            gradient_tolerance: 1e-8,
+            value_tolerance: 0.0,
+            ..Default::default()
+        };
+        let (lo, hi) = ([-5.0, -5.0], [5.0, 5.0]);
+        for budget in [1usize, 2, 5, 17] {
+            let mut opt = BoundedLbfgs::new(2, 8);
+            let mut x = [-1.2, 1.0];
+            let calls = std::cell::Cell::new(0usize);
+            let mut best = f64::INFINITY;
+            let mut g = [0.0; 2];
+            let report = opt.minimize_until(
+                &mut x,
+                &lo,
+                &hi,
+                &options,
+                || calls.get() >= budget,
+                |x, g| {
+                    calls.set(calls.get() + 1);
+                    let v = rosenbrock(x, g);
+                    best = best.min(v);
+                    v
+                },
+            );
+            assert_eq!(report.stop, StopReason::Stopped, "{budget}: {report:?}");
+            assert_eq!(report.evaluations, budget);
+            // The returned point is one that was evaluated, and no worse than the start.
+            assert!((rosenbrock(&x, &mut g) - report.value).abs() < 1e-12);
+            assert!(report.value <= rosenbrock(&[-1.2, 1.0], &mut g));
+            assert!(report.value >= best);
+        }
+        // Without a stop the same run goes on to the minimum.
+        let mut opt = BoundedLbfgs::new(2, 8);
+        let mut x = [-1.2, 1.0];
+        let report = opt.minimize_until(&mut x, &lo, &hi, &options, || false, rosenbrock);
+        assert_ne!(report.stop, StopReason::Stopped);
+        assert!((x[0] - 1.0).abs() < 1e-5, "{x:?}");
     }
 
     #[test]

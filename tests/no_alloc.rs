@@ -57,11 +57,18 @@ fn q_gradient_and_action_search_do_not_allocate() {
 #[test]
 fn the_controller_does_not_allocate_once_a_model_is_installed() {
     use pvi::policy::{ActionSource, Controller, ControllerConfig};
-    for multi_start in [false, true] {
+    // With and without a compute budget (5 µs runs out in most queries: the anytime exit).
+    for (multi_start, budget_us) in [
+        (false, None),
+        (true, None),
+        (false, Some(5.0)),
+        (true, Some(5.0)),
+    ] {
         let model = robot_model(30, 250, 12);
         let action_box = model.policy.as_ref().unwrap().action_box.clone();
         let config = ControllerConfig {
             multi_start,
+            budget_us,
             ..Default::default()
         };
         let mut controller = Controller::new(3, action_box, config, 1);

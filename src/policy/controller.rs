@@ -2,12 +2,17 @@
 //! model, gradient ascent on `Q` warm-started from the last action or the stored optimum of the
 //! nearest support point, whichever scores higher. Used by the in-process learner and the
 //! policy server alike; nothing allocates in [`Controller::act`].
+//!
+//! With a compute budget ([`ControllerConfig::budget_us`]) the search is anytime: when the
+//! budget runs out it answers with the best action found, so compute alone never makes the
+//! plant miss its deadline.
 
 use super::search::{ActionBox, ActionSearch, SearchConfig, SearchError};
 use crate::model::LearnedModel;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::time::{Duration, Instant};
 
 /// How the controller searches for an action.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -17,7 +22,13 @@ pub struct ControllerConfig {
     pub search: SearchConfig,
     /// Also screen the spread starts (slower, more robust) instead of refining the best warm start.
     pub multi_start: bool,
+    /// Compute budget of one query, µs, from the moment the state arrives: the search stops
+    /// when it runs out and answers with the best action found (no limit when absent).
+    pub budget_us: Option<f64>,
 }
+
+/// Largest [`ControllerConfig::budget_us`], µs (one second).
+pub const MAX_BUDGET_US: f64 = 1e6;
 
 impl Default for ControllerConfig {
     fn default() -> Self {
@@ -27,6 +38,7 @@ impl Default for ControllerConfig {
                 ..SearchConfig::default()
             },
             multi_start: false,
+            budget_us: None,
         }
     }
 }
@@ -51,6 +63,8 @@ pub struct Decision {
     pub value: f64,
     /// Evaluations of `Q`.
     pub evaluations: usize,
+    /// Whether the compute budget ran out before the search converged.
+    pub out_of_time: bool,
 }
 
 /// A model together with the search state sized for it.
@@ -63,6 +77,7 @@ struct Loaded {
 pub struct Controller {
     action_box: ActionBox,
     config: ControllerConfig,
+    budget: Option<Duration>,
     state_dim: usize,
     loaded: Option<Loaded>,
     last_action: Vec<f64>,
@@ -79,8 +94,13 @@ impl Controller {
         seed: u64,
     ) -> Self {
         let dim = action_box.dim();
+        // Out-of-range budgets are refused by the config check; here they are clamped.
+        let budget = config
+            .budget_us
+            .map(|us| Duration::from_secs_f64(us.clamp(0.0, MAX_BUDGET_US) * 1e-6));
         Self {
             action_box,
+            budget,
             config,
             state_dim,
             loaded: None,
@@ -129,6 +149,7 @@ impl Controller {
     /// (length = action dimension). A finite-horizon plan uses the step's own value function;
     /// a discounted plan ignores it.
     pub fn act(&mut self, state: &[f64], step: usize, out: &mut [f64]) -> Decision {
+        let deadline = self.budget.map(|b| Instant::now() + b);
         if state.len() != self.state_dim
             || state.iter().any(|v| !v.is_finite())
             || out.len() != self.action_box.dim()
@@ -138,6 +159,7 @@ impl Controller {
                 source: ActionSource::Safe,
                 value: f64::NAN,
                 evaluations: 0,
+                out_of_time: false,
             };
         }
         let Some(loaded) = self.loaded.as_mut() else {
@@ -150,6 +172,7 @@ impl Controller {
                 source: ActionSource::Exploration,
                 value: f64::NAN,
                 evaluations: 0,
+                out_of_time: false,
             };
         };
         let Loaded { model, search } = loaded;
@@ -159,6 +182,7 @@ impl Controller {
                 source: ActionSource::Safe,
                 value: f64::NAN,
                 evaluations: 0,
+                out_of_time: false,
             };
         };
         let q = policy.action_value(&model.dynamics, step);
@@ -167,7 +191,7 @@ impl Controller {
         let outcome = if self.config.multi_start {
             let warm: [&[f64]; 2] = [stored, &self.last_action];
             let count = if self.has_last { 2 } else { 1 };
-            search.search(&q, state, &warm[..count], out)
+            search.search_within(&q, state, &warm[..count], out, deadline)
         } else {
             // Climb from whichever warm start scores higher.
             let mut start = stored;
@@ -178,7 +202,7 @@ impl Controller {
                     start = &self.last_action;
                 }
             }
-            let mut outcome = search.refine(&q, state, start, out);
+            let mut outcome = search.refine_within(&q, state, start, out, deadline);
             outcome.evaluations += extra;
             outcome
         };
@@ -189,6 +213,7 @@ impl Controller {
                 source: ActionSource::Safe,
                 value: outcome.value,
                 evaluations: outcome.evaluations,
+                out_of_time: outcome.out_of_time,
             };
         }
         self.last_action.copy_from_slice(out);
@@ -197,6 +222,7 @@ impl Controller {
             source: ActionSource::Policy,
             value: outcome.value,
             evaluations: outcome.evaluations,
+            out_of_time: outcome.out_of_time,
         }
     }
 }

@@ -5,12 +5,18 @@
 //! (the policy server's warm start); [`ActionSearch::search`] screens the warm starts plus a
 //! fixed set of spread starts (corners and Halton points) by value and refines the best few
 //! (value iteration's multi-start). Nothing allocates after construction.
+//!
+//! Both take an optional deadline ([`ActionSearch::refine_within`],
+//! [`ActionSearch::search_within`]): an anytime search that, when the deadline passes, stops
+//! before its next evaluation of `Q` and answers with the best action found so far (always at
+//! least the first start's, which is evaluated whatever the deadline).
 
 use super::q::{ActionValue, QWorkspace};
 use crate::dynamics::DynamicsModel;
 use crate::halton::halton;
-use crate::optim::{BoundedLbfgs, LbfgsOptions};
+use crate::optim::{BoundedLbfgs, LbfgsOptions, StopReason};
 use serde::{Deserialize, Serialize};
+use std::time::Instant;
 use thiserror::Error;
 
 /// Why an action search could not be set up.
@@ -105,6 +111,14 @@ pub struct SearchOutcome {
     pub evaluations: usize,
     /// Whether every start gave a non-finite value and the safe action was returned.
     pub fell_back_to_safe: bool,
+    /// Whether the deadline stopped the search before it converged.
+    pub out_of_time: bool,
+}
+
+/// Whether `deadline` has passed (a monotonic clock read; never allocates).
+#[inline]
+fn expired(deadline: Option<Instant>) -> bool {
+    deadline.is_some_and(|d| Instant::now() >= d)
 }
 
 /// Reusable state of the action search for one model size and action box.
@@ -218,12 +232,25 @@ impl ActionSearch {
         start: &[f64],
         out: &mut [f64],
     ) -> SearchOutcome {
+        self.refine_within(q, s, start, out, None)
+    }
+
+    /// [`Self::refine`] that stops when `deadline` passes and answers with the best action
+    /// reached by then (the start's, at worst).
+    pub fn refine_within(
+        &mut self,
+        q: &ActionValue,
+        s: &[f64],
+        start: &[f64],
+        out: &mut [f64],
+        deadline: Option<Instant>,
+    ) -> SearchOutcome {
         let da = self.u.len();
         for i in 0..da {
             self.u[i] = (start[i] - self.centre[i]) / self.half[i];
         }
-        let (value, evaluations) = self.climb(q, s);
-        self.finish(q, s, value, evaluations, out)
+        let (value, evaluations, out_of_time) = self.climb(q, s, deadline);
+        self.finish(q, s, value, evaluations, out_of_time, out)
     }
 
     /// Screens the warm starts (at most [`MAX_WARM_STARTS`]) and the spread starts by `Q`,
@@ -234,6 +261,20 @@ impl ActionSearch {
         s: &[f64],
         warm_starts: &[&[f64]],
         out: &mut [f64],
+    ) -> SearchOutcome {
+        self.search_within(q, s, warm_starts, out, None)
+    }
+
+    /// [`Self::search`] that stops when `deadline` passes: it screens (in order: warm starts,
+    /// safe action, corners, Halton points) and refines until then, and answers with the best
+    /// action found (the first candidate's, at worst).
+    pub fn search_within(
+        &mut self,
+        q: &ActionValue,
+        s: &[f64],
+        warm_starts: &[&[f64]],
+        out: &mut [f64],
+        deadline: Option<Instant>,
     ) -> SearchOutcome {
         let da = self.u.len();
         let warm = warm_starts.len().min(MAX_WARM_STARTS);
@@ -246,8 +287,13 @@ impl ActionSearch {
         }
         self.candidates[warm * da..count * da].copy_from_slice(&self.spread_starts);
         let mut evaluations = 0;
+        let mut out_of_time = false;
         self.screened.clear();
         for c in 0..count {
+            if c > 0 && expired(deadline) {
+                out_of_time = true;
+                break;
+            }
             for i in 0..da {
                 self.a[i] = self.centre[i] + self.half[i] * self.candidates[c * da + i];
             }
@@ -257,24 +303,40 @@ impl ActionSearch {
                 .push((if v.is_finite() { v } else { f64::NEG_INFINITY }, c));
         }
         self.screened.sort_unstable_by(|x, y| y.0.total_cmp(&x.0));
-        let mut best = f64::NEG_INFINITY;
-        for r in 0..self.config.refine_best.max(1).min(count) {
+        // The best screened candidate is the answer if the deadline leaves no refinement.
+        let c = self.screened[0].1;
+        let mut best = self.screened[0].0;
+        self.best_u
+            .copy_from_slice(&self.candidates[c * da..(c + 1) * da]);
+        let screened = self.screened.len();
+        for r in 0..self.config.refine_best.max(1).min(screened) {
+            if out_of_time || expired(deadline) {
+                out_of_time = true;
+                break;
+            }
             let c = self.screened[r].1;
             self.u
                 .copy_from_slice(&self.candidates[c * da..(c + 1) * da]);
-            let (value, evals) = self.climb(q, s);
+            let (value, evals, stopped) = self.climb(q, s, deadline);
             evaluations += evals;
+            out_of_time |= stopped;
             if value > best {
                 best = value;
                 self.best_u.copy_from_slice(&self.u);
             }
         }
         self.u.copy_from_slice(&self.best_u);
-        self.finish(q, s, best, evaluations, out)
+        self.finish(q, s, best, evaluations, out_of_time, out)
     }
 
-    /// Runs L-BFGS from `self.u`; returns the value reached (−∞ if never finite) and the effort.
-    fn climb(&mut self, q: &ActionValue, s: &[f64]) -> (f64, usize) {
+    /// Runs L-BFGS from `self.u` until it converges or `deadline` passes; returns the value
+    /// reached (−∞ if never finite), the effort, and whether the deadline stopped it.
+    fn climb(
+        &mut self,
+        q: &ActionValue,
+        s: &[f64],
+        deadline: Option<Instant>,
+    ) -> (f64, usize, bool) {
         let Self {
             lbfgs,
             options,
@@ -288,7 +350,8 @@ impl ActionSearch {
             half,
             ..
         } = self;
-        let report = lbfgs.minimize(u, u_lo, u_hi, options, |u, g| {
+        let stop = || expired(deadline);
+        let report = lbfgs.minimize_until(u, u_lo, u_hi, options, stop, |u, g| {
             for i in 0..u.len() {
                 a[i] = centre[i] + half[i] * u[i];
             }
@@ -303,7 +366,11 @@ impl ActionSearch {
         } else {
             f64::NEG_INFINITY
         };
-        (value, report.evaluations)
+        (
+            value,
+            report.evaluations,
+            report.stop == StopReason::Stopped,
+        )
     }
 
     fn finish(
@@ -312,6 +379,7 @@ impl ActionSearch {
         s: &[f64],
         value: f64,
         evaluations: usize,
+        out_of_time: bool,
         out: &mut [f64],
     ) -> SearchOutcome {
         let finite = value.is_finite() && self.u.iter().all(|v| v.is_finite());
@@ -324,6 +392,7 @@ impl ActionSearch {
                 value,
                 evaluations,
                 fell_back_to_safe: false,
+                out_of_time,
             }
         } else {
             self.action_box.safe_action(out);
@@ -332,6 +401,7 @@ impl ActionSearch {
                 value: v,
                 evaluations: evaluations + 1,
                 fell_back_to_safe: true,
+                out_of_time,
             }
         }
     }

@@ -238,6 +238,16 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
 
     // [policy]
     check_search("policy.search", &c.policy.search)?;
+    if let Some(budget) = c.policy.budget_us {
+        check_range(
+            "policy.budget_us",
+            budget,
+            (
+                Excluded(0.0),
+                Included(crate::policy::controller::MAX_BUDGET_US),
+            ),
+        )?;
+    }
 
     // Across sections.
     match (c.task.kind, c.plant.backend) {

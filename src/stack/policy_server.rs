@@ -130,6 +130,10 @@ pub struct PolicyReport {
     /// Times the plant's process was found gone (dead-node detection) and the boards reopened.
     #[serde(default)]
     pub plant_losses: u64,
+    /// Answers given when the compute budget (`policy.budget_us`) ran out: the best action
+    /// found by then.
+    #[serde(default)]
+    pub out_of_time: u64,
     /// Compute time of every query, ns.
     pub compute: LatencySummary,
 }
@@ -172,6 +176,7 @@ pub fn run_policy_server(
         models_installed: 0,
         models_refused: 0,
         plant_losses: 0,
+        out_of_time: 0,
         compute: LatencySummary::default(),
     };
     let mut version = 0u64;
@@ -279,6 +284,7 @@ pub fn run_policy_server(
         port.send_reply(&reply)?;
         recorder.record(compute_ns);
         report.queries += 1;
+        report.out_of_time += u64::from(decision.out_of_time);
         match decision.source {
             ActionSource::Exploration => report.exploring += 1,
             ActionSource::Safe => report.safe_fallbacks += 1,
