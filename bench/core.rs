@@ -1,10 +1,17 @@
-//! Benchmarks of the math core on a robot-sized model (30 transitions, 6 GP inputs, 250 support
-//! points): one `Q(s,a)` + gradient, one warm-started action search, one multi-start search,
-//! one value-iteration sweep, and GP fits of 30 and 500 points.
+//! Benchmarks of the math core.
+//!
+//! First on the learned robot model (`config/robotino.toml`, seed 0, learned in-process: 32
+//! transitions, 400 support points, 6-D state; or `--model FILE`, a run folder's model.json):
+//! `Q(s,a)` + gradient through the vectorised kernels and through the plain scalar code,
+//! alternating in blocks; the nearest-support lookup likewise; and the query as the policy
+//! server answers it (`Controller::act`) with the config's policy settings and with
+//! multi-start. Then a synthetic robot-sized model (30 transitions, 6 GP inputs, 250 support
+//! points): `Q` + gradient, warm-started and multi-start action searches, one value-iteration
+//! sweep, and GP fits of 30 and 500 points.
 //!
 //! Run: `cargo bench --bench core` (add `-- --quick` for fewer samples, `-- --q-only` to loop
-//! on `Q` alone under a profiler). Latencies are printed as
-//! percentiles from an HDR histogram (ns).
+//! on `Q` alone under a profiler, `-- --learned-only` for the first part). Latencies are
+//! printed as percentiles from an HDR histogram (ns).
 
 use hdrhistogram::Histogram;
 use pvi::gp::{fit, FitOptions};
@@ -33,11 +40,183 @@ fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 3_600_000_000_000, 3).unwrap_or_else(|e| panic!("histogram: {e}"))
 }
 
+/// The robot config's model for seed 0 (in-process, no compute budget so it is the same on
+/// every machine), or the model in `--model FILE`; and the config's policy settings.
+fn learned_robot_model() -> (pvi::model::LearnedModel, pvi::policy::ControllerConfig) {
+    let args: Vec<String> = std::env::args().collect();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml");
+    let mut config: pvi::learn::RunConfig =
+        pvi::config::load(&path, &[]).unwrap_or_else(|e| panic!("{e}"));
+    let policy = config.policy.clone();
+    if let Some(i) = args.iter().position(|a| a == "--model") {
+        let file = args.get(i + 1).unwrap_or_else(|| panic!("--model FILE"));
+        let model = pvi::model::LearnedModel::load_json(std::path::Path::new(file))
+            .unwrap_or_else(|e| panic!("{file}: {e}"));
+        return (model, policy);
+    }
+    config.policy.budget_us = None;
+    let model = pvi::learn::learn(&config, 0, |_| {})
+        .unwrap_or_else(|e| panic!("{e}"))
+        .model
+        .unwrap_or_else(|| panic!("the robot run learns a model"));
+    (model, policy)
+}
+
+/// States along the robot's 1 m run (pose and body velocity) and wheel-speed actions.
+fn robot_states_and_actions(seed: u64) -> (Vec<[f64; 6]>, Vec<[f64; 3]>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let states = (0..1024)
+        .map(|_| {
+            [
+                rng.random_range(-0.05..1.05),
+                rng.random_range(-0.05..0.05),
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.1..0.6),
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.2..0.2),
+            ]
+        })
+        .collect();
+    let actions = (0..1024)
+        .map(|_| {
+            [
+                rng.random_range(-3000.0..3000.0),
+                rng.random_range(-3000.0..3000.0),
+                rng.random_range(-3000.0..3000.0),
+            ]
+        })
+        .collect();
+    (states, actions)
+}
+
+fn learned_model_part(samples: usize) {
+    let (model, policy_config) = learned_robot_model();
+    let policy = model
+        .policy
+        .as_ref()
+        .unwrap_or_else(|| panic!("the learned model has a policy"));
+    let stages = policy.plan.stages();
+    println!(
+        "learned robot model: {} transitions, {} support points, {}-D state, {} stages",
+        model.dynamics.len(),
+        stages[0].len(),
+        model.dynamics.state_dim(),
+        stages.len()
+    );
+    let q = model
+        .action_value(0)
+        .unwrap_or_else(|| panic!("the learned model has a policy"));
+    let (states, actions) = robot_states_and_actions(4);
+    let mut ws = QWorkspace::new(&model.dynamics);
+    let mut grad = [0.0; 3];
+    // A and B alternate in blocks of 500 so both see the same load.
+    let (mut vec_h, mut scalar_h) = (histogram(), histogram());
+    for block in 0..(2 * samples).div_ceil(500) {
+        for i in block * 500..(block + 1) * 500 {
+            let (s, a) = (&states[i % 1024], &actions[i % 1024]);
+            let t = Instant::now();
+            if block % 2 == 0 {
+                black_box(q.eval_with_gradient(s, a, &mut ws, &mut grad));
+                vec_h.record(t.elapsed().as_nanos() as u64).ok();
+            } else {
+                black_box(q.eval_with_gradient_scalar(s, a, &mut ws, &mut grad));
+                scalar_h.record(t.elapsed().as_nanos() as u64).ok();
+            }
+        }
+    }
+    report("learned: Q(s,a) + dQ/da, vectorised", &vec_h);
+    report("learned: Q(s,a) + dQ/da, scalar code", &scalar_h);
+    println!(
+        "{:<44} p50 {:.2}x, p90 {:.2}x",
+        "  speed-up (scalar / vectorised)",
+        scalar_h.value_at_quantile(0.5) as f64 / vec_h.value_at_quantile(0.5) as f64,
+        scalar_h.value_at_quantile(0.9) as f64 / vec_h.value_at_quantile(0.9) as f64
+    );
+    let basis = stages[0].basis();
+    let (mut vec_h, mut scalar_h) = (histogram(), histogram());
+    for block in 0..(2 * samples).div_ceil(500) {
+        for i in block * 500..(block + 1) * 500 {
+            let s = &states[i % 1024];
+            let t = Instant::now();
+            if block % 2 == 0 {
+                black_box(basis.nearest(s));
+                vec_h.record(t.elapsed().as_nanos() as u64).ok();
+            } else {
+                black_box(basis.nearest_scalar(s));
+                scalar_h.record(t.elapsed().as_nanos() as u64).ok();
+            }
+        }
+    }
+    report("learned: nearest support, vectorised scan", &vec_h);
+    report("learned: nearest support, scalar scan", &scalar_h);
+
+    // The query as the policy server answers it: episodes of 8 decisions along the run.
+    let decisions = stages.len();
+    for (name, multi_start, budget) in [
+        ("config", policy_config.multi_start, policy_config.budget_us),
+        ("config, no budget", policy_config.multi_start, None),
+        ("multi-start, no budget", true, None),
+    ] {
+        let config = pvi::policy::ControllerConfig {
+            multi_start,
+            budget_us: budget,
+            ..policy_config.clone()
+        };
+        let mut controller = pvi::policy::Controller::new(
+            model.dynamics.state_dim(),
+            policy.action_box.clone(),
+            config,
+            0,
+        );
+        controller
+            .set_model(model.clone())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let (mut h, mut evals) = (histogram(), histogram());
+        let mut out_of_time = 0;
+        let mut action = [0.0; 3];
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for i in 0..samples {
+            let step = i % decisions;
+            if step == 0 {
+                controller.reset_episode();
+            }
+            let x = (step as f64 + rng.random_range(0.0..1.0)) / decisions as f64;
+            let s = [
+                x,
+                rng.random_range(-0.01..0.01),
+                rng.random_range(-0.02..0.02),
+                rng.random_range(0.0..0.4),
+                rng.random_range(-0.02..0.02),
+                rng.random_range(-0.05..0.05),
+            ];
+            let t = Instant::now();
+            let d = controller.act(&s, step, &mut action);
+            h.record(t.elapsed().as_nanos() as u64).ok();
+            evals.record(d.evaluations as u64).ok();
+            out_of_time += usize::from(d.out_of_time);
+        }
+        report(&format!("learned: query (Controller::act), {name}"), &h);
+        println!(
+            "{:<44} p50={} p90={} max={}; out of budget {out_of_time}",
+            "  Q evaluations per query",
+            evals.value_at_quantile(0.5),
+            evals.value_at_quantile(0.9),
+            evals.max()
+        );
+    }
+}
+
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     // `--q-only`: just the Q + gradient loop, many times (for a profiler).
     let q_only = std::env::args().any(|a| a == "--q-only");
     let samples = if quick { 2_000 } else { 20_000 };
+    if !q_only {
+        learned_model_part(samples);
+        if std::env::args().any(|a| a == "--learned-only") {
+            return;
+        }
+    }
     let model = robot_model(30, 250, 1);
     let policy = model
         .policy

@@ -10,6 +10,7 @@
 use crate::data::transitions::Transitions;
 use crate::gp::fit::RelativeBounds;
 use crate::gp::{fit, FitOptions, Gp, GpError, GpWorkspace};
+use crate::kernels;
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -144,6 +145,60 @@ pub struct DynamicsModel {
     state_inputs: Vec<usize>,
     planar_pose: Option<[usize; 3]>,
     dims: Vec<DimensionModel>,
+    /// Each dimension's GP laid out for the vectorised predictions.
+    query: Vec<QueryGp>,
+}
+
+/// A GP's prediction data in the `kernels` layout: training inputs by column, `α` padded,
+/// and the inverse `L⁻¹` of its Cholesky factor by column, so the two triangular solves of a
+/// prediction become vectorised matrix-vector products.
+#[derive(Debug, Clone)]
+struct QueryGp {
+    n: usize,
+    columns: Vec<f64>,
+    alpha: Vec<f64>,
+    inv_len2: Vec<f64>,
+    signal_var: f64,
+    inv_factor: Vec<f64>,
+    /// `L⁻ᵀ` by column (the rows of `L⁻¹`).
+    inv_factor_t: Vec<f64>,
+}
+
+impl QueryGp {
+    fn new(gp: &Gp) -> Self {
+        let n = gp.len();
+        let np = kernels::padded_len(n);
+        let mut alpha = gp.alpha().as_slice().to_vec();
+        alpha.resize(np, 0.0);
+        // L⁻¹ column by column: L x = e_c by forward substitution.
+        let mut inv_factor = vec![0.0; n * np];
+        for c in 0..n {
+            let col = &mut inv_factor[c * np..(c + 1) * np];
+            for i in c..n {
+                let row = gp.factor_row(i);
+                let mut acc = if i == c { 1.0 } else { 0.0 };
+                for j in c..i {
+                    acc -= row[j] * col[j];
+                }
+                col[i] = acc / row[i];
+            }
+        }
+        let mut inv_factor_t = vec![0.0; n * np];
+        for c in 0..n {
+            for i in 0..n {
+                inv_factor_t[i * np + c] = inv_factor[c * np + i];
+            }
+        }
+        Self {
+            n,
+            inv_factor_t,
+            columns: kernels::to_columns(gp.inputs(), gp.input_dim()),
+            alpha,
+            inv_len2: gp.kernel().inv_len2().to_vec(),
+            signal_var: gp.kernel().signal_var(),
+            inv_factor,
+        }
+    }
 }
 
 /// Scratch buffers for allocation-free predictions from one [`DynamicsModel`].
@@ -151,6 +206,9 @@ pub struct DynamicsModel {
 pub struct DynamicsWorkspace {
     x: Vec<f64>,
     gp: GpWorkspace,
+    k: Vec<f64>,
+    v: Vec<f64>,
+    w: Vec<f64>,
 }
 
 impl DynamicsModel {
@@ -233,12 +291,14 @@ impl DynamicsModel {
                 }
             }
         }
+        let query = dims.iter().map(|m| QueryGp::new(&m.gp)).collect();
         Ok(Self {
             state_dim,
             action_dim,
             state_inputs,
             planar_pose,
             dims,
+            query,
         })
     }
 
@@ -290,9 +350,13 @@ impl DynamicsModel {
 
     /// Buffers sized for this model.
     pub fn workspace(&self) -> DynamicsWorkspace {
+        let np = kernels::padded_len(self.len());
         DynamicsWorkspace {
             x: vec![0.0; self.state_inputs.len() + self.action_dim],
             gp: GpWorkspace::new(self.len(), self.action_dim),
+            k: vec![0.0; np],
+            v: vec![0.0; np],
+            w: vec![0.0; np],
         }
     }
 
@@ -304,8 +368,85 @@ impl DynamicsModel {
         x[k..].copy_from_slice(a);
     }
 
-    /// Mean and variance of the next state for state `s` and action `a`.
+    /// Mean and variance of the next state for state `s` and action `a` (vectorised,
+    /// [`crate::kernels`]; [`Self::predict_scalar`] is the plain version).
     pub fn predict(
+        &self,
+        s: &[f64],
+        a: &[f64],
+        ws: &mut DynamicsWorkspace,
+        mean: &mut [f64],
+        var: &mut [f64],
+    ) {
+        self.fill_input(s, a, &mut ws.x);
+        for (j, (m, g)) in self.dims.iter().zip(&self.query).enumerate() {
+            let (mu, raw_var) = g.mean_and_variance(ws);
+            let prior = m.mean.as_ref().map_or(0.0, |l| l.eval(&ws.x));
+            mean[j] = s[j] + prior + mu;
+            var[j] = raw_var.max(0.0);
+        }
+        if let Some(pose) = self.planar_pose {
+            rotate_to_world(pose, s, mean, var);
+        }
+    }
+
+    /// Like [`Self::predict`], and writes `∂mean_j/∂a_c` and `∂var_j/∂a_c` row-major
+    /// (`state_dim` rows of `action_dim` values) into `d_mean` and `d_var` (vectorised;
+    /// [`Self::predict_with_action_gradient_scalar`] is the plain version).
+    #[allow(clippy::too_many_arguments)]
+    pub fn predict_with_action_gradient(
+        &self,
+        s: &[f64],
+        a: &[f64],
+        ws: &mut DynamicsWorkspace,
+        mean: &mut [f64],
+        var: &mut [f64],
+        d_mean: &mut [f64],
+        d_var: &mut [f64],
+    ) {
+        let da = self.action_dim;
+        let first = self.state_inputs.len();
+        self.fill_input(s, a, &mut ws.x);
+        for (j, (m, g)) in self.dims.iter().zip(&self.query).enumerate() {
+            let (mu, raw_var) = g.mean_and_variance(ws);
+            // w = K_y⁻¹ k = L⁻ᵀ v.
+            kernels::tri_matvec(&g.inv_factor_t, g.n, false, &ws.v, &mut ws.w);
+            let dm = &mut d_mean[j * da..(j + 1) * da];
+            let dv = &mut d_var[j * da..(j + 1) * da];
+            let np = kernels::padded_len(g.n);
+            for c in 0..da {
+                let d = first + c;
+                let col = &g.columns[d * np..(d + 1) * np];
+                // ∂k_i/∂x_d = −k_i (x_d − X_id) / ℓ_d².
+                let (sa, sw) = kernels::gradient_sums(col, g.n, ws.x[d], &ws.k, &g.alpha, &ws.w);
+                dm[c] = -g.inv_len2[d] * sa;
+                dv[c] = if raw_var > 0.0 {
+                    2.0 * g.inv_len2[d] * sw
+                } else {
+                    0.0
+                };
+            }
+            let prior = match &m.mean {
+                Some(l) => {
+                    for (gr, w) in dm.iter_mut().zip(&l.weights[first..]) {
+                        *gr += w;
+                    }
+                    l.eval(&ws.x)
+                }
+                None => 0.0,
+            };
+            mean[j] = s[j] + prior + mu;
+            var[j] = raw_var.max(0.0);
+        }
+        if let Some(pose) = self.planar_pose {
+            rotate_gradients(pose, s, da, d_mean, d_var);
+            rotate_to_world(pose, s, mean, var);
+        }
+    }
+
+    /// [`Self::predict`] in plain scalar code (the oracle the vectorised version is tested
+    /// against).
+    pub fn predict_scalar(
         &self,
         s: &[f64],
         a: &[f64],
@@ -325,10 +466,10 @@ impl DynamicsModel {
         }
     }
 
-    /// Like [`Self::predict`], and writes `∂mean_j/∂a_c` and `∂var_j/∂a_c` row-major
-    /// (`state_dim` rows of `action_dim` values) into `d_mean` and `d_var`.
+    /// [`Self::predict_with_action_gradient`] in plain scalar code (the oracle the vectorised
+    /// version is tested against).
     #[allow(clippy::too_many_arguments)]
-    pub fn predict_with_action_gradient(
+    pub fn predict_with_action_gradient_scalar(
         &self,
         s: &[f64],
         a: &[f64],
@@ -362,19 +503,48 @@ impl DynamicsModel {
             mean[j] = s[j] + prior + mu;
             var[j] = v;
         }
-        if let Some(pose @ [px, py, pt]) = self.planar_pose {
-            // The action gradients rotate like the mean and the variance.
+        if let Some(pose) = self.planar_pose {
             rotate_to_world(pose, s, mean, var);
-            let (sin, cos) = s[pt].sin_cos();
-            for c in 0..da {
-                let (gx, gy) = (d_mean[px * da + c], d_mean[py * da + c]);
-                d_mean[px * da + c] = cos * gx - sin * gy;
-                d_mean[py * da + c] = sin * gx + cos * gy;
-                let (hx, hy) = (d_var[px * da + c], d_var[py * da + c]);
-                d_var[px * da + c] = cos * cos * hx + sin * sin * hy;
-                d_var[py * da + c] = sin * sin * hx + cos * cos * hy;
-            }
+            rotate_gradients(pose, s, da, d_mean, d_var);
         }
+    }
+}
+
+impl QueryGp {
+    /// Mean `k·α` and latent variance `σf² − |L⁻¹k|²` (not clamped), leaving `k` and
+    /// `v = L⁻¹k` in the workspace.
+    #[inline]
+    fn mean_and_variance(&self, ws: &mut DynamicsWorkspace) -> (f64, f64) {
+        let mu = kernels::gp_kernel_vector(
+            &self.columns,
+            self.n,
+            &ws.x,
+            &self.inv_len2,
+            self.signal_var,
+            &self.alpha,
+            &mut ws.k,
+        );
+        let sq = kernels::tri_matvec(&self.inv_factor, self.n, true, &ws.k, &mut ws.v);
+        (mu, self.signal_var - sq)
+    }
+}
+
+/// The action gradients of a heading-frame prediction, rotated like the mean and the variance.
+fn rotate_gradients(
+    [px, py, pt]: [usize; 3],
+    s: &[f64],
+    da: usize,
+    d_mean: &mut [f64],
+    d_var: &mut [f64],
+) {
+    let (sin, cos) = s[pt].sin_cos();
+    for c in 0..da {
+        let (gx, gy) = (d_mean[px * da + c], d_mean[py * da + c]);
+        d_mean[px * da + c] = cos * gx - sin * gy;
+        d_mean[py * da + c] = sin * gx + cos * gy;
+        let (hx, hy) = (d_var[px * da + c], d_var[py * da + c]);
+        d_var[px * da + c] = cos * cos * hx + sin * sin * hy;
+        d_var[py * da + c] = sin * sin * hx + cos * cos * hy;
     }
 }
 
@@ -445,6 +615,119 @@ fn resolve_state_inputs(
                 }
             }
             Ok(list.to_vec())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// `|got − want| ≤ 1e-9 · max(|want|, floor)` entry by entry.
+    fn close(what: &str, got: &[f64], want: &[f64], floor: f64) {
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (g - w).abs() <= 1e-9 * w.abs().max(floor),
+                "{what}[{i}]: vectorised {g:e}, scalar {w:e}"
+            );
+        }
+    }
+
+    /// A model of a planar robot (pose + velocity) fitted on random transitions, as the robot
+    /// config fits it: velocity inputs, linear mean, heading-frame pose.
+    fn planar_model(n: usize, seed: u64) -> DynamicsModel {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut data = Transitions::new(6, 3);
+        for _ in 0..n {
+            let s: Vec<f64> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let a: Vec<f64> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let mut next = s.clone();
+            for j in 0..6 {
+                next[j] += 0.3 * a[j % 3]
+                    + 0.1 * (s[(j + 3) % 6] * a[(j + 1) % 3]).sin()
+                    + 0.01 * rng.random_range(-1.0..1.0);
+            }
+            data.push(&s, &a, &next).unwrap();
+        }
+        let config = DynamicsFitConfig {
+            restarts: 0,
+            max_iterations: 50,
+            state_inputs: Some(vec![3, 4, 5]),
+            linear_mean: true,
+            intercept: false,
+            planar_pose: Some([0, 1, 2]),
+            ..Default::default()
+        };
+        DynamicsModel::fit(&data, &config).unwrap()
+    }
+
+    #[test]
+    fn the_vectorised_predictions_match_the_scalar_code() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for (model, what) in [
+            (planar_model(32, 1), "planar, 32"),
+            (planar_model(13, 2), "planar, 13"),
+            (
+                crate::synthetic::robot_model(30, 10, 1).dynamics,
+                "synthetic",
+            ),
+        ] {
+            let (ds, da) = (model.state_dim(), model.action_dim());
+            let signal: f64 = model
+                .dims()
+                .iter()
+                .map(|m| m.gp.kernel().signal_var())
+                .fold(0.0, f64::max);
+            let mut ws = model.workspace();
+            let mut want = [
+                vec![0.0; ds],
+                vec![0.0; ds],
+                vec![0.0; ds * da],
+                vec![0.0; ds * da],
+            ];
+            let mut got = want.clone();
+            for t in 0..100 {
+                let scale = if what == "synthetic" { 3000.0 } else { 1.0 };
+                let s: Vec<f64> = (0..ds).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let a: Vec<f64> = (0..da)
+                    .map(|_| scale * rng.random_range(-1.2..1.2))
+                    .collect();
+                let [m, v, dm, dv] = &mut want;
+                model.predict_with_action_gradient_scalar(&s, &a, &mut ws, m, v, dm, dv);
+                let [gm, gv, gdm, gdv] = &mut got;
+                model.predict_with_action_gradient(&s, &a, &mut ws, gm, gv, gdm, gdv);
+                let w = format!("{what} {t}");
+                // The mean is a dot product k·α: compared on the scale of Σ|k_i α_i|, its own
+                // rounding scale (the synthetic model's α has large entries of both signs).
+                let mut x: Vec<f64> = Vec::new();
+                x.extend(model.state_inputs().iter().map(|d| s[*d]));
+                x.extend_from_slice(&a);
+                let mean_scale = model
+                    .dims()
+                    .iter()
+                    .map(|d| {
+                        let dim = d.gp.input_dim();
+                        d.gp.inputs()
+                            .chunks_exact(dim)
+                            .zip(d.gp.alpha().iter())
+                            .map(|(row, al)| (d.gp.kernel().eval(&x, row) * al).abs())
+                            .sum::<f64>()
+                    })
+                    .fold(1.0, f64::max);
+                close(&format!("{w} mean"), gm, m, mean_scale);
+                // The variance is a difference σf² − kᵀK⁻¹k: compared on σf²'s scale.
+                close(&format!("{w} var"), gv, v, signal);
+                let big = |x: &[f64]| x.iter().fold(1e-300f64, |a, b| a.max(b.abs()));
+                close(&format!("{w} dmean"), gdm, dm, big(dm));
+                close(&format!("{w} dvar"), gdv, dv, big(dv).max(signal / scale));
+                let (pm, pv) = (m.clone(), v.clone());
+                model.predict(&s, &a, &mut ws, gm, gv);
+                model.predict_scalar(&s, &a, &mut ws, m, v);
+                close(&format!("{w} mean (no gradient)"), gm, m, mean_scale);
+                close(&format!("{w} var (no gradient)"), gv, v, signal);
+                assert_eq!((&pm, &pv), (&*m, &*v), "{w}: the scalar paths agree");
+            }
         }
     }
 }

@@ -11,6 +11,7 @@
 //! exact; `ε` (a kernel mass, in units of one centre at distance zero) pulls it to zero where no
 //! centre is near.
 
+use crate::kernels;
 use thiserror::Error;
 
 /// Most state dimensions an [`SeSum`] can depend on.
@@ -36,6 +37,23 @@ pub struct SeSum {
     signal_var: f64,
     centres: Vec<f64>,
     weights: Vec<f64>,
+    /// The centres by column (`kernels` layout) and the weights padded to whole blocks: the
+    /// vectorised passes read these.
+    columns: Vec<f64>,
+    padded_weights: Vec<f64>,
+}
+
+/// Runs `f` on a zeroed stack buffer of at least `len` values, or returns `None` when `len` is
+/// past the largest buffer (the scalar code then serves).
+#[inline(always)]
+fn with_buffer<R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> Option<R> {
+    if len <= 512 {
+        Some(f(&mut [0.0; 512][..len]))
+    } else if len <= 6144 {
+        Some(f(&mut [0.0; 6144][..len]))
+    } else {
+        None
+    }
 }
 
 impl SeSum {
@@ -85,6 +103,9 @@ impl SeSum {
                 "non-finite centre or weight".into(),
             ));
         }
+        let columns = kernels::to_columns(&centres, k);
+        let mut padded_weights = weights.clone();
+        padded_weights.resize(kernels::padded_len(weights.len()), 0.0);
         Ok(Self {
             state_dim,
             dims,
@@ -92,6 +113,8 @@ impl SeSum {
             signal_var,
             centres,
             weights,
+            columns,
+            padded_weights,
         })
     }
 
@@ -139,6 +162,7 @@ impl SeSum {
     /// Replaces the weights `β` (same number of bumps).
     pub fn set_weights(&mut self, weights: &[f64]) {
         self.weights.copy_from_slice(weights);
+        self.padded_weights[..weights.len()].copy_from_slice(weights);
     }
 
     /// The weights `β`.
@@ -161,9 +185,75 @@ impl SeSum {
         self.signal_var * total
     }
 
+    /// The Gaussian's precision factors `p_j = 1 / (ℓ_j² + S_j)`, its mean on the sum's
+    /// dimensions, and `λ = Π_j (ℓ_j² p_j)^½`.
+    #[inline(always)]
+    fn gaussian(&self, mean: &[f64], var: &[f64]) -> ([f64; MAX_DIMS], [f64; MAX_DIMS], f64) {
+        let mut p = [0.0; MAX_DIMS];
+        let mut m = [0.0; MAX_DIMS];
+        let mut lambda = 1.0;
+        for (j, d) in self.dims.iter().enumerate() {
+            let s = var[*d].max(0.0);
+            p[j] = 1.0 / (self.len2[j] + s);
+            lambda *= (self.len2[j] * p[j]).sqrt();
+            m[j] = mean[*d];
+        }
+        (p, m, lambda)
+    }
+
     /// `E[f(s)]` for `s ~ N(mean, diag(var))`; writes `∂E/∂mean` and `∂E/∂var` (length
-    /// `state_dim`, zero on the dimensions the sum does not depend on).
+    /// `state_dim`, zero on the dimensions the sum does not depend on). Vectorised
+    /// ([`crate::kernels`]); [`Self::expect_scalar`] is the plain version.
     pub fn expect(&self, mean: &[f64], var: &[f64], d_mean: &mut [f64], d_var: &mut [f64]) -> f64 {
+        let k = self.dims.len();
+        let n = self.weights.len();
+        let (p, m, lambda) = self.gaussian(mean, var);
+        let scale = self.signal_var * lambda;
+        let (mut first, mut second) = ([0.0; MAX_DIMS], [0.0; MAX_DIMS]);
+        let done = with_buffer(kernels::padded_len(n), |q| {
+            let [tb, _, _] = kernels::se_kernel_pass(
+                &self.columns,
+                n,
+                &m[..k],
+                &p[..k],
+                &self.padded_weights,
+                &[],
+                q,
+            );
+            kernels::se_moment_pass(
+                &self.columns,
+                n,
+                &m[..k],
+                &self.padded_weights,
+                &[],
+                [scale, 0.0, 0.0],
+                q,
+                &mut first[..k],
+                &mut second[..k],
+            );
+            scale * tb
+        });
+        let Some(value) = done else {
+            return self.expect_scalar(mean, var, d_mean, d_var);
+        };
+        d_mean.iter_mut().for_each(|v| *v = 0.0);
+        d_var.iter_mut().for_each(|v| *v = 0.0);
+        for (j, d) in self.dims.iter().enumerate() {
+            d_mean[*d] = p[j] * first[j];
+            d_var[*d] = 0.5 * p[j] * p[j] * second[j] - 0.5 * value * p[j];
+        }
+        value
+    }
+
+    /// [`Self::expect`] in plain scalar code (the oracle the vectorised version is tested
+    /// against).
+    pub fn expect_scalar(
+        &self,
+        mean: &[f64],
+        var: &[f64],
+        d_mean: &mut [f64],
+        d_var: &mut [f64],
+    ) -> f64 {
         let k = self.dims.len();
         let mut p = [0.0; MAX_DIMS];
         let mut m = [0.0; MAX_DIMS];
@@ -224,8 +314,67 @@ impl SeSum {
 
     /// `E[f(s)] + A(mean, var)` for `s ~ N(mean, diag(var))`, with `∂/∂mean` and `∂/∂var`:
     /// the sum's expectation plus the kernel-weighted average of `average.weights` (module
-    /// docs). Both share the kernel values, so this costs one pass over the centres.
+    /// docs). Both share the kernel values: one pass computes them and the three totals, a
+    /// second the moments of their combination (vectorised, [`crate::kernels`];
+    /// [`Self::expect_with_average_scalar`] is the plain version).
     pub fn expect_with_average(
+        &self,
+        average: Average<'_>,
+        mean: &[f64],
+        var: &[f64],
+        d_mean: &mut [f64],
+        d_var: &mut [f64],
+    ) -> f64 {
+        let k = self.dims.len();
+        let n = self.weights.len();
+        debug_assert!(average.weights.len() == n && average.mass > 0.0);
+        let (p, m, lambda) = self.gaussian(mean, var);
+        let scale = self.signal_var * lambda;
+        let (mut first, mut second) = ([0.0; MAX_DIMS], [0.0; MAX_DIMS]);
+        let done = with_buffer(kernels::padded_len(n), |q| {
+            let [tb, tv, tq] = kernels::se_kernel_pass(
+                &self.columns,
+                n,
+                &m[..k],
+                &p[..k],
+                &self.padded_weights,
+                average.weights,
+                q,
+            );
+            let sum = scale * tb;
+            let total = lambda * tq + average.mass;
+            let avg = lambda * tv / total;
+            // u_i = scale β_i q_i + λ (v_i − avg) q_i / total: the derivatives of the sum and
+            // of the average are the moments of u.
+            kernels::se_moment_pass(
+                &self.columns,
+                n,
+                &m[..k],
+                &self.padded_weights,
+                average.weights,
+                [scale, lambda / total, -lambda * avg / total],
+                q,
+                &mut first[..k],
+                &mut second[..k],
+            );
+            (sum, avg, sum + lambda * (tv - avg * tq) / total)
+        });
+        let Some((sum, avg, level)) = done else {
+            return self.expect_with_average_scalar(average, mean, var, d_mean, d_var);
+        };
+        d_mean.iter_mut().for_each(|v| *v = 0.0);
+        d_var.iter_mut().for_each(|v| *v = 0.0);
+        for (j, d) in self.dims.iter().enumerate() {
+            let pj = p[j];
+            d_mean[*d] = pj * first[j];
+            d_var[*d] = 0.5 * pj * pj * second[j] - 0.5 * pj * level;
+        }
+        sum + avg
+    }
+
+    /// [`Self::expect_with_average`] in plain scalar code, one pass (the oracle the vectorised
+    /// version is tested against).
+    pub fn expect_with_average_scalar(
         &self,
         average: Average<'_>,
         mean: &[f64],
@@ -443,6 +592,79 @@ mod tests {
             vec![0.8, -0.3, 1.1],
         )
         .unwrap()
+    }
+
+    /// `|got − want| ≤ 1e-9 · max(|want|, floor)` entry by entry.
+    fn close(what: &str, got: &[f64], want: &[f64], floor: f64) {
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (g - w).abs() <= 1e-9 * w.abs().max(floor),
+                "{what}[{i}]: vectorised {g:e}, scalar {w:e}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_vectorised_expectations_match_the_scalar_code() {
+        use rand::Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        // Sizes around the block length, the robot's 400 points, and past the small buffer.
+        for (n, k) in [
+            (1, 1),
+            (5, 2),
+            (8, 3),
+            (9, 6),
+            (17, 8),
+            (400, 6),
+            (700, 3),
+            (63, 16),
+        ] {
+            let state_dim = k + 1;
+            let dims: Vec<usize> = (1..=k).collect();
+            let ls: Vec<f64> = (0..k).map(|_| rng.random_range(0.1..1.5)).collect();
+            let centres: Vec<f64> = (0..n * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let weights: Vec<f64> = (0..n).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let values: Vec<f64> = (0..n).map(|_| rng.random_range(0.0..5.0)).collect();
+            let f = SeSum::new(state_dim, dims, &ls, 1.7, centres, weights).unwrap();
+            for trial in 0..20 {
+                let mean: Vec<f64> = (0..state_dim)
+                    .map(|_| rng.random_range(-1.2..1.2))
+                    .collect();
+                // Deterministic states too (zero variance), and a far-away one.
+                let spread = if trial % 5 == 0 { 0.0 } else { 0.3 };
+                let mut var: Vec<f64> = (0..state_dim)
+                    .map(|_| spread * rng.random_range(0.0..1.0f64).powi(2))
+                    .collect();
+                let mean = if trial == 7 {
+                    vec![30.0; state_dim]
+                } else {
+                    mean
+                };
+                var[0] = 1e9; // a dimension the sum does not use
+                let mut want = (vec![0.0; state_dim], vec![0.0; state_dim]);
+                let mut got = (vec![0.0; state_dim], vec![0.0; state_dim]);
+                let v_want = f.expect_scalar(&mean, &var, &mut want.0, &mut want.1);
+                let v_got = f.expect(&mean, &var, &mut got.0, &mut got.1);
+                let what = format!("n {n} k {k} trial {trial}");
+                close(&format!("{what} E"), &[v_got], &[v_want], 1e-300);
+                let scale = |v: &[f64]| v.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
+                close(&format!("{what} dE/dm"), &got.0, &want.0, scale(&want.0));
+                close(&format!("{what} dE/dS"), &got.1, &want.1, scale(&want.1));
+                for mass in [1e-6, 0.01, 10.0] {
+                    let avg = Average {
+                        weights: &values,
+                        mass,
+                    };
+                    let v_want =
+                        f.expect_with_average_scalar(avg, &mean, &var, &mut want.0, &mut want.1);
+                    let v_got = f.expect_with_average(avg, &mean, &var, &mut got.0, &mut got.1);
+                    let what = format!("{what} mass {mass}");
+                    close(&format!("{what} E+A"), &[v_got], &[v_want], 1e-300);
+                    close(&format!("{what} d/dm"), &got.0, &want.0, scale(&want.0));
+                    close(&format!("{what} d/dS"), &got.1, &want.1, scale(&want.1));
+                }
+            }
+        }
     }
 
     #[test]

@@ -3,6 +3,8 @@
 //!
 //! The layout follows the data flow:
 //! - [`gp`]: GP regression with an SE-ARD kernel (fit, predict, input gradients).
+//! - [`kernels`]: vectorised query-path kernels (exp, SE-sum passes, GP kernel vector,
+//!   triangular products, nearest point) with runtime CPU dispatch.
 //! - [`expectation`]: closed-form Gaussian expectations of SE sums (value and saturating reward).
 //! - [`dynamics`]: one GP per state dimension, predicting the next-state distribution.
 //! - [`support`]: the kernel independence test that admits support points.
@@ -29,6 +31,7 @@ pub mod expectation;
 pub mod gp;
 pub mod halton;
 pub mod ipc;
+pub mod kernels;
 pub mod latency;
 pub mod learn;
 pub mod model;

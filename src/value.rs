@@ -59,6 +59,10 @@ pub struct ValueBasis {
     hyper: GpHyperparameters,
     prior: ValuePrior,
     support: Vec<f64>,
+    /// The support points by column (`kernels` layout) and the inverse lengthscales, for the
+    /// nearest-point scan.
+    columns: Vec<f64>,
+    inv_lengthscales: Vec<f64>,
     chol: Cholesky<f64, Dyn>,
     /// `exp(−½ (s_i − s_j)ᵀ Λ⁻¹ (s_i − s_j))` (the kernel without `σf²`), for the average
     /// prior at the support points; empty for a zero prior.
@@ -91,6 +95,7 @@ impl ValueBasis {
             return Err(GpError::InvalidValue("non-finite support point".into()));
         }
         let n = support.len() / state_dim;
+        let inv_lengthscales = hyper.lengthscales.iter().map(|l| 1.0 / l).collect();
         let kernel = SeArd::new(&hyper);
         let row = |i: usize| &support[i * state_dim..(i + 1) * state_dim];
         let k = DMatrix::from_fn(n, n, |i, j| kernel.eval(row(i), row(j)));
@@ -114,6 +119,8 @@ impl ValueBasis {
             action_dim,
             hyper,
             prior,
+            columns: crate::kernels::to_columns(&support, state_dim),
+            inv_lengthscales,
             support,
             chol,
             unit_kernel,
@@ -141,13 +148,19 @@ impl ValueBasis {
         &self.support[i * self.state_dim..(i + 1) * self.state_dim]
     }
 
-    /// Index of the support point nearest to `s` in the kernel's metric.
+    /// Index of the support point nearest to `s` in the kernel's metric (the first of equally
+    /// near ones): a vectorised scan ([`crate::kernels::nearest`]).
     pub fn nearest(&self, s: &[f64]) -> usize {
+        crate::kernels::nearest(&self.columns, self.len(), s, &self.inv_lengthscales)
+    }
+
+    /// [`Self::nearest`] as a plain scan (the oracle the vectorised one is tested against).
+    pub fn nearest_scalar(&self, s: &[f64]) -> usize {
         let mut best = (f64::INFINITY, 0);
         for (i, p) in self.support.chunks_exact(self.state_dim).enumerate() {
             let mut r = 0.0;
-            for ((x, c), l) in s.iter().zip(p).zip(&self.hyper.lengthscales) {
-                let d = (x - c) / l;
+            for ((x, c), l) in s.iter().zip(p).zip(&self.inv_lengthscales) {
+                let d = (x - c) * l;
                 r += d * d;
             }
             if r < best.0 {
@@ -343,6 +356,29 @@ impl ValueFunction {
         }
     }
 
+    /// [`Self::expect`] in plain scalar code (the reference of tests and benchmarks).
+    pub fn expect_scalar(
+        &self,
+        mean: &[f64],
+        var: &[f64],
+        d_mean: &mut [f64],
+        d_var: &mut [f64],
+    ) -> f64 {
+        match self.basis.prior {
+            ValuePrior::Zero => self.sum.expect_scalar(mean, var, d_mean, d_var),
+            ValuePrior::Average { mass } => self.sum.expect_with_average_scalar(
+                Average {
+                    weights: &self.values,
+                    mass,
+                },
+                mean,
+                var,
+                d_mean,
+                d_var,
+            ),
+        }
+    }
+
     /// Index of the support point nearest to `s` in the kernel's metric.
     pub fn nearest_support(&self, s: &[f64]) -> usize {
         self.basis.nearest(s)
@@ -374,6 +410,34 @@ mod tests {
             assert_eq!(vf.nearest_support(&[0.6]), 2);
             assert!(vf.set_values(&[1.0]).is_err());
             assert!(vf.set_values(&[f64::NAN, 0.0, 0.0, 0.0]).is_err());
+        }
+    }
+
+    #[test]
+    fn the_vectorised_nearest_point_is_the_scan_s() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (n, dim) in [(1, 2), (7, 3), (8, 1), (400, 6), (401, 6)] {
+            let support: Vec<f64> = (0..n * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let h = GpHyperparameters {
+                lengthscales: (0..dim).map(|_| rng.random_range(0.1..1.0)).collect(),
+                signal_std: 1.0,
+                noise_std: 0.1,
+            };
+            let basis = ValueBasis::new(dim, 1, support.clone(), h, ValuePrior::Zero).unwrap();
+            for t in 0..200 {
+                // Random states, and the support points themselves (distance zero).
+                let s: Vec<f64> = if t % 4 == 0 {
+                    basis.support_point(t % n).to_vec()
+                } else {
+                    (0..dim).map(|_| rng.random_range(-1.5..1.5)).collect()
+                };
+                assert_eq!(
+                    basis.nearest(&s),
+                    basis.nearest_scalar(&s),
+                    "n {n} dim {dim}"
+                );
+            }
         }
     }
 

@@ -412,3 +412,105 @@ fn a_search_whose_q_is_not_finite_falls_back_to_the_safe_action() {
     assert!(outcome.fell_back_to_safe);
     assert_eq!(b, safe);
 }
+
+#[test]
+fn an_exhausted_budget_answers_with_the_best_action_found_so_far() {
+    use pvi::policy::{ActionSource, Controller, ControllerConfig};
+    use std::time::{Duration, Instant};
+    let model = robot_model(30, 250, 6);
+    let policy = model.policy.as_ref().unwrap();
+    let q = model.action_value(0).unwrap();
+    let mut search = ActionSearch::new(
+        &model.dynamics,
+        policy.action_box.clone(),
+        SearchConfig::default(),
+    )
+    .unwrap();
+    let s = [0.3, 0.01, -0.02];
+    let start = [500.0, -300.0, 200.0];
+    let mut ws = QWorkspace::new(&model.dynamics);
+    let start_value = q.eval(&s, &start, &mut ws);
+    // A deadline already past: the start is evaluated, nothing more.
+    let past = Some(Instant::now());
+    let mut a = [0.0; 3];
+    let outcome = search.refine_within(&q, &s, &start, &mut a, past);
+    assert!(
+        outcome.out_of_time && !outcome.fell_back_to_safe,
+        "{outcome:?}"
+    );
+    assert_eq!(outcome.evaluations, 1);
+    assert_eq!(a, start);
+    assert!((outcome.value - start_value).abs() <= 1e-12 * start_value.abs().max(1.0));
+    let outcome = search.search_within(&q, &s, &[&start], &mut a, past);
+    assert!(
+        outcome.out_of_time && outcome.evaluations == 1,
+        "{outcome:?}"
+    );
+    assert_eq!(a, start);
+    // A distant deadline changes nothing: the same climb as without one.
+    let far = Some(Instant::now() + Duration::from_secs(3600));
+    let (mut b, mut c) = ([0.0; 3], [0.0; 3]);
+    let with = search.refine_within(&q, &s, &start, &mut b, far);
+    let without = search.refine(&q, &s, &start, &mut c);
+    assert_eq!((b, with.evaluations), (c, without.evaluations));
+    assert!(!with.out_of_time && with.value >= start_value);
+
+    // The controller: a budget of 1 ns runs out after the warm start's evaluations, and the
+    // action is still the policy's (the better warm start), finite and in the box.
+    for multi_start in [false, true] {
+        let config = ControllerConfig {
+            multi_start,
+            budget_us: Some(1e-3),
+            ..Default::default()
+        };
+        let mut controller = Controller::new(3, policy.action_box.clone(), config, 1);
+        controller.set_model(model.clone()).unwrap();
+        for step in 0..5 {
+            let s = [0.2 * step as f64, 0.0, 0.01];
+            let d = controller.act(&s, step, &mut a);
+            assert_eq!(d.source, ActionSource::Policy);
+            assert!(
+                d.out_of_time,
+                "multi_start {multi_start}, step {step}: {d:?}"
+            );
+            assert!(d.evaluations <= 3, "{d:?}");
+            assert!(a.iter().zip(&policy.action_box.lo).all(|(x, l)| x >= l));
+            assert!(a.iter().zip(&policy.action_box.hi).all(|(x, h)| x <= h));
+        }
+    }
+}
+
+#[test]
+fn the_vectorised_q_matches_the_scalar_code_on_a_learned_robot_model() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml");
+    let config: pvi::learn::RunConfig =
+        pvi::config::load(&path, &["episodes.count=2".into()]).unwrap();
+    let model = pvi::learn::learn(&config, 3, |_| {})
+        .unwrap()
+        .model
+        .unwrap();
+    let stages = model.policy.as_ref().unwrap().plan.stage_count();
+    let mut ws = QWorkspace::new(&model.dynamics);
+    let (mut g, mut h) = ([0.0; 3], [0.0; 3]);
+    for step in 0..stages {
+        let q = model.action_value(step).unwrap();
+        for i in 0..50 {
+            let t = i as f64 / 50.0;
+            let s = [t, 0.01 * t, -0.02, 0.3 * t, 0.01, -0.05 * t];
+            let a = [3000.0 * (t - 0.5), 1500.0 * t, -800.0];
+            let want = q.eval_with_gradient_scalar(&s, &a, &mut ws, &mut g);
+            let got = q.eval_with_gradient(&s, &a, &mut ws, &mut h);
+            assert!(
+                (got - want).abs() <= 1e-9 * want.abs().max(1e-6),
+                "step {step}: Q {got} vs {want}"
+            );
+            let big = g.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
+            for c in 0..3 {
+                assert!(
+                    (h[c] - g[c]).abs() <= 1e-9 * big,
+                    "step {step}: dQ/da {h:?} vs {g:?}"
+                );
+            }
+        }
+    }
+}

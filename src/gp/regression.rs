@@ -116,6 +116,12 @@ impl Gp {
         &self.kernel
     }
 
+    /// Row `i` of the lower Cholesky factor `L` of `K + σn² I` (its `i + 1` values up to the
+    /// diagonal).
+    pub fn factor_row(&self, i: usize) -> &[f64] {
+        &self.chol_rows[i * (i + 1) / 2..i * (i + 1) / 2 + i + 1]
+    }
+
     /// Log marginal likelihood of the training data under these hyperparameters.
     pub fn log_marginal_likelihood(&self) -> f64 {
         self.log_marginal_likelihood

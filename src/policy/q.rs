@@ -113,4 +113,46 @@ impl ActionValue<'_> {
         }
         q
     }
+
+    /// [`Self::eval_with_gradient`] through the plain scalar code of the dynamics predictions
+    /// and the expectations (the reference the vectorised path is tested and benchmarked
+    /// against).
+    pub fn eval_with_gradient_scalar(
+        &self,
+        s: &[f64],
+        a: &[f64],
+        ws: &mut QWorkspace,
+        grad: &mut [f64],
+    ) -> f64 {
+        let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
+        self.dynamics.predict_with_action_gradient_scalar(
+            s,
+            a,
+            &mut ws.dynamics,
+            &mut ws.mean,
+            &mut ws.var,
+            &mut ws.d_mean,
+            &mut ws.d_var,
+        );
+        let mut q = self
+            .reward
+            .expect_scalar(&ws.mean, &ws.var, &mut ws.dq_dmean, &mut ws.dq_dvar);
+        if let Some(value) = self.value {
+            q += self.gamma
+                * value.expect_scalar(&ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
+            for j in 0..ds {
+                ws.dq_dmean[j] += self.gamma * ws.tmp_mean[j];
+                ws.dq_dvar[j] += self.gamma * ws.tmp_var[j];
+            }
+        }
+        for (c, g) in grad.iter_mut().enumerate().take(da) {
+            let mut acc = 0.0;
+            for j in 0..ds {
+                acc +=
+                    ws.dq_dmean[j] * ws.d_mean[j * da + c] + ws.dq_dvar[j] * ws.d_var[j * da + c];
+            }
+            *g = acc;
+        }
+        q
+    }
 }

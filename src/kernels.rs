@@ -1,0 +1,1053 @@
+//! Vectorised kernels of the policy's query path: a polynomial `exp`, the two passes of a sum
+//! of squared-exponential bumps under a Gaussian, the GP kernel vector with its input
+//! gradient, a lower-triangular matrix-vector product and the nearest-point scan.
+//!
+//! Data are laid out by column (structure of arrays): column `j` of `k` holds coordinate `j` of
+//! every point, padded with zeros to a multiple of [`LANES`]. The loops run over blocks of
+//! [`LANES`] points with one accumulator per lane, written so the compiler vectorises them, and
+//! are compiled for the best instruction set found at run time (`pulp`'s dispatch: AVX2 + FMA
+//! on x86-64 when present, NEON on aarch64, plain code elsewhere); the kernels with `exp` and
+//! the moment pass also have explicit AVX-512 and AVX2 versions, chosen at run time (the
+//! compiler does not vectorise the polynomial `exp` well by itself). The same binary runs on
+//! any x86-64 and aarch64. Results agree with plain scalar code to rounding (tests:
+//! `tests/kernels.rs` and the unit tests here); nothing allocates.
+
+use std::sync::OnceLock;
+
+/// Points per block (one vector of 8 `f64`, or two or four narrower ones).
+pub const LANES: usize = 8;
+
+type Block = [f64; LANES];
+
+/// `n` rounded up to a whole number of blocks.
+pub fn padded_len(n: usize) -> usize {
+    n.div_ceil(LANES) * LANES
+}
+
+/// The column layout of `rows` (row-major, `k` values per row): `k` columns of
+/// [`padded_len`]`(n)` values each, zero past the last row.
+pub fn to_columns(rows: &[f64], k: usize) -> Vec<f64> {
+    let n = rows.len().checked_div(k).unwrap_or(0);
+    let np = padded_len(n);
+    let mut cols = vec![0.0; k * np];
+    for (i, row) in rows.chunks_exact(k).enumerate() {
+        for (j, v) in row.iter().enumerate() {
+            cols[j * np + i] = *v;
+        }
+    }
+    cols
+}
+
+/// The instruction set chosen once per process.
+fn arch() -> pulp::Arch {
+    static ARCH: OnceLock<pulp::Arch> = OnceLock::new();
+    *ARCH.get_or_init(pulp::Arch::new)
+}
+
+/// Whether the explicit AVX2 + FMA kernels can run on this CPU (checked once).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn has_avx2_fma() -> bool {
+    static HAS: OnceLock<bool> = OnceLock::new();
+    *HAS.get_or_init(|| pulp::x86::V3::try_new().is_some())
+}
+
+/// Whether the explicit AVX-512 kernels can run on this CPU (checked once).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn has_avx512() -> bool {
+    static HAS: OnceLock<bool> = OnceLock::new();
+    *HAS.get_or_init(|| {
+        std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
+    })
+}
+
+/// Runs `f` compiled for the instruction set found at run time.
+#[inline(always)]
+fn dispatch<R>(f: impl FnOnce() -> R) -> R {
+    arch().dispatch(f)
+}
+
+/// `exp(x)` lane by lane, to about 2 ulp; 0 below −708 (where `exp` leaves the normal range),
+/// NaN for NaN. Range reduction `x = k ln 2 + r`, `|r| ≤ ln 2 / 2`, and a degree-12 Taylor
+/// polynomial (its truncation error is below 2e-16 relative).
+#[inline(always)]
+pub fn exp_block(x: Block) -> Block {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // ln 2 split so that k · LN2_HI is exact for |k| < 2^11.
+    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // 1.5 · 2^52: adding it rounds to an integer held in the low mantissa bits.
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    const C: [f64; 13] = [
+        1.0,
+        1.0,
+        1.0 / 2.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+    ];
+    let mut out = [0.0; LANES];
+    for l in 0..LANES {
+        let xl = x[l];
+        // NaN fails both comparisons and passes through.
+        let xc = if xl < -708.0 {
+            -708.0
+        } else if xl > 709.0 {
+            709.0
+        } else {
+            xl
+        };
+        let t = xc.mul_add(LOG2E, SHIFT);
+        let k = t - SHIFT;
+        let r = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, xc));
+        let mut p = C[12];
+        for c in C[..12].iter().rev() {
+            p = p.mul_add(r, *c);
+        }
+        // 2^k from the integer in t's low bits: (k + 1023) << 52.
+        let scale = f64::from_bits(t.to_bits().wrapping_add(1023) << 52);
+        out[l] = if xl < -708.0 { 0.0 } else { p * scale };
+    }
+    out
+}
+
+/// `exp(x)` by [`exp_block`] for one value (tests and tails).
+pub fn exp(x: f64) -> f64 {
+    exp_block([x; LANES])[0]
+}
+
+#[inline(always)]
+fn load(s: &[f64], at: usize) -> Block {
+    let mut b = [0.0; LANES];
+    b.copy_from_slice(&s[at..at + LANES]);
+    b
+}
+
+/// A block of `s` from `at`, zero past `s`'s end.
+#[inline(always)]
+fn load_partial(s: &[f64], at: usize) -> Block {
+    let mut b = [0.0; LANES];
+    let end = s.len().min(at + LANES);
+    if at < end {
+        b[..end - at].copy_from_slice(&s[at..end]);
+    }
+    b
+}
+
+/// Kernel values of a sum of SE bumps under a Gaussian, and their weighted totals.
+///
+/// For `n` centres in column layout `cols` (`k` columns of `padded_len(n)`), writes
+/// `q_i = exp(−½ Σ_j p_j (c_ij − m_j)²)` into `q` (length `padded_len(n)`, zero past `n`) and
+/// returns `[Σ b_i q_i, Σ v_i q_i, Σ q_i]` (`b` padded, `v` of length `n` or empty).
+pub fn se_kernel_pass(
+    cols: &[f64],
+    n: usize,
+    m: &[f64],
+    p: &[f64],
+    b: &[f64],
+    v: &[f64],
+    q: &mut [f64],
+) -> [f64; 3] {
+    let np = padded_len(n);
+    assert!(
+        cols.len() >= m.len() * np && b.len() >= np && q.len() >= np && p.len() >= m.len(),
+        "se_kernel_pass: buffers shorter than the padded length"
+    );
+    assert!(v.is_empty() || v.len() >= n);
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
+        return unsafe { avx512::se_kernel_pass(cols, n, m, p, b, v, q) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
+        return unsafe { avx2::se_kernel_pass(cols, n, m, p, b, v, q) };
+    }
+    dispatch(
+        #[inline(always)]
+        || se_kernel_pass_body(cols, n, m, p, b, v, q),
+    )
+}
+
+#[inline(always)]
+fn se_kernel_pass_body(
+    cols: &[f64],
+    n: usize,
+    m: &[f64],
+    p: &[f64],
+    b: &[f64],
+    v: &[f64],
+    q: &mut [f64],
+) -> [f64; 3] {
+    let np = padded_len(n);
+    let k = m.len();
+    debug_assert!(cols.len() >= k * np && b.len() >= np && q.len() >= np && p.len() >= k);
+    let (mut tb, mut tv, mut tq) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
+    let with_v = !v.is_empty();
+    for at in (0..np).step_by(LANES) {
+        let mut r = [0.0; LANES];
+        for j in 0..k {
+            let c = load(&cols[j * np..], at);
+            let (mj, pj) = (m[j], p[j]);
+            for l in 0..LANES {
+                let d = c[l] - mj;
+                r[l] = (d * d).mul_add(pj, r[l]);
+            }
+        }
+        for x in r.iter_mut() {
+            *x *= -0.5;
+        }
+        let mut e = exp_block(r);
+        if at + LANES > n {
+            for (l, x) in e.iter_mut().enumerate() {
+                if at + l >= n {
+                    *x = 0.0;
+                }
+            }
+        }
+        let bb = load(b, at);
+        let vb = if !with_v {
+            [0.0; LANES]
+        } else if at + LANES <= n {
+            load(v, at)
+        } else {
+            load_partial(&v[..n], at)
+        };
+        for l in 0..LANES {
+            tb[l] = bb[l].mul_add(e[l], tb[l]);
+            tv[l] = vb[l].mul_add(e[l], tv[l]);
+            tq[l] += e[l];
+        }
+        q[at..at + LANES].copy_from_slice(&e);
+    }
+    [sum_lanes(tb), sum_lanes(tv), sum_lanes(tq)]
+}
+
+/// The moments of combined weights `u_i = (α_b b_i + α_v v_i + α_1) q_i` (with `q` from
+/// [`se_kernel_pass`]): writes `first[j] = Σ_i u_i (c_ij − m_j)` and
+/// `second[j] = Σ_i u_i (c_ij − m_j)²` for the `m.len()` dimensions. `q` is overwritten by `u`.
+#[allow(clippy::too_many_arguments)]
+pub fn se_moment_pass(
+    cols: &[f64],
+    n: usize,
+    m: &[f64],
+    b: &[f64],
+    v: &[f64],
+    alpha: [f64; 3],
+    q: &mut [f64],
+    first: &mut [f64],
+    second: &mut [f64],
+) {
+    let np = padded_len(n);
+    assert!(
+        cols.len() >= m.len() * np
+            && b.len() >= np
+            && q.len() >= np
+            && first.len() >= m.len()
+            && second.len() >= m.len(),
+        "se_moment_pass: buffers shorter than the padded length"
+    );
+    assert!(v.is_empty() || v.len() >= n);
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
+        return unsafe { avx512::se_moment_pass(cols, n, m, b, v, alpha, q, first, second) };
+    }
+    dispatch(
+        #[inline(always)]
+        || se_moment_pass_body(cols, n, m, b, v, alpha, q, first, second),
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn se_moment_pass_body(
+    cols: &[f64],
+    n: usize,
+    m: &[f64],
+    b: &[f64],
+    v: &[f64],
+    alpha: [f64; 3],
+    q: &mut [f64],
+    first: &mut [f64],
+    second: &mut [f64],
+) {
+    let np = padded_len(n);
+    let [ab, av, a1] = alpha;
+    let with_v = !v.is_empty() && av != 0.0;
+    for at in (0..np).step_by(LANES) {
+        let bb = load(b, at);
+        let vb = if !with_v {
+            [0.0; LANES]
+        } else if at + LANES <= n {
+            load(v, at)
+        } else {
+            load_partial(&v[..n], at)
+        };
+        let qb = load(q, at);
+        let mut u = [0.0; LANES];
+        for l in 0..LANES {
+            u[l] = ab.mul_add(bb[l], av.mul_add(vb[l], a1)) * qb[l];
+        }
+        q[at..at + LANES].copy_from_slice(&u);
+    }
+    for j in 0..m.len() {
+        let col = &cols[j * np..(j + 1) * np];
+        let mj = m[j];
+        let (mut f, mut g) = ([0.0; LANES], [0.0; LANES]);
+        for at in (0..np).step_by(LANES) {
+            let c = load(col, at);
+            let u = load(q, at);
+            for l in 0..LANES {
+                let d = c[l] - mj;
+                let ud = u[l] * d;
+                f[l] += ud;
+                g[l] = ud.mul_add(d, g[l]);
+            }
+        }
+        first[j] = sum_lanes(f);
+        second[j] = sum_lanes(g);
+    }
+}
+
+/// Sum of the lanes, in a fixed order.
+#[inline(always)]
+fn sum_lanes(x: Block) -> f64 {
+    let a = [x[0] + x[4], x[1] + x[5], x[2] + x[6], x[3] + x[7]];
+    (a[0] + a[2]) + (a[1] + a[3])
+}
+
+/// The GP kernel vector and what its gradients need, for `n` training inputs in column
+/// layout `cols` (`x.len()` columns of `padded_len(n)`).
+///
+/// Writes `k_i = σf² exp(−½ Σ_d (x_d − X_id)² / ℓ_d²)` into `kv` (zero past `n`) and returns
+/// `Σ_i k_i α_i` (`alpha` padded with zeros).
+pub fn gp_kernel_vector(
+    cols: &[f64],
+    n: usize,
+    x: &[f64],
+    inv_len2: &[f64],
+    signal_var: f64,
+    alpha: &[f64],
+    kv: &mut [f64],
+) -> f64 {
+    let np = padded_len(n);
+    assert!(
+        cols.len() >= x.len() * np
+            && alpha.len() >= np
+            && kv.len() >= np
+            && inv_len2.len() >= x.len(),
+        "gp_kernel_vector: buffers shorter than the padded length"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
+        return unsafe { avx512::gp_kernel_vector(cols, n, x, inv_len2, signal_var, alpha, kv) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
+        return unsafe { avx2::gp_kernel_vector(cols, n, x, inv_len2, signal_var, alpha, kv) };
+    }
+    dispatch(
+        #[inline(always)]
+        || {
+            let np = padded_len(n);
+            let mut mean = [0.0; LANES];
+            for at in (0..np).step_by(LANES) {
+                let mut r = [0.0; LANES];
+                for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+                    let c = load(&cols[j * np..], at);
+                    for l in 0..LANES {
+                        let d = xj - c[l];
+                        r[l] = (d * d).mul_add(*w, r[l]);
+                    }
+                }
+                for x in r.iter_mut() {
+                    *x *= -0.5;
+                }
+                let mut e = exp_block(r);
+                let a = load(alpha, at);
+                for l in 0..LANES {
+                    e[l] = if at + l < n { signal_var * e[l] } else { 0.0 };
+                    mean[l] = e[l].mul_add(a[l], mean[l]);
+                }
+                kv[at..at + LANES].copy_from_slice(&e);
+            }
+            sum_lanes(mean)
+        },
+    )
+}
+
+/// `out = M x` for a triangular `n × n` matrix `M` stored by column in `mat` (`n` columns of
+/// `padded_len(n)` values, zero outside the triangle): lower (`lower`, column `c` is zero
+/// above row `c`) or upper (column `c` is zero below row `c`). `x` and `out` are padded;
+/// returns `|out|²`. Each block of `out` is summed in registers over the columns that reach it.
+pub fn tri_matvec(mat: &[f64], n: usize, lower: bool, x: &[f64], out: &mut [f64]) -> f64 {
+    let np = padded_len(n);
+    assert!(
+        mat.len() >= n * np && x.len() >= n && out.len() >= np,
+        "tri_matvec: buffers shorter than the padded length"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
+        return unsafe { avx512::tri_matvec(mat, n, lower, x, out) };
+    }
+    dispatch(
+        #[inline(always)]
+        || {
+            let mut sq = [0.0; LANES];
+            for at in (0..np).step_by(LANES) {
+                let cols = if lower { 0..n.min(at + LANES) } else { at..n };
+                let mut acc = [0.0; LANES];
+                for c in cols {
+                    let col = load(&mat[c * np..], at);
+                    let xc = x[c];
+                    for l in 0..LANES {
+                        acc[l] = col[l].mul_add(xc, acc[l]);
+                    }
+                }
+                for l in 0..LANES {
+                    sq[l] = acc[l].mul_add(acc[l], sq[l]);
+                }
+                out[at..at + LANES].copy_from_slice(&acc);
+            }
+            sum_lanes(sq)
+        },
+    )
+}
+
+/// `(Σ_i k_i α_i (x − X_i), Σ_i k_i w_i (x − X_i))` over one input column `col` of `n`
+/// training inputs (padded slices): the sums behind a GP's input gradients.
+pub fn gradient_sums(
+    col: &[f64],
+    n: usize,
+    x: f64,
+    k: &[f64],
+    alpha: &[f64],
+    w: &[f64],
+) -> (f64, f64) {
+    dispatch(
+        #[inline(always)]
+        || {
+            let np = padded_len(n);
+            let (mut sa, mut sw) = ([0.0; LANES], [0.0; LANES]);
+            for at in (0..np).step_by(LANES) {
+                let (c, kb, ab, wb) = (load(col, at), load(k, at), load(alpha, at), load(w, at));
+                for l in 0..LANES {
+                    let kd = kb[l] * (x - c[l]);
+                    sa[l] = kd.mul_add(ab[l], sa[l]);
+                    sw[l] = kd.mul_add(wb[l], sw[l]);
+                }
+            }
+            (sum_lanes(sa), sum_lanes(sw))
+        },
+    )
+}
+
+/// Index of the point nearest to `s` in the metric `Σ_j ((s_j − c_ij) · ℓ_j⁻¹)²`, for `n ≥ 1`
+/// points in column layout: the first of equally near points, as a scan in index order finds
+/// (the distances are computed with the same operations as that scan, so the answer is the
+/// same).
+pub fn nearest(cols: &[f64], n: usize, s: &[f64], inv_lengthscales: &[f64]) -> usize {
+    let np = padded_len(n);
+    assert!(
+        cols.len() >= s.len() * np && inv_lengthscales.len() >= s.len(),
+        "nearest: buffers shorter than the padded length"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
+        return unsafe { avx512::nearest(cols, n, s, inv_lengthscales) };
+    }
+    dispatch(
+        #[inline(always)]
+        || {
+            let np = padded_len(n);
+            let mut best = [f64::INFINITY; LANES];
+            let mut best_i = [0usize; LANES];
+            for at in (0..np).step_by(LANES) {
+                let mut r = [0.0; LANES];
+                for (j, (sj, lj)) in s.iter().zip(inv_lengthscales).enumerate() {
+                    let c = load(&cols[j * np..], at);
+                    for l in 0..LANES {
+                        let d = (sj - c[l]) * lj;
+                        r[l] += d * d;
+                    }
+                }
+                for l in 0..LANES {
+                    if r[l] < best[l] && at + l < n {
+                        best[l] = r[l];
+                        best_i[l] = at + l;
+                    }
+                }
+            }
+            let mut out = (f64::INFINITY, usize::MAX);
+            for l in 0..LANES {
+                if best[l] < out.0 || (best[l] == out.0 && best_i[l] < out.1) {
+                    out = (best[l], best_i[l]);
+                }
+            }
+            if out.1 == usize::MAX {
+                0
+            } else {
+                out.1
+            }
+        },
+    )
+}
+
+/// The kernels that need `exp`, in explicit AVX2 + FMA (the compiler does not vectorise the
+/// polynomial `exp` of the portable code): the same algorithm as [`exp_block`], four lanes at
+/// a time.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{padded_len, LANES};
+    use std::arch::x86_64::*;
+
+    /// [`super::exp_block`] on four lanes.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn exp4(x: __m256d) -> __m256d {
+        const C: [f64; 13] = [
+            1.0,
+            1.0,
+            1.0 / 2.0,
+            1.0 / 6.0,
+            1.0 / 24.0,
+            1.0 / 120.0,
+            1.0 / 720.0,
+            1.0 / 5_040.0,
+            1.0 / 40_320.0,
+            1.0 / 362_880.0,
+            1.0 / 3_628_800.0,
+            1.0 / 39_916_800.0,
+            1.0 / 479_001_600.0,
+        ];
+        let lo = _mm256_set1_pd(-708.0);
+        let hi = _mm256_set1_pd(709.0);
+        let shift = _mm256_set1_pd(6_755_399_441_055_744.0);
+        // NaN: the comparisons are false and the NaN passes through the blends.
+        let under = _mm256_cmp_pd::<_CMP_LT_OQ>(x, lo);
+        let xc = _mm256_blendv_pd(x, lo, under);
+        let xc = _mm256_blendv_pd(xc, hi, _mm256_cmp_pd::<_CMP_GT_OQ>(xc, hi));
+        let t = _mm256_fmadd_pd(xc, _mm256_set1_pd(std::f64::consts::LOG2_E), shift);
+        let k = _mm256_sub_pd(t, shift);
+        let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(6.931_471_803_691_238_2e-1), xc);
+        let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(1.908_214_929_270_587_7e-10), r);
+        let mut p = _mm256_set1_pd(C[12]);
+        for c in C[..12].iter().rev() {
+            p = _mm256_fmadd_pd(p, r, _mm256_set1_pd(*c));
+        }
+        let bits = _mm256_slli_epi64::<52>(_mm256_add_epi64(
+            _mm256_castpd_si256(t),
+            _mm256_set1_epi64x(1023),
+        ));
+        let y = _mm256_mul_pd(p, _mm256_castsi256_pd(bits));
+        _mm256_blendv_pd(y, _mm256_setzero_pd(), under)
+    }
+
+    /// Lanes `at..at + 4` that are below `n`, as a blend mask.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn live(at: usize, n: usize) -> __m256d {
+        let idx = _mm256_setr_pd(0.0, 1.0, 2.0, 3.0);
+        let left = _mm256_set1_pd(n as f64 - at as f64);
+        _mm256_cmp_pd::<_CMP_LT_OQ>(idx, left)
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn hsum(x: __m256d) -> f64 {
+        let mut a = [0.0; 4];
+        // SAFETY: `a` holds four f64.
+        unsafe { _mm256_storeu_pd(a.as_mut_ptr(), x) };
+        (a[0] + a[2]) + (a[1] + a[3])
+    }
+
+    /// [`super::se_kernel_pass`]. Safety: AVX2 and FMA present; `cols` holds `m.len()` columns
+    /// of `padded_len(n)`, `b` and `q` at least `padded_len(n)` values, `v` empty or `n`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn se_kernel_pass(
+        cols: &[f64],
+        n: usize,
+        m: &[f64],
+        p: &[f64],
+        b: &[f64],
+        v: &[f64],
+        q: &mut [f64],
+    ) -> [f64; 3] {
+        let np = padded_len(n);
+        let k = m.len();
+        let half = _mm256_set1_pd(-0.5);
+        let (mut tb, mut tv, mut tq) = (
+            _mm256_setzero_pd(),
+            _mm256_setzero_pd(),
+            _mm256_setzero_pd(),
+        );
+        let mut vtail = [0.0; LANES];
+        for at in (0..np).step_by(4) {
+            let mut r = _mm256_setzero_pd();
+            for j in 0..k {
+                // SAFETY: at + 4 <= np and column j has np values.
+                let c = unsafe { _mm256_loadu_pd(cols.as_ptr().add(j * np + at)) };
+                let d = _mm256_sub_pd(c, _mm256_set1_pd(m[j]));
+                r = _mm256_fmadd_pd(_mm256_mul_pd(d, d), _mm256_set1_pd(p[j]), r);
+            }
+            let mut e = exp4(_mm256_mul_pd(r, half));
+            if at + 4 > n {
+                e = _mm256_and_pd(e, live(at, n));
+            }
+            // SAFETY: b and q hold np values.
+            let bb = unsafe { _mm256_loadu_pd(b.as_ptr().add(at)) };
+            tb = _mm256_fmadd_pd(bb, e, tb);
+            tq = _mm256_add_pd(tq, e);
+            if !v.is_empty() {
+                let vb = if at + 4 <= n {
+                    // SAFETY: at + 4 <= n <= v.len().
+                    unsafe { _mm256_loadu_pd(v.as_ptr().add(at)) }
+                } else {
+                    vtail[..4].iter_mut().for_each(|x| *x = 0.0);
+                    vtail[..n - at].copy_from_slice(&v[at..n]);
+                    // SAFETY: vtail holds at least four values.
+                    unsafe { _mm256_loadu_pd(vtail.as_ptr()) }
+                };
+                tv = _mm256_fmadd_pd(vb, e, tv);
+            }
+            // SAFETY: q holds np values.
+            unsafe { _mm256_storeu_pd(q.as_mut_ptr().add(at), e) };
+        }
+        [hsum(tb), hsum(tv), hsum(tq)]
+    }
+
+    /// [`super::gp_kernel_vector`]. Safety: AVX2 and FMA present; `cols` holds `x.len()`
+    /// columns of `padded_len(n)`, `alpha` and `kv` at least `padded_len(n)` values.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn gp_kernel_vector(
+        cols: &[f64],
+        n: usize,
+        x: &[f64],
+        inv_len2: &[f64],
+        signal_var: f64,
+        alpha: &[f64],
+        kv: &mut [f64],
+    ) -> f64 {
+        let np = padded_len(n);
+        let half = _mm256_set1_pd(-0.5);
+        let sv = _mm256_set1_pd(signal_var);
+        let mut mean = _mm256_setzero_pd();
+        for at in (0..np).step_by(4) {
+            let mut r = _mm256_setzero_pd();
+            for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+                // SAFETY: at + 4 <= np and column j has np values.
+                let c = unsafe { _mm256_loadu_pd(cols.as_ptr().add(j * np + at)) };
+                let d = _mm256_sub_pd(_mm256_set1_pd(*xj), c);
+                r = _mm256_fmadd_pd(_mm256_mul_pd(d, d), _mm256_set1_pd(*w), r);
+            }
+            let mut e = _mm256_mul_pd(sv, exp4(_mm256_mul_pd(r, half)));
+            if at + 4 > n {
+                e = _mm256_and_pd(e, live(at, n));
+            }
+            // SAFETY: alpha and kv hold np values.
+            let a = unsafe { _mm256_loadu_pd(alpha.as_ptr().add(at)) };
+            mean = _mm256_fmadd_pd(e, a, mean);
+            unsafe { _mm256_storeu_pd(kv.as_mut_ptr().add(at), e) };
+        }
+        hsum(mean)
+    }
+}
+
+/// The SE-sum passes and the GP kernel vector in explicit AVX-512 (eight lanes, one block per
+/// register): the same algorithms as the portable code.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{padded_len, LANES};
+    use std::arch::x86_64::*;
+
+    /// [`super::exp_block`] on eight lanes.
+    #[inline]
+    #[target_feature(enable = "avx512f,fma")]
+    fn exp8(x: __m512d) -> __m512d {
+        const C: [f64; 13] = [
+            1.0,
+            1.0,
+            1.0 / 2.0,
+            1.0 / 6.0,
+            1.0 / 24.0,
+            1.0 / 120.0,
+            1.0 / 720.0,
+            1.0 / 5_040.0,
+            1.0 / 40_320.0,
+            1.0 / 362_880.0,
+            1.0 / 3_628_800.0,
+            1.0 / 39_916_800.0,
+            1.0 / 479_001_600.0,
+        ];
+        let lo = _mm512_set1_pd(-708.0);
+        let hi = _mm512_set1_pd(709.0);
+        let shift = _mm512_set1_pd(6_755_399_441_055_744.0);
+        // NaN: the comparisons are false and the NaN passes through the blends.
+        let under = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(x, lo);
+        let xc = _mm512_mask_blend_pd(under, x, lo);
+        let over = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(xc, hi);
+        let xc = _mm512_mask_blend_pd(over, xc, hi);
+        let t = _mm512_fmadd_pd(xc, _mm512_set1_pd(std::f64::consts::LOG2_E), shift);
+        let k = _mm512_sub_pd(t, shift);
+        let r = _mm512_fnmadd_pd(k, _mm512_set1_pd(6.931_471_803_691_238_2e-1), xc);
+        let r = _mm512_fnmadd_pd(k, _mm512_set1_pd(1.908_214_929_270_587_7e-10), r);
+        let mut p = _mm512_set1_pd(C[12]);
+        for c in C[..12].iter().rev() {
+            p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(*c));
+        }
+        let bits = _mm512_slli_epi64::<52>(_mm512_add_epi64(
+            _mm512_castpd_si512(t),
+            _mm512_set1_epi64(1023),
+        ));
+        let y = _mm512_mul_pd(p, _mm512_castsi512_pd(bits));
+        _mm512_mask_blend_pd(under, y, _mm512_setzero_pd())
+    }
+
+    /// The lanes of the block at `at` that are below `n`.
+    #[inline(always)]
+    fn live(at: usize, n: usize) -> __mmask8 {
+        if at + LANES <= n {
+            0xff
+        } else {
+            ((1u16 << (n - at)) - 1) as u8
+        }
+    }
+
+    /// [`super::se_kernel_pass`]. Safety: AVX-512F and FMA present; `cols` holds `m.len()`
+    /// columns of `padded_len(n)`, `b` and `q` at least `padded_len(n)` values, `v` empty or `n`.
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn se_kernel_pass(
+        cols: &[f64],
+        n: usize,
+        m: &[f64],
+        p: &[f64],
+        b: &[f64],
+        v: &[f64],
+        q: &mut [f64],
+    ) -> [f64; 3] {
+        let np = padded_len(n);
+        let k = m.len();
+        let half = _mm512_set1_pd(-0.5);
+        let (mut tb, mut tv, mut tq) = (
+            _mm512_setzero_pd(),
+            _mm512_setzero_pd(),
+            _mm512_setzero_pd(),
+        );
+        for at in (0..np).step_by(LANES) {
+            let mut r = _mm512_setzero_pd();
+            for j in 0..k {
+                // SAFETY: at + 8 <= np and column j has np values.
+                let c = unsafe { _mm512_loadu_pd(cols.as_ptr().add(j * np + at)) };
+                let d = _mm512_sub_pd(c, _mm512_set1_pd(m[j]));
+                r = _mm512_fmadd_pd(_mm512_mul_pd(d, d), _mm512_set1_pd(p[j]), r);
+            }
+            let live = live(at, n);
+            let e = _mm512_maskz_mov_pd(live, exp8(_mm512_mul_pd(r, half)));
+            // SAFETY: b and q hold np values; the masked load reads v only below n.
+            let bb = unsafe { _mm512_loadu_pd(b.as_ptr().add(at)) };
+            tb = _mm512_fmadd_pd(bb, e, tb);
+            tq = _mm512_add_pd(tq, e);
+            if !v.is_empty() {
+                let vb = unsafe { _mm512_maskz_loadu_pd(live, v.as_ptr().add(at)) };
+                tv = _mm512_fmadd_pd(vb, e, tv);
+            }
+            unsafe { _mm512_storeu_pd(q.as_mut_ptr().add(at), e) };
+        }
+        [
+            _mm512_reduce_add_pd(tb),
+            _mm512_reduce_add_pd(tv),
+            _mm512_reduce_add_pd(tq),
+        ]
+    }
+
+    /// [`super::se_moment_pass`]. Safety: as [`se_kernel_pass`], and `first`, `second` hold
+    /// `m.len()` values.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn se_moment_pass(
+        cols: &[f64],
+        n: usize,
+        m: &[f64],
+        b: &[f64],
+        v: &[f64],
+        alpha: [f64; 3],
+        q: &mut [f64],
+        first: &mut [f64],
+        second: &mut [f64],
+    ) {
+        let np = padded_len(n);
+        let [ab, av, a1] = alpha;
+        let (ab, av, a1) = (_mm512_set1_pd(ab), _mm512_set1_pd(av), _mm512_set1_pd(a1));
+        let with_v = !v.is_empty();
+        for at in (0..np).step_by(LANES) {
+            // SAFETY: b and q hold np values; the masked load reads v only below n.
+            let bb = unsafe { _mm512_loadu_pd(b.as_ptr().add(at)) };
+            let vb = if with_v {
+                unsafe { _mm512_maskz_loadu_pd(live(at, n), v.as_ptr().add(at)) }
+            } else {
+                _mm512_setzero_pd()
+            };
+            let qb = unsafe { _mm512_loadu_pd(q.as_ptr().add(at)) };
+            let u = _mm512_mul_pd(_mm512_fmadd_pd(ab, bb, _mm512_fmadd_pd(av, vb, a1)), qb);
+            unsafe { _mm512_storeu_pd(q.as_mut_ptr().add(at), u) };
+        }
+        for j in 0..m.len() {
+            let mj = _mm512_set1_pd(m[j]);
+            let (mut f, mut g) = (_mm512_setzero_pd(), _mm512_setzero_pd());
+            for at in (0..np).step_by(LANES) {
+                // SAFETY: column j and q hold np values.
+                let c = unsafe { _mm512_loadu_pd(cols.as_ptr().add(j * np + at)) };
+                let u = unsafe { _mm512_loadu_pd(q.as_ptr().add(at)) };
+                let d = _mm512_sub_pd(c, mj);
+                let ud = _mm512_mul_pd(u, d);
+                f = _mm512_add_pd(f, ud);
+                g = _mm512_fmadd_pd(ud, d, g);
+            }
+            first[j] = _mm512_reduce_add_pd(f);
+            second[j] = _mm512_reduce_add_pd(g);
+        }
+    }
+
+    /// [`super::tri_matvec`]. Safety: AVX-512F and FMA present; `mat` holds `n` columns of
+    /// `padded_len(n)`, `x` at least `n` values and `out` `padded_len(n)`.
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn tri_matvec(
+        mat: &[f64],
+        n: usize,
+        lower: bool,
+        x: &[f64],
+        out: &mut [f64],
+    ) -> f64 {
+        let np = padded_len(n);
+        let mut sq = _mm512_setzero_pd();
+        for at in (0..np).step_by(LANES) {
+            let cols = if lower { 0..n.min(at + LANES) } else { at..n };
+            let (mut a0, mut a1) = (_mm512_setzero_pd(), _mm512_setzero_pd());
+            let mut c = cols.start;
+            // Two accumulators hide the FMA latency.
+            while c + 1 < cols.end {
+                // SAFETY: columns c and c + 1 hold np values, at + 8 <= np.
+                let m0 = unsafe { _mm512_loadu_pd(mat.as_ptr().add(c * np + at)) };
+                let m1 = unsafe { _mm512_loadu_pd(mat.as_ptr().add((c + 1) * np + at)) };
+                a0 = _mm512_fmadd_pd(m0, _mm512_set1_pd(x[c]), a0);
+                a1 = _mm512_fmadd_pd(m1, _mm512_set1_pd(x[c + 1]), a1);
+                c += 2;
+            }
+            if c < cols.end {
+                let m0 = unsafe { _mm512_loadu_pd(mat.as_ptr().add(c * np + at)) };
+                a0 = _mm512_fmadd_pd(m0, _mm512_set1_pd(x[c]), a0);
+            }
+            let acc = _mm512_add_pd(a0, a1);
+            sq = _mm512_fmadd_pd(acc, acc, sq);
+            // SAFETY: out holds np values.
+            unsafe { _mm512_storeu_pd(out.as_mut_ptr().add(at), acc) };
+        }
+        _mm512_reduce_add_pd(sq)
+    }
+
+    /// [`super::nearest`] (the same operations per distance, no FMA, so the same answer).
+    /// Safety: AVX-512F present; `cols` holds `s.len()` columns of `padded_len(n)`.
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn nearest(cols: &[f64], n: usize, s: &[f64], inv_l: &[f64]) -> usize {
+        let np = padded_len(n);
+        let mut best = _mm512_set1_pd(f64::INFINITY);
+        let mut best_i = _mm512_setzero_pd();
+        let mut idx = _mm512_setr_pd(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let step = _mm512_set1_pd(LANES as f64);
+        for at in (0..np).step_by(LANES) {
+            let mut r = _mm512_setzero_pd();
+            for (j, (sj, lj)) in s.iter().zip(inv_l).enumerate() {
+                // SAFETY: at + 8 <= np and column j has np values.
+                let c = unsafe { _mm512_loadu_pd(cols.as_ptr().add(j * np + at)) };
+                let d = _mm512_mul_pd(_mm512_sub_pd(_mm512_set1_pd(*sj), c), _mm512_set1_pd(*lj));
+                r = _mm512_add_pd(r, _mm512_mul_pd(d, d));
+            }
+            let closer = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(r, best) & live(at, n);
+            best = _mm512_mask_blend_pd(closer, best, r);
+            best_i = _mm512_mask_blend_pd(closer, best_i, idx);
+            idx = _mm512_add_pd(idx, step);
+        }
+        let (mut b, mut bi) = ([0.0; LANES], [0.0; LANES]);
+        // SAFETY: both arrays hold eight f64.
+        unsafe {
+            _mm512_storeu_pd(b.as_mut_ptr(), best);
+            _mm512_storeu_pd(bi.as_mut_ptr(), best_i);
+        }
+        let mut out = (f64::INFINITY, f64::INFINITY);
+        for l in 0..LANES {
+            if b[l] < out.0 || (b[l] == out.0 && bi[l] < out.1) {
+                out = (b[l], bi[l]);
+            }
+        }
+        if out.1.is_finite() {
+            out.1 as usize
+        } else {
+            0
+        }
+    }
+
+    /// [`super::gp_kernel_vector`]. Safety: AVX-512F and FMA present; `cols` holds `x.len()`
+    /// columns of `padded_len(n)`, `alpha` and `kv` at least `padded_len(n)` values.
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn gp_kernel_vector(
+        cols: &[f64],
+        n: usize,
+        x: &[f64],
+        inv_len2: &[f64],
+        signal_var: f64,
+        alpha: &[f64],
+        kv: &mut [f64],
+    ) -> f64 {
+        let np = padded_len(n);
+        let half = _mm512_set1_pd(-0.5);
+        let sv = _mm512_set1_pd(signal_var);
+        let mut mean = _mm512_setzero_pd();
+        for at in (0..np).step_by(LANES) {
+            let mut r = _mm512_setzero_pd();
+            for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+                // SAFETY: at + 8 <= np and column j has np values.
+                let c = unsafe { _mm512_loadu_pd(cols.as_ptr().add(j * np + at)) };
+                let d = _mm512_sub_pd(_mm512_set1_pd(*xj), c);
+                r = _mm512_fmadd_pd(_mm512_mul_pd(d, d), _mm512_set1_pd(*w), r);
+            }
+            let e =
+                _mm512_maskz_mov_pd(live(at, n), _mm512_mul_pd(sv, exp8(_mm512_mul_pd(r, half))));
+            // SAFETY: alpha and kv hold np values.
+            let a = unsafe { _mm512_loadu_pd(alpha.as_ptr().add(at)) };
+            mean = _mm512_fmadd_pd(e, a, mean);
+            unsafe { _mm512_storeu_pd(kv.as_mut_ptr().add(at), e) };
+        }
+        _mm512_reduce_add_pd(mean)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_matches_std_to_a_few_ulp() {
+        let mut worst = 0.0f64;
+        let mut x = -708.0;
+        while x < 709.0 {
+            let (got, want) = (exp(x), x.exp());
+            worst = worst.max(((got - want) / want).abs());
+            x += 0.0137;
+        }
+        assert!(worst < 5e-16, "worst relative error {worst}");
+        assert_eq!(exp(0.0), 1.0);
+        assert_eq!(exp(-800.0), 0.0);
+        assert!(exp(f64::NAN).is_nan());
+        assert!(exp(f64::NEG_INFINITY) == 0.0);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_exp_matches_the_portable_one() {
+        if !has_avx2_fma() {
+            return;
+        }
+        let xs = [-800.0, -708.5, -700.0, -3.3, -0.2, -1e-9, 0.0];
+        let (cols, b) = (vec![0.0; LANES], vec![1.0; LANES]);
+        for x in xs {
+            // One centre at 0, mean 1, p = −2x: q = exp(x).
+            let mut q = vec![0.0; LANES];
+            let [t, _, _] = se_kernel_pass(&cols, 1, &[1.0], &[-2.0 * x], &b, &[], &mut q);
+            let want = exp_block([x; LANES])[0];
+            assert!(
+                t == want || (t - want).abs() <= 4e-16 * want,
+                "exp({x}): {t} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn columns_pad_with_zeros() {
+        let cols = to_columns(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2);
+        assert_eq!(cols.len(), 2 * LANES);
+        assert_eq!(&cols[..4], &[1.0, 3.0, 5.0, 0.0]);
+        assert_eq!(&cols[LANES..LANES + 4], &[2.0, 4.0, 6.0, 0.0]);
+    }
+
+    #[test]
+    fn nearest_finds_the_first_of_equal_points_like_a_scan() {
+        // Points 3 and 12 coincide; the scan's answer is 3.
+        let k = 2;
+        let mut rows: Vec<f64> = (0..20)
+            .flat_map(|i| [i as f64 * 0.3, (i as f64).sin()])
+            .collect();
+        rows[12 * k] = rows[3 * k];
+        rows[12 * k + 1] = rows[3 * k + 1];
+        let cols = to_columns(&rows, k);
+        let s = [rows[3 * k] + 1e-3, rows[3 * k + 1]];
+        assert_eq!(nearest(&cols, 20, &s, &[2.0, 0.5]), 3);
+        // The last point (in the padded tail block).
+        let s = [rows[19 * k], rows[19 * k + 1]];
+        assert_eq!(nearest(&cols, 20, &s, &[2.0, 0.5]), 19);
+    }
+
+    #[test]
+    fn triangular_products_match_substitution() {
+        // L⁻¹ of a small lower-triangular L by columns, checked against L · (L⁻¹ b) = b.
+        let n = 11;
+        let np = padded_len(n);
+        let l = |i: usize, j: usize| -> f64 {
+            if j > i {
+                0.0
+            } else if i == j {
+                2.0 + i as f64 * 0.1
+            } else {
+                ((i * 7 + j * 3) % 5) as f64 * 0.1 - 0.2
+            }
+        };
+        // Invert column by column by forward substitution.
+        let mut inv = vec![0.0; n * np];
+        for c in 0..n {
+            for i in c..n {
+                let mut acc = if i == c { 1.0 } else { 0.0 };
+                for j in c..i {
+                    acc -= l(i, j) * inv[c * np + j];
+                }
+                inv[c * np + i] = acc / l(i, i);
+            }
+        }
+        let mut b = vec![0.0; np];
+        for (i, x) in b.iter_mut().enumerate().take(n) {
+            *x = (i as f64 * 0.7).cos();
+        }
+        let mut v = vec![0.0; np];
+        let sq = tri_matvec(&inv, n, true, &b, &mut v);
+        for i in 0..n {
+            let lv: f64 = (0..n).map(|j| l(i, j) * v[j]).sum();
+            assert!((lv - b[i]).abs() < 1e-13, "row {i}: {lv} vs {}", b[i]);
+        }
+        assert!((sq - v.iter().map(|x| x * x).sum::<f64>()).abs() < 1e-13);
+        // The transpose, stored by column (the rows of L⁻¹).
+        let mut inv_t = vec![0.0; n * np];
+        for c in 0..n {
+            for i in 0..n {
+                inv_t[i * np + c] = inv[c * np + i];
+            }
+        }
+        let mut w = vec![0.0; np];
+        tri_matvec(&inv_t, n, false, &v, &mut w);
+        for i in 0..n {
+            let ltw: f64 = (0..n).map(|j| l(j, i) * w[j]).sum();
+            assert!((ltw - v[i]).abs() < 1e-13, "row {i}: {ltw} vs {}", v[i]);
+        }
+    }
+}
