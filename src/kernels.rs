@@ -68,48 +68,43 @@ fn dispatch<R>(f: impl FnOnce() -> R) -> R {
     arch().dispatch(f)
 }
 
+/// `ln 2` split so that `k · LN2_HI` is exact for `|k| < 2^11`, for the range reduction of `exp`.
+const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+/// 1.5 · 2^52: adding it rounds to an integer held in the low mantissa bits.
+const SHIFT: f64 = 6_755_399_441_055_744.0;
+/// Taylor coefficients `1 / i!` of `exp`, `i = 0..=12`.
+const EXP_C: [f64; 13] = [
+    1.0,
+    1.0,
+    1.0 / 2.0,
+    1.0 / 6.0,
+    1.0 / 24.0,
+    1.0 / 120.0,
+    1.0 / 720.0,
+    1.0 / 5_040.0,
+    1.0 / 40_320.0,
+    1.0 / 362_880.0,
+    1.0 / 3_628_800.0,
+    1.0 / 39_916_800.0,
+    1.0 / 479_001_600.0,
+];
+
 /// `exp(x)` lane by lane, to about 2 ulp; 0 below −708 (where `exp` leaves the normal range),
 /// NaN for NaN. Range reduction `x = k ln 2 + r`, `|r| ≤ ln 2 / 2`, and a degree-12 Taylor
 /// polynomial (its truncation error is below 2e-16 relative).
 #[inline(always)]
 pub fn exp_block(x: Block) -> Block {
-    const LOG2E: f64 = std::f64::consts::LOG2_E;
-    // ln 2 split so that k · LN2_HI is exact for |k| < 2^11.
-    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    // 1.5 · 2^52: adding it rounds to an integer held in the low mantissa bits.
-    const SHIFT: f64 = 6_755_399_441_055_744.0;
-    const C: [f64; 13] = [
-        1.0,
-        1.0,
-        1.0 / 2.0,
-        1.0 / 6.0,
-        1.0 / 24.0,
-        1.0 / 120.0,
-        1.0 / 720.0,
-        1.0 / 5_040.0,
-        1.0 / 40_320.0,
-        1.0 / 362_880.0,
-        1.0 / 3_628_800.0,
-        1.0 / 39_916_800.0,
-        1.0 / 479_001_600.0,
-    ];
     let mut out = [0.0; LANES];
     for l in 0..LANES {
         let xl = x[l];
-        // NaN fails both comparisons and passes through.
-        let xc = if xl < -708.0 {
-            -708.0
-        } else if xl > 709.0 {
-            709.0
-        } else {
-            xl
-        };
-        let t = xc.mul_add(LOG2E, SHIFT);
+        // clamp passes NaN through.
+        let xc = xl.clamp(-708.0, 709.0);
+        let t = xc.mul_add(std::f64::consts::LOG2_E, SHIFT);
         let k = t - SHIFT;
         let r = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, xc));
-        let mut p = C[12];
-        for c in C[..12].iter().rev() {
+        let mut p = EXP_C[12];
+        for c in EXP_C[..12].iter().rev() {
             p = p.mul_add(r, *c);
         }
         // 2^k from the integer in t's low bits: (k + 1023) << 52.
@@ -512,41 +507,26 @@ pub fn nearest(cols: &[f64], n: usize, s: &[f64], inv_lengthscales: &[f64]) -> u
 /// a time.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{padded_len, LANES};
+    use super::{padded_len, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
     use std::arch::x86_64::*;
 
     /// [`super::exp_block`] on four lanes.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn exp4(x: __m256d) -> __m256d {
-        const C: [f64; 13] = [
-            1.0,
-            1.0,
-            1.0 / 2.0,
-            1.0 / 6.0,
-            1.0 / 24.0,
-            1.0 / 120.0,
-            1.0 / 720.0,
-            1.0 / 5_040.0,
-            1.0 / 40_320.0,
-            1.0 / 362_880.0,
-            1.0 / 3_628_800.0,
-            1.0 / 39_916_800.0,
-            1.0 / 479_001_600.0,
-        ];
         let lo = _mm256_set1_pd(-708.0);
         let hi = _mm256_set1_pd(709.0);
-        let shift = _mm256_set1_pd(6_755_399_441_055_744.0);
+        let shift = _mm256_set1_pd(SHIFT);
         // NaN: the comparisons are false and the NaN passes through the blends.
         let under = _mm256_cmp_pd::<_CMP_LT_OQ>(x, lo);
         let xc = _mm256_blendv_pd(x, lo, under);
         let xc = _mm256_blendv_pd(xc, hi, _mm256_cmp_pd::<_CMP_GT_OQ>(xc, hi));
         let t = _mm256_fmadd_pd(xc, _mm256_set1_pd(std::f64::consts::LOG2_E), shift);
         let k = _mm256_sub_pd(t, shift);
-        let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(6.931_471_803_691_238_2e-1), xc);
-        let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(1.908_214_929_270_587_7e-10), r);
-        let mut p = _mm256_set1_pd(C[12]);
-        for c in C[..12].iter().rev() {
+        let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(LN2_HI), xc);
+        let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(LN2_LO), r);
+        let mut p = _mm256_set1_pd(EXP_C[12]);
+        for c in EXP_C[..12].iter().rev() {
             p = _mm256_fmadd_pd(p, r, _mm256_set1_pd(*c));
         }
         let bits = _mm256_slli_epi64::<52>(_mm256_add_epi64(
@@ -671,31 +651,16 @@ mod avx2 {
 /// register): the same algorithms as the portable code.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{padded_len, LANES};
+    use super::{padded_len, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
     use std::arch::x86_64::*;
 
     /// [`super::exp_block`] on eight lanes.
     #[inline]
     #[target_feature(enable = "avx512f,fma")]
     fn exp8(x: __m512d) -> __m512d {
-        const C: [f64; 13] = [
-            1.0,
-            1.0,
-            1.0 / 2.0,
-            1.0 / 6.0,
-            1.0 / 24.0,
-            1.0 / 120.0,
-            1.0 / 720.0,
-            1.0 / 5_040.0,
-            1.0 / 40_320.0,
-            1.0 / 362_880.0,
-            1.0 / 3_628_800.0,
-            1.0 / 39_916_800.0,
-            1.0 / 479_001_600.0,
-        ];
         let lo = _mm512_set1_pd(-708.0);
         let hi = _mm512_set1_pd(709.0);
-        let shift = _mm512_set1_pd(6_755_399_441_055_744.0);
+        let shift = _mm512_set1_pd(SHIFT);
         // NaN: the comparisons are false and the NaN passes through the blends.
         let under = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(x, lo);
         let xc = _mm512_mask_blend_pd(under, x, lo);
@@ -703,10 +668,10 @@ mod avx512 {
         let xc = _mm512_mask_blend_pd(over, xc, hi);
         let t = _mm512_fmadd_pd(xc, _mm512_set1_pd(std::f64::consts::LOG2_E), shift);
         let k = _mm512_sub_pd(t, shift);
-        let r = _mm512_fnmadd_pd(k, _mm512_set1_pd(6.931_471_803_691_238_2e-1), xc);
-        let r = _mm512_fnmadd_pd(k, _mm512_set1_pd(1.908_214_929_270_587_7e-10), r);
-        let mut p = _mm512_set1_pd(C[12]);
-        for c in C[..12].iter().rev() {
+        let r = _mm512_fnmadd_pd(k, _mm512_set1_pd(LN2_HI), xc);
+        let r = _mm512_fnmadd_pd(k, _mm512_set1_pd(LN2_LO), r);
+        let mut p = _mm512_set1_pd(EXP_C[12]);
+        for c in EXP_C[..12].iter().rev() {
             p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(*c));
         }
         let bits = _mm512_slli_epi64::<52>(_mm512_add_epi64(
