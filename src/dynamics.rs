@@ -150,8 +150,8 @@ pub struct DynamicsModel {
 }
 
 /// A GP's prediction data in the `kernels` layout: training inputs by column, `α` padded,
-/// and the inverse `L⁻¹` of its Cholesky factor by column, so the two triangular solves of a
-/// prediction become vectorised matrix-vector products.
+/// and its Cholesky factor `L` by column and by row, so the two triangular solves of a
+/// prediction sweep whole blocks (the same substitutions as the scalar code, vectorised).
 #[derive(Debug, Clone)]
 struct QueryGp {
     n: usize,
@@ -159,9 +159,9 @@ struct QueryGp {
     alpha: Vec<f64>,
     inv_len2: Vec<f64>,
     signal_var: f64,
-    inv_factor: Vec<f64>,
-    /// `L⁻ᵀ` by column (the rows of `L⁻¹`).
-    inv_factor_t: Vec<f64>,
+    factor_cols: Vec<f64>,
+    factor_rows: Vec<f64>,
+    inv_diag: Vec<f64>,
 }
 
 impl QueryGp {
@@ -170,33 +170,25 @@ impl QueryGp {
         let np = kernels::padded_len(n);
         let mut alpha = gp.alpha().as_slice().to_vec();
         alpha.resize(np, 0.0);
-        // L⁻¹ column by column: L x = e_c by forward substitution.
-        let mut inv_factor = vec![0.0; n * np];
-        for c in 0..n {
-            let col = &mut inv_factor[c * np..(c + 1) * np];
-            for i in c..n {
-                let row = gp.factor_row(i);
-                let mut acc = if i == c { 1.0 } else { 0.0 };
-                for j in c..i {
-                    acc -= row[j] * col[j];
-                }
-                col[i] = acc / row[i];
+        let (mut factor_cols, mut factor_rows) = (vec![0.0; n * np], vec![0.0; n * np]);
+        let mut inv_diag = vec![0.0; np];
+        for i in 0..n {
+            let row = gp.factor_row(i);
+            for (j, l) in row.iter().enumerate() {
+                factor_rows[i * np + j] = *l;
+                factor_cols[j * np + i] = *l;
             }
-        }
-        let mut inv_factor_t = vec![0.0; n * np];
-        for c in 0..n {
-            for i in 0..n {
-                inv_factor_t[i * np + c] = inv_factor[c * np + i];
-            }
+            inv_diag[i] = 1.0 / row[i];
         }
         Self {
             n,
-            inv_factor_t,
             columns: kernels::to_columns(gp.inputs(), gp.input_dim()),
             alpha,
             inv_len2: gp.kernel().inv_len2().to_vec(),
             signal_var: gp.kernel().signal_var(),
-            inv_factor,
+            factor_cols,
+            factor_rows,
+            inv_diag,
         }
     }
 }
@@ -209,6 +201,7 @@ pub struct DynamicsWorkspace {
     k: Vec<f64>,
     v: Vec<f64>,
     w: Vec<f64>,
+    acc: Vec<f64>,
 }
 
 impl DynamicsModel {
@@ -357,6 +350,7 @@ impl DynamicsModel {
             k: vec![0.0; np],
             v: vec![0.0; np],
             w: vec![0.0; np],
+            acc: vec![0.0; np],
         }
     }
 
@@ -410,7 +404,14 @@ impl DynamicsModel {
         for (j, (m, g)) in self.dims.iter().zip(&self.query).enumerate() {
             let (mu, raw_var) = g.mean_and_variance(ws);
             // w = K_y⁻¹ k = L⁻ᵀ v.
-            kernels::tri_matvec(&g.inv_factor_t, g.n, false, &ws.v, &mut ws.w);
+            kernels::lower_transposed_solve(
+                &g.factor_rows,
+                &g.inv_diag,
+                g.n,
+                &ws.v,
+                &mut ws.acc,
+                &mut ws.w,
+            );
             let dm = &mut d_mean[j * da..(j + 1) * da];
             let dv = &mut d_var[j * da..(j + 1) * da];
             let np = kernels::padded_len(g.n);
@@ -524,7 +525,14 @@ impl QueryGp {
             &self.alpha,
             &mut ws.k,
         );
-        let sq = kernels::tri_matvec(&self.inv_factor, self.n, true, &ws.k, &mut ws.v);
+        let sq = kernels::lower_solve(
+            &self.factor_cols,
+            &self.inv_diag,
+            self.n,
+            &ws.k,
+            &mut ws.acc,
+            &mut ws.v,
+        );
         (mu, self.signal_var - sq)
     }
 }

@@ -48,14 +48,36 @@ fn arch() -> pulp::Arch {
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn has_avx2_fma() -> bool {
+    if !level_allows(1) {
+        return false;
+    }
     static HAS: OnceLock<bool> = OnceLock::new();
     *HAS.get_or_init(|| pulp::x86::V3::try_new().is_some())
+}
+
+/// Tests only: the highest implementation the kernels may use (0 = the best found, 1 = not
+/// AVX-512, 2 = only the portable code), so every implementation can be checked on one CPU.
+#[cfg(test)]
+static MAX_LEVEL: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+#[cfg(test)]
+fn level_allows(level: u8) -> bool {
+    MAX_LEVEL.load(std::sync::atomic::Ordering::Relaxed) <= level
+}
+
+#[cfg(not(test))]
+#[inline(always)]
+fn level_allows(_level: u8) -> bool {
+    true
 }
 
 /// Whether the explicit AVX-512 kernels can run on this CPU (checked once).
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn has_avx512() -> bool {
+    if !level_allows(0) {
+        return false;
+    }
     static HAS: OnceLock<bool> = OnceLock::new();
     *HAS.get_or_init(|| {
         std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
@@ -383,43 +405,113 @@ pub fn gp_kernel_vector(
     )
 }
 
-/// `out = M x` for a triangular `n × n` matrix `M` stored by column in `mat` (`n` columns of
-/// `padded_len(n)` values, zero outside the triangle): lower (`lower`, column `c` is zero
-/// above row `c`) or upper (column `c` is zero below row `c`). `x` and `out` are padded;
-/// returns `|out|²`. Each block of `out` is summed in registers over the columns that reach it.
-pub fn tri_matvec(mat: &[f64], n: usize, lower: bool, x: &[f64], out: &mut [f64]) -> f64 {
+/// `out = L⁻¹ b` by forward substitution, column by column: `out_i = (b_i − acc_i) / L_ii`,
+/// then `acc += L[:, i] · out_i` over the blocks below row `i` (vectorised; the sums run in
+/// the same order as row-wise substitution). `cols` holds `L` by column (`n` columns of
+/// `padded_len(n)`, zero above the diagonal), `inv_diag` the `1 / L_ii`; `acc` is scratch.
+/// Returns `|out|²`.
+pub fn lower_solve(
+    cols: &[f64],
+    inv_diag: &[f64],
+    n: usize,
+    b: &[f64],
+    acc: &mut [f64],
+    out: &mut [f64],
+) -> f64 {
     let np = padded_len(n);
     assert!(
-        mat.len() >= n * np && x.len() >= n && out.len() >= np,
-        "tri_matvec: buffers shorter than the padded length"
+        cols.len() >= n * np
+            && inv_diag.len() >= n
+            && b.len() >= n
+            && acc.len() >= np
+            && out.len() >= np,
+        "lower_solve: buffers shorter than the padded length"
     );
     #[cfg(target_arch = "x86_64")]
     if has_avx512() {
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
-        return unsafe { avx512::tri_matvec(mat, n, lower, x, out) };
+        return unsafe { avx512::sweep(cols, inv_diag, n, b, acc, out, true) };
     }
     dispatch(
         #[inline(always)]
-        || {
-            let mut sq = [0.0; LANES];
-            for at in (0..np).step_by(LANES) {
-                let cols = if lower { 0..n.min(at + LANES) } else { at..n };
-                let mut acc = [0.0; LANES];
-                for c in cols {
-                    let col = load(&mat[c * np..], at);
-                    let xc = x[c];
-                    for l in 0..LANES {
-                        acc[l] = col[l].mul_add(xc, acc[l]);
-                    }
-                }
-                for l in 0..LANES {
-                    sq[l] = acc[l].mul_add(acc[l], sq[l]);
-                }
-                out[at..at + LANES].copy_from_slice(&acc);
-            }
-            sum_lanes(sq)
-        },
+        || sweep_body(cols, inv_diag, n, b, acc, out, true),
     )
+}
+
+/// `out = L⁻ᵀ v` by back substitution, row by row of `L`: `out_i = (v_i − acc_i) / L_ii`, then
+/// `acc += L[i, :] · out_i` over the blocks left of column `i`. `rows` holds `L` by row (`n`
+/// rows of `padded_len(n)`, zero right of the diagonal); otherwise as [`lower_solve`].
+pub fn lower_transposed_solve(
+    rows: &[f64],
+    inv_diag: &[f64],
+    n: usize,
+    v: &[f64],
+    acc: &mut [f64],
+    out: &mut [f64],
+) {
+    let np = padded_len(n);
+    assert!(
+        rows.len() >= n * np
+            && inv_diag.len() >= n
+            && v.len() >= n
+            && acc.len() >= np
+            && out.len() >= np,
+        "lower_transposed_solve: buffers shorter than the padded length"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
+        unsafe { avx512::sweep(rows, inv_diag, n, v, acc, out, false) };
+        return;
+    }
+    dispatch(
+        #[inline(always)]
+        || sweep_body(rows, inv_diag, n, v, acc, out, false),
+    );
+}
+
+/// The two substitutions: `forward` sweeps `i = 0..n` updating the blocks from `i`'s on,
+/// otherwise `i = n−1..0` updating the blocks up to `i`'s.
+#[inline(always)]
+fn sweep_body(
+    mat: &[f64],
+    inv_diag: &[f64],
+    n: usize,
+    b: &[f64],
+    acc: &mut [f64],
+    out: &mut [f64],
+    forward: bool,
+) -> f64 {
+    let np = padded_len(n);
+    acc[..np].iter_mut().for_each(|a| *a = 0.0);
+    out[..np].iter_mut().for_each(|a| *a = 0.0);
+    for step in 0..n {
+        let i = if forward { step } else { n - 1 - step };
+        let x = (b[i] - acc[i]) * inv_diag[i];
+        out[i] = x;
+        let blocks = if forward {
+            i / LANES * LANES..np
+        } else {
+            0..(i / LANES + 1) * LANES
+        };
+        let line = &mat[i * np..(i + 1) * np];
+        for at in blocks.step_by(LANES) {
+            let l = load(line, at);
+            let mut a = load(acc, at);
+            for k in 0..LANES {
+                a[k] = l[k].mul_add(x, a[k]);
+            }
+            acc[at..at + LANES].copy_from_slice(&a);
+        }
+    }
+    let mut sq = [0.0; LANES];
+    for at in (0..np).step_by(LANES) {
+        let o = load(out, at);
+        for l in 0..LANES {
+            sq[l] = o[l].mul_add(o[l], sq[l]);
+        }
+    }
+    sum_lanes(sq)
 }
 
 /// `(Σ_i k_i α_i (x − X_i), Σ_i k_i w_i (x − X_i))` over one input column `col` of `n`
@@ -787,39 +879,48 @@ mod avx512 {
         }
     }
 
-    /// [`super::tri_matvec`]. Safety: AVX-512F and FMA present; `mat` holds `n` columns of
-    /// `padded_len(n)`, `x` at least `n` values and `out` `padded_len(n)`.
+    /// [`super::sweep_body`]. Safety: AVX-512F and FMA present; `mat` holds `n` lines of
+    /// `padded_len(n)`, `inv_diag` and `b` at least `n` values, `acc` and `out` `padded_len(n)`.
+    #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f,fma")]
-    pub(super) unsafe fn tri_matvec(
+    pub(super) unsafe fn sweep(
         mat: &[f64],
+        inv_diag: &[f64],
         n: usize,
-        lower: bool,
-        x: &[f64],
+        b: &[f64],
+        acc: &mut [f64],
         out: &mut [f64],
+        forward: bool,
     ) -> f64 {
         let np = padded_len(n);
+        acc[..np].iter_mut().for_each(|a| *a = 0.0);
+        out[..np].iter_mut().for_each(|a| *a = 0.0);
+        for step in 0..n {
+            let i = if forward { step } else { n - 1 - step };
+            let x = (b[i] - acc[i]) * inv_diag[i];
+            out[i] = x;
+            let xs = _mm512_set1_pd(x);
+            let (start, end) = if forward {
+                (i / LANES * LANES, np)
+            } else {
+                (0, (i / LANES + 1) * LANES)
+            };
+            let mut at = start;
+            while at < end {
+                // SAFETY: line i and acc hold np values, at + 8 <= np.
+                unsafe {
+                    let l = _mm512_loadu_pd(mat.as_ptr().add(i * np + at));
+                    let a = _mm512_loadu_pd(acc.as_ptr().add(at));
+                    _mm512_storeu_pd(acc.as_mut_ptr().add(at), _mm512_fmadd_pd(l, xs, a));
+                }
+                at += LANES;
+            }
+        }
         let mut sq = _mm512_setzero_pd();
         for at in (0..np).step_by(LANES) {
-            let cols = if lower { 0..n.min(at + LANES) } else { at..n };
-            let (mut a0, mut a1) = (_mm512_setzero_pd(), _mm512_setzero_pd());
-            let mut c = cols.start;
-            // Two accumulators hide the FMA latency.
-            while c + 1 < cols.end {
-                // SAFETY: columns c and c + 1 hold np values, at + 8 <= np.
-                let m0 = unsafe { _mm512_loadu_pd(mat.as_ptr().add(c * np + at)) };
-                let m1 = unsafe { _mm512_loadu_pd(mat.as_ptr().add((c + 1) * np + at)) };
-                a0 = _mm512_fmadd_pd(m0, _mm512_set1_pd(x[c]), a0);
-                a1 = _mm512_fmadd_pd(m1, _mm512_set1_pd(x[c + 1]), a1);
-                c += 2;
-            }
-            if c < cols.end {
-                let m0 = unsafe { _mm512_loadu_pd(mat.as_ptr().add(c * np + at)) };
-                a0 = _mm512_fmadd_pd(m0, _mm512_set1_pd(x[c]), a0);
-            }
-            let acc = _mm512_add_pd(a0, a1);
-            sq = _mm512_fmadd_pd(acc, acc, sq);
             // SAFETY: out holds np values.
-            unsafe { _mm512_storeu_pd(out.as_mut_ptr().add(at), acc) };
+            let o = unsafe { _mm512_loadu_pd(out.as_ptr().add(at)) };
+            sq = _mm512_fmadd_pd(o, o, sq);
         }
         _mm512_reduce_add_pd(sq)
     }
@@ -940,6 +1041,82 @@ mod tests {
         }
     }
 
+    /// Every implementation (portable, AVX2, AVX-512, whichever this CPU has) gives the same
+    /// results to rounding on the same inputs.
+    #[test]
+    fn every_implementation_agrees() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        let (n, k) = (45, 6);
+        let np = padded_len(n);
+        let rows: Vec<f64> = (0..n * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let cols = to_columns(&rows, k);
+        let mut b: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        b.resize(np, 0.0);
+        let v: Vec<f64> = (0..n).map(|_| rng.random_range(0.0..3.0)).collect();
+        let m: Vec<f64> = (0..k).map(|_| rng.random_range(-0.5..0.5)).collect();
+        let p: Vec<f64> = (0..k).map(|_| rng.random_range(0.5..4.0)).collect();
+        // A lower-triangular factor by column and by row, diagonal away from zero.
+        let (mut tri, mut tri_rows) = (vec![0.0; n * np], vec![0.0; n * np]);
+        let mut inv_diag = vec![0.0; np];
+        for c in 0..n {
+            for i in c..n {
+                let x = if i == c {
+                    2.0 + rng.random_range(0.0..1.0)
+                } else {
+                    0.3 * rng.random_range(-1.0..1.0)
+                };
+                tri[c * np + i] = x;
+                tri_rows[i * np + c] = x;
+            }
+            inv_diag[c] = 1.0 / tri[c * np + c];
+        }
+        let run = || {
+            let mut q = vec![0.0; np];
+            let totals = se_kernel_pass(&cols, n, &m, &p, &b, &v, &mut q);
+            let (mut f, mut g) = (vec![0.0; k], vec![0.0; k]);
+            se_moment_pass(
+                &cols,
+                n,
+                &m,
+                &b,
+                &v,
+                [0.7, -0.2, 0.1],
+                &mut q,
+                &mut f,
+                &mut g,
+            );
+            let mut kv = vec![0.0; np];
+            let mean = gp_kernel_vector(&cols, n, &m, &p, 1.3, &b, &mut kv);
+            let (mut lo, mut up, mut acc) = (vec![0.0; np], vec![0.0; np], vec![0.0; np]);
+            let sq = lower_solve(&tri, &inv_diag, n, &kv, &mut acc, &mut lo);
+            lower_transposed_solve(&tri_rows, &inv_diag, n, &lo, &mut acc, &mut up);
+            let (sa, sw) = gradient_sums(&cols[2 * np..], n, 0.3, &kv, &b, &lo);
+            let near = nearest(&cols, n, &m, &p);
+            let mut all = totals.to_vec();
+            all.extend(f.iter().chain(&g).chain(&kv).chain(&lo).chain(&up));
+            all.extend([mean, sq, sa, sw]);
+            (all, near)
+        };
+        let mut results = Vec::new();
+        for level in [2u8, 1, 0] {
+            MAX_LEVEL.store(level, std::sync::atomic::Ordering::Relaxed);
+            results.push(run());
+        }
+        MAX_LEVEL.store(0, std::sync::atomic::Ordering::Relaxed);
+        let (want, near) = &results[0];
+        for (level, (got, got_near)) in results.iter().enumerate().skip(1) {
+            assert_eq!(got_near, near, "nearest, level {level}");
+            let scale = want.iter().fold(1e-300f64, |a, x| a.max(x.abs()));
+            for (i, (g, w)) in got.iter().zip(want).enumerate() {
+                assert!(
+                    (g - w).abs() <= 1e-12 * scale.max(w.abs()),
+                    "value {i}, level {level}: {g:e} vs portable {w:e}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn columns_pad_with_zeros() {
         let cols = to_columns(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2);
@@ -966,9 +1143,8 @@ mod tests {
     }
 
     #[test]
-    fn triangular_products_match_substitution() {
-        // L⁻¹ of a small lower-triangular L by columns, checked against L · (L⁻¹ b) = b.
-        let n = 11;
+    fn triangular_solves_invert_the_factor() {
+        let n = 19;
         let np = padded_len(n);
         let l = |i: usize, j: usize| -> f64 {
             if j > i {
@@ -979,40 +1155,32 @@ mod tests {
                 ((i * 7 + j * 3) % 5) as f64 * 0.1 - 0.2
             }
         };
-        // Invert column by column by forward substitution.
-        let mut inv = vec![0.0; n * np];
-        for c in 0..n {
-            for i in c..n {
-                let mut acc = if i == c { 1.0 } else { 0.0 };
-                for j in c..i {
-                    acc -= l(i, j) * inv[c * np + j];
-                }
-                inv[c * np + i] = acc / l(i, i);
+        let (mut cols, mut rows) = (vec![0.0; n * np], vec![0.0; n * np]);
+        let mut inv_diag = vec![0.0; np];
+        for i in 0..n {
+            for j in 0..=i {
+                rows[i * np + j] = l(i, j);
+                cols[j * np + i] = l(i, j);
             }
+            inv_diag[i] = 1.0 / l(i, i);
         }
         let mut b = vec![0.0; np];
         for (i, x) in b.iter_mut().enumerate().take(n) {
             *x = (i as f64 * 0.7).cos();
         }
-        let mut v = vec![0.0; np];
-        let sq = tri_matvec(&inv, n, true, &b, &mut v);
+        let (mut v, mut acc) = (vec![0.0; np], vec![0.0; np]);
+        let sq = lower_solve(&cols, &inv_diag, n, &b, &mut acc, &mut v);
         for i in 0..n {
             let lv: f64 = (0..n).map(|j| l(i, j) * v[j]).sum();
             assert!((lv - b[i]).abs() < 1e-13, "row {i}: {lv} vs {}", b[i]);
         }
         assert!((sq - v.iter().map(|x| x * x).sum::<f64>()).abs() < 1e-13);
-        // The transpose, stored by column (the rows of L⁻¹).
-        let mut inv_t = vec![0.0; n * np];
-        for c in 0..n {
-            for i in 0..n {
-                inv_t[i * np + c] = inv[c * np + i];
-            }
-        }
         let mut w = vec![0.0; np];
-        tri_matvec(&inv_t, n, false, &v, &mut w);
+        lower_transposed_solve(&rows, &inv_diag, n, &v, &mut acc, &mut w);
         for i in 0..n {
             let ltw: f64 = (0..n).map(|j| l(j, i) * w[j]).sum();
             assert!((ltw - v[i]).abs() < 1e-13, "row {i}: {ltw} vs {}", v[i]);
         }
+        assert!(w[n..].iter().chain(&v[n..]).all(|x| *x == 0.0));
     }
 }
