@@ -34,6 +34,9 @@ fn hgrm_count(path: &Path) -> u64 {
         .unwrap()
 }
 
+/// A policy compute budget (µs) that never runs out.
+const NO_BUDGET: &str = "policy.budget_us=1000000";
+
 #[test]
 fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
     let dir = scratch("forward");
@@ -46,6 +49,10 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
             "--set",
             &format!("stack.ipc.prefix=pvi-test-{}", std::process::id()),
         ])
+        // A compute budget that runs out (under load) answers with the best action found by
+        // then, which depends on timing: with one that never does, the stack must reproduce
+        // the in-process run below exactly.
+        .args(["--set", NO_BUDGET])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&output.stdout);
@@ -120,7 +127,7 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
     // to the first episode with a deadline miss (a missed answer is replaced by the safe action,
     // which the in-process run never needs: a loaded machine may cause one).
     let run_config: pvi::learn::RunConfig =
-        pvi::config::load(&config("robotino.toml"), &[]).unwrap();
+        pvi::config::load(&config("robotino.toml"), &[NO_BUDGET.into()]).unwrap();
     let in_process = pvi::learn::learn(&run_config, 0, |_| {}).unwrap();
     assert_eq!(in_process.transitions.len(), data.len());
     let plant: serde_json::Value =
