@@ -97,7 +97,7 @@ fn main() {
     // Warm start as the policy server does it: from the last action of a trajectory of nearby states.
     // The policy server's settings (`ControllerConfig::default().search`); `--initial-step X`
     // overrides the first step of the climb.
-    let mut warm_config = pvi::policy::ControllerConfig::default().search;
+    let mut warm_config = pvi::controller::ControllerConfig::default().search;
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--initial-step") {
         warm_config.initial_step = args

@@ -55,13 +55,14 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ServiceName;
+use pvi::controller::{ActionSource, Controller, ControllerConfig, Decision};
 use pvi::ipc::services::{open_wake_listener, open_wake_notifier};
-use pvi::ipc::wait::{wait_until, Svc, DEFAULT_SPIN_NS};
+use pvi::ipc::wait::{wait_until, DEFAULT_SPIN_NS};
+use pvi::ipc::Svc;
 use pvi::ipc::{
     ActionQuery, ActionReply, IpcConfig, IpcError, IpcNode, PayloadError, PolicyClientPort,
     PolicyServerPort, ReplyStatus, WaitStrategy, MAX_ACTION_DIM,
 };
-use pvi::policy::{ActionSource, Controller, ControllerConfig, Decision};
 use pvi::synthetic::WHEEL_RPM_LIMIT;
 
 type BoxError = Box<dyn std::error::Error>;

@@ -11,8 +11,8 @@
 //! `-- --car-seeds N` mountain-car seeds, default 3). `RAYON_NUM_THREADS` sets the threads.
 
 use hdrhistogram::Histogram;
+use pvi::controller::Controller;
 use pvi::learn::{run_episode, Learner, RunConfig};
-use pvi::policy::Controller;
 use std::path::PathBuf;
 use std::time::Instant;
 

@@ -11,10 +11,13 @@
 //! - [`vi`]: value iteration over the support points (discounted, or backward over an episode).
 //! - [`plan`]: the value functions a policy decides with (one discounted, or one per decision).
 //! - [`model`]: the learned model as a versioned, validated file.
+//! - [`controller`]: state in, action out: exploration, or the action search on a learned model.
 //! - [`data`]: transitions, their CSV format and the checksummed transition log.
 //! - [`durable`]: crash-safe (atomic) file writes for models, summaries and histograms.
 //! - [`learn`]: tasks, episodes, the learner and the in-process learning run.
 //! - [`plant`]: the plant interface and its backends (simulators, hardware bridges).
+//! - [`stack_config`]: the `[stack]` table of the run config (IPC, deadlines, peers, restarts),
+//!   below [`learn`] so that the run config can hold it.
 //! - [`stack`]: the plant loop, learner service, policy server and supervisor of the three-process stack.
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
@@ -22,6 +25,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod config;
+pub mod controller;
 pub mod data;
 pub mod durable;
 pub mod dynamics;
@@ -37,6 +41,7 @@ pub mod plan;
 pub mod plant;
 pub mod policy;
 pub mod stack;
+pub mod stack_config;
 pub mod support;
 pub mod synthetic;
 pub mod value;

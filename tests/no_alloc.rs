@@ -56,7 +56,7 @@ fn q_gradient_and_action_search_do_not_allocate() {
 
 #[test]
 fn the_controller_does_not_allocate_once_a_model_is_installed() {
-    use pvi::policy::{ActionSource, Controller, ControllerConfig};
+    use pvi::controller::{ActionSource, Controller, ControllerConfig};
     for multi_start in [false, true] {
         let model = robot_model(30, 250, 12);
         let action_box = model.policy.as_ref().unwrap().action_box.clone();
@@ -104,8 +104,8 @@ fn learned_robot_model() -> pvi::model::LearnedModel {
 
 #[test]
 fn the_controller_does_not_allocate_on_an_episode_plan() {
+    use pvi::controller::{ActionSource, Controller, ControllerConfig};
     use pvi::plan::Plan;
-    use pvi::policy::{ActionSource, Controller, ControllerConfig};
     let model = learned_robot_model();
     let policy = model.policy.as_ref().unwrap();
     let Plan::Episode { stages } = &policy.plan else {

@@ -13,11 +13,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Barrier};
 use std::time::{Duration, Instant};
 
+use pvi::controller::{ActionSource, Controller, ControllerConfig};
 use pvi::ipc::{
     ActionQuery, ActionReply, IpcConfig, IpcNode, PolicyClientPort, PolicyServerPort, ReplyStatus,
 };
 use pvi::latency::LatencyRecorder;
-use pvi::policy::{ActionBox, ActionSource, Controller, ControllerConfig};
+use pvi::policy::ActionBox;
 use pvi::synthetic::robot_model;
 
 #[path = "common/counting_alloc.rs"]

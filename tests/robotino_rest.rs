@@ -4,6 +4,7 @@
 //! Every child process and server thread is owned by a guard that stops it on drop, so nothing
 //! is left running when an assertion fails.
 
+use pvi::controller::{Controller, ControllerConfig};
 use pvi::data::transitions::Transitions;
 use pvi::learn::{run_episode, RunConfig};
 use pvi::plant::robotino::rest::{
@@ -11,7 +12,6 @@ use pvi::plant::robotino::rest::{
 };
 use pvi::plant::robotino::{OmniDriveKinematics, RobotinoRest, RobotinoRestConfig};
 use pvi::plant::{Plant, PlantError, PlantSpec};
-use pvi::policy::{Controller, ControllerConfig};
 use std::f64::consts::PI;
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};

@@ -2,11 +2,11 @@
 //! starts, inside bounds, with a noise floor.
 
 use super::bfgs::{self, BfgsOptions, Objective};
+use super::error::GpError;
 use super::kernel::GpHyperparameters;
 use super::likelihood::LmlEvaluator;
 use super::likelihood::LmlWorkspace;
 use super::regression::Gp;
-use super::GpError;
 use crate::optim::StopReason;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,6 +1,6 @@
 //! The squared-exponential ARD kernel `k(x,x') = σf² exp(−½ Σ_d (x_d − x'_d)² / ℓ_d²)`.
 
-use super::GpError;
+use super::error::GpError;
 use serde::{Deserialize, Serialize};
 
 /// Hyperparameters of an SE-ARD kernel with Gaussian observation noise.

@@ -5,7 +5,7 @@
 //! as scikit-learn's `GaussianProcessRegressor.log_marginal_likelihood` for the kernel
 //! `ConstantKernel(σf²) * RBF(ℓ) + WhiteKernel(σn²)`, with the gradient taken in std-dev logs.
 
-use super::GpError;
+use super::error::GpError;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt;
 use faer::{Mat, Par};

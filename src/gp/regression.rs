@@ -1,8 +1,8 @@
 //! A trained GP: predictive mean, latent variance, and their gradients with respect to the input.
 
+use super::error::GpError;
 use super::kernel::{GpHyperparameters, SeArd};
 use super::likelihood::LmlEvaluator;
-use super::GpError;
 use nalgebra::DVector;
 
 /// A GP conditioned on training data, with its Cholesky factor and weights `α = K_y⁻¹ y`.

@@ -4,9 +4,9 @@ use iceoryx2::config::Config;
 use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::prelude::CallbackProgression;
 
+use super::config::IpcConfig;
 use super::error::IpcError;
-use super::IpcConfig;
-use super::Svc;
+use super::variant::Svc;
 
 /// Removes the resources of every dead iceoryx2 node (of any stack: a dead node is garbage
 /// whoever owned it) and returns how many nodes were cleaned up by this call.

@@ -4,6 +4,8 @@
 //! - [`messages`]: the `#[repr(C)]` plain-data payloads and their validation.
 //! - [`services`]: service names derived from a prefix, and typed ports for every process
 //!   (policy server and client, transition stream, model distribution).
+//! - [`config`]: the `[stack.ipc]` settings shared by the processes of one stack.
+//! - [`variant`]: the iceoryx2 service variant every port is built on.
 //! - [`wait`]: how a receiver waits for data (busy spin, spin then block, block).
 //! - [`cleanup_stale_nodes`]: removal of resources left behind by processes that died.
 //! - [`peers`]: dead-node detection (is the process a port talks to still attached?).
@@ -42,13 +44,16 @@
 #![warn(missing_docs)]
 
 pub mod cleanup;
+pub mod config;
 pub mod error;
 pub mod messages;
 pub mod peers;
 pub mod services;
+pub mod variant;
 pub mod wait;
 
 pub use cleanup::cleanup_stale_nodes;
+pub use config::IpcConfig;
 pub use error::IpcError;
 pub use messages::{
     ActionQuery, ActionReply, EpisodeEvent, EpisodeKind, ModelHeader, PayloadError, ReplyStatus,
@@ -60,54 +65,8 @@ pub use services::{
     IpcNode, ModelPublisher, ModelSample, ModelSubscriber, PolicyClientPort, PolicyServerPort,
     ServiceNames, TransitionPublisher, TransitionSubscriber,
 };
+pub use variant::Svc;
 pub use wait::WaitStrategy;
-
-use serde::{Deserialize, Serialize};
-
-/// The iceoryx2 service variant used by every port (inter-process, single-threaded ports).
-pub type Svc = iceoryx2::service::ipc::Service;
-
-/// Settings shared by all processes of one stack.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct IpcConfig {
-    /// Prefix of every service name, so that several stacks can run side by side.
-    pub prefix: String,
-    /// How receivers wait for data.
-    pub wait: WaitStrategy,
-    /// Transitions the learner's subscriber can queue before the oldest are overwritten.
-    pub transition_buffer: usize,
-    /// Model body size (bytes) the model publisher reserves at start; larger models still fit
-    /// (the shared memory grows), this only avoids reallocations.
-    pub model_initial_bytes: usize,
-}
-
-impl Default for IpcConfig {
-    fn default() -> Self {
-        Self {
-            prefix: "pvi".to_string(),
-            wait: WaitStrategy::default(),
-            transition_buffer: 4096,
-            model_initial_bytes: 1 << 20,
-        }
-    }
-}
-
-impl IpcConfig {
-    /// The default settings with another service prefix.
-    pub fn with_prefix(prefix: impl Into<String>) -> Self {
-        Self {
-            prefix: prefix.into(),
-            ..Self::default()
-        }
-    }
-
-    /// The same settings with another wait strategy.
-    pub fn with_wait(mut self, wait: WaitStrategy) -> Self {
-        self.wait = wait;
-        self
-    }
-}
 
 #[cfg(test)]
 mod tests;

@@ -13,7 +13,7 @@ use iceoryx2::prelude::CallbackProgression;
 use iceoryx2::service::port_factory::PortFactory;
 
 use super::error::IpcError;
-use super::Svc;
+use super::variant::Svc;
 
 /// Identity of one iceoryx2 node, unique on the machine (a restarted process has a new one).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

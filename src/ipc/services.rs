@@ -50,13 +50,14 @@ use iceoryx2::prelude::{
 };
 use iceoryx2::sample::Sample;
 
+use super::config::IpcConfig;
 use super::error::IpcError;
 use super::messages::{
     ActionQuery, ActionReply, EpisodeEvent, ModelHeader, ServerAnnouncement, TransitionMsg,
 };
 use super::peers::{peers_of, Peers};
+use super::variant::Svc;
 use super::wait::{wait_until, WaitStrategy};
-use super::{IpcConfig, Svc};
 
 /// Readers a query or reply blackboard supports.
 const BOARD_MAX_READERS: usize = 4;

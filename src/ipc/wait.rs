@@ -9,7 +9,7 @@ use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use serde::{Deserialize, Serialize};
 
 use super::error::IpcError;
-pub use super::Svc;
+use super::variant::Svc;
 
 /// Default spin phase of [`WaitStrategy::SpinThenBlock`], in nanoseconds.
 pub const DEFAULT_SPIN_NS: u64 = 50_000;

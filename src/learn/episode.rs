@@ -2,9 +2,9 @@
 //! the transition, until the episode's decisions are used up.
 
 use super::task::Task;
+use crate::controller::{ActionSource, Controller};
 use crate::data::transitions::Transitions;
 use crate::plant::{Plant, PlantError};
-use crate::policy::{ActionSource, Controller};
 use serde::Serialize;
 
 /// What an episode produced and how it is judged.

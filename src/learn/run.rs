@@ -5,12 +5,12 @@ use super::episode::{run_episode, EpisodeRow};
 use super::learner::{LearnError, Learner, LearnerConfig};
 use super::task::{Task, TaskConfig, TaskKind};
 use crate::config::{check_range, Validate, ValidationError};
+use crate::controller::{Controller, ControllerConfig};
 use crate::data::transitions::Transitions;
 use crate::model::LearnedModel;
 use crate::plant::mountain_car::{MountainCar, MountainCarConfig};
 use crate::plant::robotino::{RobotinoRest, RobotinoRestConfig, RobotinoSim, RobotinoSimConfig};
 use crate::plant::{Plant, PlantError};
-use crate::policy::{Controller, ControllerConfig};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -87,7 +87,7 @@ pub struct RunConfig {
     pub policy: ControllerConfig,
     /// The three-process stack (ignored by the in-process commands).
     #[serde(default)]
-    pub stack: crate::stack::StackConfig,
+    pub stack: crate::stack_config::StackConfig,
 }
 
 impl Validate for RunConfig {

@@ -1,10 +1,9 @@
 //! The action value `Q(s,a) = E[R(s')] + γ E[V(s')]`, its analytic action gradient, and the
-//! box-constrained action search that turns it into a policy.
+//! box-constrained action search that turns it into a policy (the controller that
+//! uses them with a learned model is [`crate::controller`]).
 
-pub mod controller;
 pub mod q;
 pub mod search;
 
-pub use controller::{ActionSource, Controller, ControllerConfig, Decision};
 pub use q::{ActionValue, QWorkspace};
 pub use search::{ActionBox, ActionSearch, SearchConfig};

@@ -3,14 +3,13 @@
 //! `pvi run`. They talk over the iceoryx2 services of [`crate::ipc`].
 
 pub mod check;
-pub mod config;
 pub mod learner_service;
 pub mod plant_loop;
 pub mod policy_server;
 pub mod process;
 pub mod supervisor;
 
-pub use config::{PeerPolicy, RestartConfig, RestartPolicy, StackConfig};
+pub use crate::stack_config::{PeerPolicy, RestartConfig, RestartPolicy, StackConfig};
 
 use thiserror::Error;
 

@@ -3,6 +3,7 @@
 //! queries, and records the compute time of every query in an HDR histogram.
 
 use super::{write_json, StackError};
+use crate::controller::{ActionSource, Controller};
 use crate::ipc::{
     cleanup_stale_nodes, ActionQuery, ActionReply, IpcNode, PeerEvent, PeerWatch, PolicyServerPort,
     ReplyStatus,
@@ -10,7 +11,6 @@ use crate::ipc::{
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::RunConfig;
 use crate::model::LearnedModel;
-use crate::policy::{ActionSource, Controller};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};

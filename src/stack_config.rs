@@ -1,4 +1,5 @@
-//! The `[stack]` table of the run config: IPC settings, deadlines and peer handling.
+//! The `[stack]` table of the run config: IPC settings, deadlines and peer handling. It sits
+//! below [`crate::learn`] (whose run config holds it) and [`crate::stack`] (which uses it).
 
 use crate::config::{check_range, ValidationError};
 use crate::ipc::IpcConfig;

@@ -3,8 +3,8 @@
 //! nearest support point, whichever scores higher. Used by the in-process learner and the
 //! policy server alike; nothing allocates in [`Controller::act`].
 
-use super::search::{ActionBox, ActionSearch, SearchConfig, SearchError};
 use crate::model::LearnedModel;
+use crate::policy::search::{ActionBox, ActionSearch, SearchConfig, SearchError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
