@@ -20,7 +20,7 @@ fn main() -> ExitCode {
             .config
             .make_plant(setup.seed)
             .map_err(|e| e.to_string())?;
-        pvi::stack::plant_loop::run_plant(&setup.config, plant.as_mut(), &setup.run_dir, stop)
+        pvi::stack::plant_loop::run_plant(&setup.config, plant.as_mut(), setup.run_dir.path(), stop)
             .map(|report| report.completed)
             .map_err(|e| e.to_string())
     })

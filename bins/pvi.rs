@@ -6,9 +6,10 @@ use pvi::data::transitions::read_csv;
 use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
 use pvi::learn::{RunConfig, RunEvent};
 use pvi::model::LearnedModel;
+use pvi::run_dir::{RunDir, RunFile, RunRecord};
 use pvi::stack::process::ProcessArgs;
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -48,11 +49,19 @@ enum Command {
         subset: bool,
     },
     /// Learn a task in one process (Algorithm 1) and write the run folder (default
-    /// runs/learn-<unix seconds>).
+    /// runs/learn-<UTC date>-<time>; a folder given with --run-dir must be new or empty).
     Learn(ProcessArgs),
     /// Run the three-process stack (policy server, learner, plant) over iceoryx2 and summarise
-    /// into the run folder (default runs/run-<unix seconds>).
-    Run(ProcessArgs),
+    /// into the run folder (default runs/run-<UTC date>-<time>; a folder given with --run-dir
+    /// must be new or empty, unless --resume).
+    Run {
+        #[command(flatten)]
+        args: ProcessArgs,
+        /// Continue the run in the existing --run-dir: the processes carry on from its logs
+        /// and model, as restarted ones do.
+        #[arg(long, requires = "run_dir")]
+        resume: bool,
+    },
     /// Learn a task for several seeds and summarise (success rate, errors, episodes to success).
     Experiment {
         /// Run config (TOML).
@@ -85,7 +94,7 @@ fn main() -> ExitCode {
             subset,
         } => fit(&transitions, &out, restarts, seed, max_transitions, subset),
         Command::Learn(args) => learn(&args),
-        Command::Run(args) => run(&args),
+        Command::Run { args, resume } => run(&args, resume),
         Command::Experiment {
             config,
             seeds,
@@ -193,11 +202,24 @@ fn fit(
 
 fn learn(args: &ProcessArgs) -> Result<(), String> {
     let (config, seed) = args.load()?;
-    let run_dir = args
-        .run_dir
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(format!("learn-{}", unix_seconds())));
-    std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    let run_dir = match &args.run_dir {
+        Some(path) => RunDir::create_fresh(path),
+        None => RunDir::create_unique(Path::new("runs"), "learn"),
+    }
+    .map_err(|e| e.to_string())?;
+    run_dir
+        .write_record(
+            RunRecord::now(
+                "pvi learn",
+                &args.config,
+                &args.overrides,
+                seed,
+                false,
+                &config,
+            )
+            .map_err(|e| e.to_string())?,
+        )
+        .map_err(|e| e.to_string())?;
     println!(
         "{:>7} {:>11} {:>7} {:>9} {:>10} {:>9} {:>12} {:>8}",
         "episode",
@@ -237,24 +259,18 @@ fn learn(args: &ProcessArgs) -> Result<(), String> {
     .map_err(|e| e.to_string())?;
     if let Some(model) = &outcome.model {
         model
-            .save_json(&run_dir.join("model.json"))
+            .save_json(&run_dir.file(RunFile::Model))
             .map_err(|e| e.to_string())?;
     }
     outcome
         .transitions
-        .write_csv(&run_dir.join("transitions.csv"))
+        .write_csv(&run_dir.file(RunFile::Transitions))
         .map_err(|e| e.to_string())?;
-    let episodes = serde_json::to_vec_pretty(&outcome.rows).map_err(|e| e.to_string())?;
-    pvi::durable::write_atomically(&run_dir.join("episodes.json"), &episodes)
-        .map_err(|e| format!("{}: {e}", run_dir.display()))?;
-    println!("run folder: {}", run_dir.display());
+    run_dir
+        .write_json(RunFile::Episodes, &outcome.rows)
+        .map_err(|e| e.to_string())?;
+    println!("run folder: {}", run_dir.path().display());
     Ok(())
-}
-
-fn unix_seconds() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs())
 }
 
 fn experiment(
@@ -308,13 +324,27 @@ fn experiment(
     Ok(())
 }
 
-fn run(args: &ProcessArgs) -> Result<(), String> {
+fn run(args: &ProcessArgs, resume: bool) -> Result<(), String> {
     // Validate here so a bad config fails once, not three times.
-    let (_, seed) = args.load()?;
-    let run_dir = args
-        .run_dir
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(format!("run-{}", unix_seconds())));
+    let (config, seed) = args.load()?;
+    let run_dir = match &args.run_dir {
+        Some(path) => RunDir::create(path, resume),
+        None => RunDir::create_unique(Path::new("runs"), "run"),
+    }
+    .map_err(|e| e.to_string())?;
+    run_dir
+        .write_record(
+            RunRecord::now(
+                "pvi run",
+                &args.config,
+                &args.overrides,
+                seed,
+                resume,
+                &config,
+            )
+            .map_err(|e| e.to_string())?,
+        )
+        .map_err(|e| e.to_string())?;
     let stop = pvi::stack::process::stop_on_signals()?;
     let summary =
         pvi::stack::supervisor::run_stack(&args.config, seed, &args.overrides, &run_dir, &stop)
@@ -347,7 +377,7 @@ fn run(args: &ProcessArgs) -> Result<(), String> {
     );
     println!(
         "run folder: {} (summary.json, plant-roundtrip.hgrm, policy-compute.hgrm)",
-        run_dir.display()
+        run_dir.path().display()
     );
     Ok(())
 }

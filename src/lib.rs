@@ -14,6 +14,8 @@
 //! - [`controller`]: state in, action out: exploration, or the action search on a learned model.
 //! - [`data`]: transitions, their CSV format and the checksummed transition log.
 //! - [`durable`]: crash-safe (atomic) file writes for models, summaries and histograms.
+//! - [`run_dir`]: the run folder: unique creation, its file names, JSON and histogram I/O,
+//!   `run.json`.
 //! - [`learn`]: tasks, episodes, the learner and the in-process learning run.
 //! - [`plant`]: the plant interface and its backends (simulators, hardware bridges).
 //! - [`stack_config`]: the `[stack]` table of the run config (IPC, deadlines, peers, restarts),
@@ -40,6 +42,7 @@ pub mod optim;
 pub mod plan;
 pub mod plant;
 pub mod policy;
+pub mod run_dir;
 pub mod stack;
 pub mod stack_config;
 pub mod support;

@@ -39,6 +39,9 @@ fn kill(pid: i32, signal: i32) {
 
 /// A `pvi run` that is killed, with its children, when dropped.
 struct Run {
+    /// The test's scratch folder: the run folder and the run's output.
+    outer: PathBuf,
+    /// The run folder.
     dir: PathBuf,
     child: Option<Child>,
 }
@@ -47,9 +50,11 @@ impl Run {
     /// `pvi run` on the robot task, 3 episodes, every child restarted on failure after 1 s
     /// (the plant too), with `extra` arguments.
     fn start(name: &str, extra: &[&str]) -> Self {
-        let dir = scratch(name);
-        let out = std::fs::File::create(dir.join("stdout.txt")).unwrap();
-        let err = std::fs::File::create(dir.join("stderr.txt")).unwrap();
+        // The run folder must be new or empty: the run's output goes beside it.
+        let outer = scratch(name);
+        let dir = outer.join("run");
+        let out = std::fs::File::create(outer.join("stdout.txt")).unwrap();
+        let err = std::fs::File::create(outer.join("stderr.txt")).unwrap();
         let child = Command::new(env!("CARGO_BIN_EXE_pvi"))
             .args(["run", "--config"])
             .arg(config())
@@ -71,14 +76,15 @@ impl Run {
             .spawn()
             .unwrap();
         Run {
+            outer,
             dir,
             child: Some(child),
         }
     }
 
     fn output(&self) -> String {
-        let out = std::fs::read_to_string(self.dir.join("stdout.txt")).unwrap_or_default();
-        let err = std::fs::read_to_string(self.dir.join("stderr.txt")).unwrap_or_default();
+        let out = std::fs::read_to_string(self.outer.join("stdout.txt")).unwrap_or_default();
+        let err = std::fs::read_to_string(self.outer.join("stderr.txt")).unwrap_or_default();
         format!("stdout:\n{out}\nstderr:\n{err}")
     }
 
@@ -157,7 +163,7 @@ impl Drop for Run {
         }
         // Keep the folder of a failed test for a look; remove it otherwise.
         if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.dir);
+            let _ = std::fs::remove_dir_all(&self.outer);
         }
     }
 }

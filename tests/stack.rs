@@ -67,6 +67,10 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
         serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     let episodes = summary["episodes"].as_array().unwrap();
     assert_eq!(episodes.len(), 5);
+    let record: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("run.json")).unwrap()).unwrap();
+    assert_eq!(record["program"], "pvi run");
+    assert_eq!(record["seed"], 0);
     assert!(summary["completed"].as_bool().unwrap());
     let first = episodes[0]["final_error_m"].as_f64().unwrap();
     let last = episodes[4]["final_error_m"].as_f64().unwrap();

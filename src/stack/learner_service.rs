@@ -2,7 +2,7 @@
 //! dynamics, picks support points, runs value iteration, writes the model to disk and
 //! publishes it (the policy server and the plant pick it up; a late subscriber gets the latest).
 
-use super::{log_error, read_json, write_json, StackError, LEARNER_LOG, PLANT_LOG};
+use super::{log_error, read_json, write_json, StackError};
 use crate::data::log::{read_log_with_dims, LogReadReport, TransitionLog};
 use crate::data::transitions::Transitions;
 use crate::ipc::{
@@ -11,9 +11,9 @@ use crate::ipc::{
 };
 use crate::learn::{LearnStats, Learner, RunConfig};
 use crate::model::LearnedModel;
+use crate::run_dir::{RunDir, RunFile};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -81,11 +81,11 @@ type Pending = BTreeMap<u32, (Vec<f64>, Vec<f64>, Vec<f64>)>;
 
 /// Reads the plant's log if it exists (a missing log is no data).
 fn read_plant_log(
-    run_dir: &Path,
+    run_dir: &RunDir,
     ds: usize,
     da: usize,
 ) -> Result<Option<(Transitions, LogReadReport)>, StackError> {
-    let path = run_dir.join(PLANT_LOG);
+    let path = run_dir.file(RunFile::PlantLog);
     if !path.exists() {
         return Ok(None);
     }
@@ -101,7 +101,7 @@ fn read_plant_log(
 pub fn run_learner(
     config: &RunConfig,
     seed: u64,
-    run_dir: &Path,
+    run_dir: &RunDir,
     stop: &AtomicBool,
 ) -> Result<LearnerReport, StackError> {
     let ipc = &config.stack.ipc;
@@ -122,11 +122,11 @@ pub fn run_learner(
     let mut version = 0u64;
 
     // Resume from the learner's own log and model file.
-    let log_path = run_dir.join(LEARNER_LOG);
+    let log_path = run_dir.file(RunFile::LearnerLog);
     if log_path.exists() {
         let (data, log) = read_log_with_dims(&log_path, ds, da).map_err(log_error)?;
         if let Ok(Some(previous)) =
-            read_json::<LearnerReport>(&run_dir.join("learner-summary.json"))
+            read_json::<LearnerReport>(&run_dir.file(RunFile::LearnerSummary))
         {
             report = previous;
         }
@@ -164,7 +164,7 @@ pub fn run_learner(
             log.torn_tail_bytes
         );
     }
-    let model_path = run_dir.join("model.json");
+    let model_path = run_dir.file(RunFile::Model);
     if model_path.exists() {
         match LearnedModel::load_json(&model_path) {
             Ok(model) => {
@@ -308,7 +308,7 @@ pub fn run_learner(
                     .map_err(crate::learn::LearnError::from)?;
             }
             learner.add(&data)?;
-            let csv = run_dir.join("transitions.csv");
+            let csv = run_dir.file(RunFile::Transitions);
             learner
                 .data()
                 .write_csv(&csv)
@@ -333,7 +333,7 @@ pub fn run_learner(
                 // A restarted learner numbers on from the model it reloaded.
                 version += 1;
                 model.version = version;
-                let path = run_dir.join("model.json");
+                let path = run_dir.file(RunFile::Model);
                 let body = model.to_json_bytes();
                 crate::durable::write_atomically(&path, &body)
                     .map_err(|e| StackError::file(&path, e))?;
@@ -354,11 +354,11 @@ pub fn run_learner(
                 .map_err(log_error)?;
             log.sync().map_err(log_error)?;
             done.insert(ep);
-            write_json(&run_dir.join("learner-summary.json"), &report)?;
+            write_json(&run_dir.file(RunFile::LearnerSummary), &report)?;
         }
     }
     log.sync().map_err(log_error)?;
     report.transitions_in_data_set = learner.data().len();
-    write_json(&run_dir.join("learner-summary.json"), &report)?;
+    write_json(&run_dir.file(RunFile::LearnerSummary), &report)?;
     Ok(report)
 }

@@ -32,6 +32,9 @@ pub enum StackError {
     /// The learner failed.
     #[error("learner: {0}")]
     Learn(#[from] crate::learn::LearnError),
+    /// The run folder, or one of its files, could not be created, written or read.
+    #[error(transparent)]
+    RunDir(#[from] crate::run_dir::RunDirError),
     /// A file of the run folder could not be written or read.
     #[error("{path}: {message}")]
     File {
@@ -52,32 +55,20 @@ impl StackError {
     }
 }
 
-/// Writes `value` as pretty JSON to `path`, atomically.
+/// Writes `value` as pretty JSON to `path`, atomically (see [`crate::run_dir::write_json`]).
 pub fn write_json<T: serde::Serialize>(
     path: &std::path::Path,
     value: &T,
 ) -> Result<(), StackError> {
-    let bytes = serde_json::to_vec_pretty(value).map_err(|e| StackError::file(path, e))?;
-    crate::durable::write_atomically(path, &bytes).map_err(|e| StackError::file(path, e))
+    Ok(crate::run_dir::write_json(path, value)?)
 }
 
 /// Reads the JSON file at `path`; `None` if it does not exist.
 pub(crate) fn read_json<T: for<'de> serde::Deserialize<'de>>(
     path: &std::path::Path,
 ) -> Result<Option<T>, StackError> {
-    match std::fs::read(path) {
-        Ok(bytes) => serde_json::from_slice(&bytes)
-            .map(Some)
-            .map_err(|e| StackError::file(path, e)),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(StackError::file(path, e)),
-    }
+    Ok(crate::run_dir::read_json(path)?)
 }
-
-/// The learner's own log of every accepted transition (and an end marker per learned episode).
-pub const LEARNER_LOG: &str = "learner-transitions.log";
-/// The plant's log of every published transition (and an end marker per episode).
-pub const PLANT_LOG: &str = "plant-transitions.log";
 
 /// A transitions-log error as a file error (its message without the path, which the error
 /// names already).

@@ -8,6 +8,7 @@ use crate::ipc::{cleanup_stale_nodes, EpisodeEvent, IpcNode, PolicyClientPort, T
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::{EpisodeRow, RunConfig, TaskKind};
 use crate::plant::Plant;
+use crate::run_dir::RunFile;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -236,12 +237,14 @@ pub fn run_plant(
 
     // A restarted plant resumes after the last episode of its log; an episode cut short by
     // the crash is ended (as far as it got) and the next one starts.
-    let log_path = run_dir.join(super::PLANT_LOG);
+    let log_path = run_dir.join(RunFile::PlantLog.name());
     let mut first_episode = 0usize;
     if log_path.exists() {
         let (data, log) =
             crate::data::log::read_log_with_dims(&log_path, ds, da).map_err(log_error)?;
-        if let Ok(Some(previous)) = read_json::<PlantReport>(&run_dir.join("plant-summary.json")) {
+        if let Ok(Some(previous)) =
+            read_json::<PlantReport>(&run_dir.join(RunFile::PlantSummary.name()))
+        {
             report = previous;
             replay(&mut recorder, &report.roundtrip_histogram);
             replay(&mut compute, &report.compute_histogram);
@@ -426,25 +429,25 @@ pub fn run_plant(
         report.transitions_published = published;
         settle(&mut report, &recorder, &compute);
         // Kept current, so a restarted plant carries the earlier episodes on.
-        write_json(&run_dir.join("plant-summary.json"), &report)?;
+        write_json(&run_dir.join(RunFile::PlantSummary.name()), &report)?;
     }
     report.transitions_published = published;
     report.completed = !stopped;
     settle(&mut report, &recorder, &compute);
     println!("plant: round trip over the run: {}", report.roundtrip);
-    let hgrm = run_dir.join("plant-roundtrip.hgrm");
+    let hgrm = run_dir.join(RunFile::PlantRoundtripHgrm.name());
     recorder
         .write_hgrm(&hgrm)
         .map_err(|e| StackError::file(&hgrm, e))?;
-    let hgrm = run_dir.join("plant-compute.hgrm");
+    let hgrm = run_dir.join(RunFile::PlantComputeHgrm.name());
     compute
         .write_hgrm(&hgrm)
         .map_err(|e| StackError::file(&hgrm, e))?;
-    let hlog = run_dir.join("plant-roundtrip.hlog");
+    let hlog = run_dir.join(RunFile::PlantRoundtripHlog.name());
     recorder
         .write_interval_log(&hlog, "plant-roundtrip")
         .map_err(|e| StackError::file(&hlog, e))?;
-    write_json(&run_dir.join("plant-summary.json"), &report)?;
+    write_json(&run_dir.join(RunFile::PlantSummary.name()), &report)?;
     Ok(report)
 }
 

@@ -2,7 +2,7 @@
 //! model exists, then warm-started gradient ascent on `Q`), swaps in each new model between
 //! queries, and records the compute time of every query in an HDR histogram.
 
-use super::{write_json, StackError};
+use super::StackError;
 use crate::controller::{ActionSource, Controller};
 use crate::ipc::{
     cleanup_stale_nodes, ActionQuery, ActionReply, IpcNode, PeerEvent, PeerWatch, PolicyServerPort,
@@ -11,8 +11,8 @@ use crate::ipc::{
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::RunConfig;
 use crate::model::LearnedModel;
+use crate::run_dir::{RunDir, RunFile};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -139,7 +139,7 @@ pub struct PolicyReport {
 pub fn run_policy_server(
     config: &RunConfig,
     seed: u64,
-    run_dir: &Path,
+    run_dir: &RunDir,
     stop: &AtomicBool,
 ) -> Result<PolicyReport, StackError> {
     let ipc = &config.stack.ipc;
@@ -176,7 +176,7 @@ pub fn run_policy_server(
     };
     let mut version = 0u64;
     // A restarted server picks up the latest model from disk until the learner publishes.
-    let on_disk = run_dir.join("model.json");
+    let on_disk = run_dir.file(RunFile::Model);
     if on_disk.exists() {
         let model = LearnedModel::load_json(&on_disk).map_err(|e| e.to_string());
         let claimed = model.as_ref().map_or(0, |m| m.version);
@@ -295,14 +295,11 @@ pub fn run_policy_server(
     report.skipped_queries = port.skipped_queries();
     report.compute = recorder.summary();
     println!("policy: compute over the run: {}", report.compute);
-    let hgrm = run_dir.join("policy-compute.hgrm");
-    recorder
-        .write_hgrm(&hgrm)
-        .map_err(|e| StackError::file(&hgrm, e))?;
-    let hlog = run_dir.join("policy-compute.hlog");
-    recorder
-        .write_interval_log(&hlog, "policy-compute")
-        .map_err(|e| StackError::file(&hlog, e))?;
-    write_json(&run_dir.join("policy-summary.json"), &report)?;
+    run_dir.write_histogram(
+        &mut recorder,
+        RunFile::PolicyComputeHgrm,
+        Some((RunFile::PolicyComputeHlog, "policy-compute")),
+    )?;
+    run_dir.write_json(RunFile::PolicySummary, &report)?;
     Ok(report)
 }

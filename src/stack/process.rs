@@ -2,6 +2,7 @@
 //! SIGTERM or SIGINT.
 
 use crate::learn::RunConfig;
+use crate::run_dir::RunDir;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -31,8 +32,8 @@ pub struct ProcessSetup {
     pub config: RunConfig,
     /// The seed.
     pub seed: u64,
-    /// The run folder (created).
-    pub run_dir: PathBuf,
+    /// The run folder (created if it was missing; shared with the stack's other processes).
+    pub run_dir: RunDir,
 }
 
 impl ProcessArgs {
@@ -55,7 +56,7 @@ impl ProcessArgs {
                 config.stack.ipc.prefix.replace('/', "-")
             ))
         });
-        std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+        let run_dir = RunDir::open(&run_dir).map_err(|e| e.to_string())?;
         Ok(ProcessSetup {
             config,
             seed,

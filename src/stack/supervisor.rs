@@ -4,8 +4,9 @@
 
 use super::learner_service::LearnerReport;
 use super::plant_loop::PlantReport;
-use super::{read_json, write_json, RestartPolicy, StackError};
+use super::{RestartPolicy, StackError};
 use crate::latency::LatencySummary;
+use crate::run_dir::{RunDir, RunFile};
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -216,7 +217,7 @@ fn stop_child(s: &mut Supervised, grace: Duration) {
 
 /// Writes `pids.json` (`{"policy": pid, "learner": pid, "plant": pid}`; 0 while a child is
 /// waiting for its restart) into the run folder.
-fn write_pids(run_dir: &Path, children: &[Supervised]) -> Result<(), StackError> {
+fn write_pids(run_dir: &RunDir, children: &[Supervised]) -> Result<(), StackError> {
     let pids: std::collections::BTreeMap<&str, u32> = children
         .iter()
         .map(|c| {
@@ -230,19 +231,16 @@ fn write_pids(run_dir: &Path, children: &[Supervised]) -> Result<(), StackError>
             )
         })
         .collect();
-    write_json(&run_dir.join("pids.json"), &pids)
+    Ok(run_dir.write_json(RunFile::Pids, &pids)?)
 }
 
 /// Waits until the learner's summary counts every transition the plant published (or `limit`).
-fn wait_for_learner(run_dir: &Path, limit: Duration) {
+fn wait_for_learner(run_dir: &RunDir, limit: Duration) {
     let until = Instant::now() + limit;
     while Instant::now() < until {
-        let plant: Option<PlantReport> = read_json(&run_dir.join("plant-summary.json"))
-            .ok()
-            .flatten();
-        let learner: Option<LearnerReport> = read_json(&run_dir.join("learner-summary.json"))
-            .ok()
-            .flatten();
+        let plant: Option<PlantReport> = run_dir.read_json(RunFile::PlantSummary).ok().flatten();
+        let learner: Option<LearnerReport> =
+            run_dir.read_json(RunFile::LearnerSummary).ok().flatten();
         if let (Some(p), Some(l)) = (plant, learner) {
             if l.transitions_in_data_set >= p.transitions_published {
                 return;
@@ -269,39 +267,22 @@ fn sibling(name: &str) -> Result<PathBuf, StackError> {
 }
 
 /// Runs the stack for the config at `config_path` and returns the summary (also written to
-/// `run_dir/summary.json`).
+/// `summary.json` in `run_dir`). A fresh run is given an empty folder ([`RunDir::create`]); in
+/// a resumed one the children carry on from the files that are there, as restarted ones do.
 pub fn run_stack(
     config_path: &Path,
     seed: u64,
     overrides: &[String],
-    run_dir: &Path,
+    run_dir: &RunDir,
     stop: &AtomicBool,
 ) -> Result<RunSummary, StackError> {
-    std::fs::create_dir_all(run_dir).map_err(|e| StackError::file(run_dir, e))?;
-    // A fresh run: the files a restarted process resumes from belong to an earlier run.
-    for name in [
-        super::PLANT_LOG,
-        super::LEARNER_LOG,
-        "model.json",
-        "plant-summary.json",
-        "learner-summary.json",
-        "policy-summary.json",
-        "summary.json",
-    ] {
-        let path = run_dir.join(name);
-        match std::fs::remove_file(&path) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(StackError::file(&path, e)),
-        }
-    }
     let mut args = vec![
         "--config".to_string(),
         config_path.display().to_string(),
         "--seed".to_string(),
         seed.to_string(),
         "--run-dir".to_string(),
-        run_dir.display().to_string(),
+        run_dir.path().display().to_string(),
     ];
     if !overrides.iter().any(|o| o.starts_with("stack.ipc.prefix=")) {
         args.push("--set".into());
@@ -319,11 +300,11 @@ pub fn run_stack(
         ("learner", sibling("learner")?),
         ("plant", sibling("plant")?),
     ];
-    let summary_path = run_dir.join("summary.json");
+    let summary_path = run_dir.file(RunFile::Summary);
     // Room for the summary, kept until it is written: a run that fills the disk still ends
     // with one.
     let reserve = crate::durable::Reserve::new(&summary_path, summary_room(&config))
-        .map_err(|e| StackError::file(run_dir, format!("cannot set room aside: {e}")))?;
+        .map_err(|e| StackError::file(run_dir.path(), format!("cannot set room aside: {e}")))?;
     let mut children = Vec::new();
     for (name, program) in &programs {
         children.push(spawn(name, program, &args)?);
@@ -445,7 +426,7 @@ pub fn run_stack(
         ));
     }
     reserve.release();
-    let written = write_json(&summary_path, &summary);
+    let written = run_dir.write_json(RunFile::Summary, &summary);
     match (failure, written) {
         (None, Ok(())) => Ok(summary),
         (Some(reason), Ok(())) => Err(StackError::Peer(format!(
@@ -453,7 +434,7 @@ pub fn run_stack(
             summary_path.display()
         ))),
         (Some(reason), Err(e)) => Err(StackError::Peer(format!("{reason}; and no summary: {e}"))),
-        (None, Err(e)) => Err(e),
+        (None, Err(e)) => Err(e.into()),
     }
 }
 
@@ -464,7 +445,7 @@ fn summary_room(config: &crate::learn::RunConfig) -> usize {
 
 /// Writes `pids.json` (see [`write_pids`]); a failure is reported and the run goes on (the
 /// file is for people and tests watching the run).
-fn note_pids(run_dir: &Path, children: &[Supervised]) {
+fn note_pids(run_dir: &RunDir, children: &[Supervised]) {
     if let Err(e) = write_pids(run_dir, children) {
         eprintln!("pvi run: cannot update pids.json: {e}");
     }
@@ -472,9 +453,9 @@ fn note_pids(run_dir: &Path, children: &[Supervised]) {
 
 /// Builds the run summary from the three processes' reports in `run_dir`. A report that is
 /// missing counts as empty; one that cannot be read is an error naming the file.
-pub fn summarise(run_dir: &Path) -> Result<RunSummary, StackError> {
-    let plant: Option<PlantReport> = read_json(&run_dir.join("plant-summary.json"))?;
-    let learner: Option<LearnerReport> = read_json(&run_dir.join("learner-summary.json"))?;
+pub fn summarise(run_dir: &RunDir) -> Result<RunSummary, StackError> {
+    let plant: Option<PlantReport> = run_dir.read_json(RunFile::PlantSummary)?;
+    let learner: Option<LearnerReport> = run_dir.read_json(RunFile::LearnerSummary)?;
     let learner_in = learner.as_ref().map_or(0, |l| l.transitions_in_data_set);
     let steps = learner.map(|l| l.steps).unwrap_or_default();
     let episodes = plant
