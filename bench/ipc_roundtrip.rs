@@ -60,8 +60,8 @@ use pvi::ipc::services::{open_wake_listener, open_wake_notifier};
 use pvi::ipc::wait::{wait_until, DEFAULT_SPIN_NS};
 use pvi::ipc::Svc;
 use pvi::ipc::{
-    ActionQuery, ActionReply, IpcConfig, IpcError, IpcNode, PayloadError, PolicyClientPort,
-    PolicyServerPort, ReplyStatus, WaitStrategy, MAX_ACTION_DIM,
+    ActionQuery, ActionReply, Iceoryx2Error, IpcConfig, IpcError, IpcNode, PayloadError,
+    PolicyClientPort, PolicyServerPort, ReplyStatus, WaitStrategy, MAX_ACTION_DIM,
 };
 use pvi::synthetic::WHEEL_RPM_LIMIT;
 
@@ -258,10 +258,19 @@ fn svc_name(name: &str) -> Result<ServiceName, BoxError> {
     ServiceName::new(name).map_err(|e| format!("service name {name:?}: {e:?}").into())
 }
 
-fn ipc_err(service: &str, what: &str, e: impl std::fmt::Debug) -> IpcError {
-    IpcError::Send {
-        service: service.to_string(),
-        detail: format!("{what}: {e:?}"),
+/// An iceoryx2 error of the candidate transports, as the stack's ports report theirs.
+fn ipc_err(
+    service: &str,
+    what: &str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> IpcError {
+    let service = service.to_string();
+    let source = Iceoryx2Error::new(e);
+    match what {
+        "loan" => IpcError::Loan { service, source },
+        "notify" => IpcError::Notify { service, source },
+        "receive" => IpcError::Receive { service, source },
+        _ => IpcError::Send { service, source },
     }
 }
 

@@ -2,12 +2,13 @@
 //! the config's `[plant]` table).
 
 use clap::Parser;
+use pvi::exit::Failure;
 use pvi::stack::process::{process_main, ProcessArgs};
 use std::process::ExitCode;
 
 /// Runs the plant's episodes, asking the policy server for actions over iceoryx2.
 #[derive(Parser)]
-#[command(name = "plant", version)]
+#[command(name = "plant", version, after_help = pvi::exit::EXIT_STATUS_HELP)]
 struct Cli {
     #[command(flatten)]
     args: ProcessArgs,
@@ -19,9 +20,9 @@ fn main() -> ExitCode {
         let mut plant = setup
             .config
             .make_plant(setup.seed)
-            .map_err(|e| e.to_string())?;
+            .map_err(Failure::runtime)?;
         pvi::stack::plant_loop::run_plant(&setup.config, plant.as_mut(), setup.run_dir.path(), stop)
             .map(|report| report.completed)
-            .map_err(|e| e.to_string())
+            .map_err(Failure::runtime)
     })
 }

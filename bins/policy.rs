@@ -1,12 +1,13 @@
 //! `policy`: the policy server of the three-process stack.
 
 use clap::Parser;
+use pvi::exit::Failure;
 use pvi::stack::process::{process_main, ProcessArgs};
 use std::process::ExitCode;
 
 /// Answers action queries over iceoryx2 until SIGTERM or SIGINT.
 #[derive(Parser)]
-#[command(name = "policy", version)]
+#[command(name = "policy", version, after_help = pvi::exit::EXIT_STATUS_HELP)]
 struct Cli {
     #[command(flatten)]
     args: ProcessArgs,
@@ -22,6 +23,6 @@ fn main() -> ExitCode {
             stop,
         )
         .map(|_| true)
-        .map_err(|e| e.to_string())
+        .map_err(Failure::runtime)
     })
 }

@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 use pvi::data::transitions::read_csv;
 use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
+use pvi::exit::Failure;
 use pvi::learn::{RunConfig, RunEvent};
 use pvi::model::LearnedModel;
 use pvi::run_dir::{RunDir, RunFile, RunRecord};
@@ -16,7 +17,8 @@ use std::process::ExitCode;
 #[command(
     name = "pvi",
     version,
-    about = "Probabilistic Value Iteration: learn to control a plant from a few trials"
+    about = "Probabilistic Value Iteration: learn to control a plant from a few trials",
+    after_help = pvi::exit::EXIT_STATUS_HELP
 )]
 struct Cli {
     #[command(subcommand)]
@@ -105,10 +107,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(message) => {
-            eprintln!("pvi: {message}");
-            ExitCode::FAILURE
-        }
+        Err(failure) => failure.report("pvi"),
     }
 }
 
@@ -119,22 +118,22 @@ fn fit(
     seed: u64,
     max_transitions: usize,
     subset: bool,
-) -> Result<(), String> {
-    let mut data = read_csv(transitions).map_err(|e| e.to_string())?;
+) -> Result<(), Failure> {
+    let mut data = read_csv(transitions).map_err(Failure::runtime)?;
     if max_transitions == 0 {
-        return Err("--max-transitions must be at least 1".into());
+        return Err(Failure::usage("--max-transitions must be at least 1"));
     }
     if data.len() > max_transitions {
         let n = data.len();
         let inputs = data.state_dim() + data.action_dim();
         if !subset {
             let gb = (inputs * n * n * 8) as f64 / 1e9;
-            return Err(format!(
+            return Err(Failure::usage(format!(
                 "{}: {n} transitions, more than --max-transitions {max_transitions}: the fit's memory grows as the square of the transitions (the pairwise differences of the {inputs} inputs alone would take {gb:.1} GB); raise --max-transitions, or pass --subset to fit every {}-th transition ({} of {n})",
                 transitions.display(),
                 n.div_ceil(max_transitions),
                 n.div_ceil(n.div_ceil(max_transitions)),
-            ));
+            )));
         }
         let step = n.div_ceil(max_transitions);
         let mut kept =
@@ -146,7 +145,7 @@ fn fit(
                 data.action(i),
                 data.next_state(i),
             )
-            .map_err(|e| format!("{}: {e}", transitions.display()))?;
+            .map_err(|e| Failure::runtime_in(transitions.display(), e))?;
         }
         println!(
             "fitting every {step}-th transition of {}: {} of {n} (--subset)",
@@ -162,9 +161,9 @@ fn fit(
     };
     let started = std::time::Instant::now();
     let dynamics = DynamicsModel::fit(&data, &config).map_err(|e| {
-        format!(
-            "{}: fitting the dynamics failed: {e}",
-            transitions.display()
+        Failure::runtime_in(
+            format!("{}: fitting the dynamics failed", transitions.display()),
+            e,
         )
     })?;
     let seconds = started.elapsed().as_secs_f64();
@@ -173,7 +172,7 @@ fn fit(
         dynamics,
         policy: None,
     };
-    model.save_json(out).map_err(|e| e.to_string())?;
+    model.save_json(out).map_err(Failure::runtime)?;
     println!(
         "fitted {} state dimensions on {} transitions ({} inputs) in {seconds:.2} s -> {}",
         data.state_dim(),
@@ -200,26 +199,20 @@ fn fit(
     Ok(())
 }
 
-fn learn(args: &ProcessArgs) -> Result<(), String> {
+fn learn(args: &ProcessArgs) -> Result<(), Failure> {
     let (config, seed) = args.load()?;
     let run_dir = match &args.run_dir {
         Some(path) => RunDir::create_fresh(path),
         None => RunDir::create_unique(Path::new("runs"), "learn"),
-    }
-    .map_err(|e| e.to_string())?;
-    run_dir
-        .write_record(
-            RunRecord::now(
-                "pvi learn",
-                &args.config,
-                &args.overrides,
-                seed,
-                false,
-                &config,
-            )
-            .map_err(|e| e.to_string())?,
-        )
-        .map_err(|e| e.to_string())?;
+    }?;
+    run_dir.write_record(RunRecord::now(
+        "pvi learn",
+        &args.config,
+        &args.overrides,
+        seed,
+        false,
+        &config,
+    )?)?;
     println!(
         "{:>7} {:>11} {:>7} {:>9} {:>10} {:>9} {:>12} {:>8}",
         "episode",
@@ -256,19 +249,18 @@ fn learn(args: &ProcessArgs) -> Result<(), String> {
             );
         }
     })
-    .map_err(|e| e.to_string())?;
+    .map_err(Failure::runtime)?;
     if let Some(model) = &outcome.model {
         model
             .save_json(&run_dir.file(RunFile::Model))
-            .map_err(|e| e.to_string())?;
+            .map_err(Failure::runtime)?;
     }
+    let csv = run_dir.file(RunFile::Transitions);
     outcome
         .transitions
-        .write_csv(&run_dir.file(RunFile::Transitions))
-        .map_err(|e| e.to_string())?;
-    run_dir
-        .write_json(RunFile::Episodes, &outcome.rows)
-        .map_err(|e| e.to_string())?;
+        .write_csv(&csv)
+        .map_err(|e| Failure::runtime_in(csv.display(), e))?;
+    run_dir.write_json(RunFile::Episodes, &outcome.rows)?;
     println!("run folder: {}", run_dir.path().display());
     Ok(())
 }
@@ -279,15 +271,14 @@ fn experiment(
     count: u64,
     json: bool,
     overrides: &[String],
-) -> Result<(), String> {
-    let config: RunConfig =
-        pvi::stack::check::load_run_config(config_path, overrides).map_err(|e| e.to_string())?;
+) -> Result<(), Failure> {
+    let config: RunConfig = pvi::stack::check::load_run_config(config_path, overrides)?;
     let seeds: Vec<u64> = (first..first + count).collect();
-    let summary = pvi::learn::run_experiment(&config, &seeds).map_err(|e| e.to_string())?;
+    let summary = pvi::learn::run_experiment(&config, &seeds).map_err(Failure::runtime)?;
     if json {
         println!(
             "{}",
-            serde_json::to_string(&summary).map_err(|e| e.to_string())?
+            serde_json::to_string(&summary).map_err(Failure::runtime)?
         );
         return Ok(());
     }
@@ -324,31 +315,25 @@ fn experiment(
     Ok(())
 }
 
-fn run(args: &ProcessArgs, resume: bool) -> Result<(), String> {
+fn run(args: &ProcessArgs, resume: bool) -> Result<(), Failure> {
     // Validate here so a bad config fails once, not three times.
     let (config, seed) = args.load()?;
     let run_dir = match &args.run_dir {
         Some(path) => RunDir::create(path, resume),
         None => RunDir::create_unique(Path::new("runs"), "run"),
-    }
-    .map_err(|e| e.to_string())?;
-    run_dir
-        .write_record(
-            RunRecord::now(
-                "pvi run",
-                &args.config,
-                &args.overrides,
-                seed,
-                resume,
-                &config,
-            )
-            .map_err(|e| e.to_string())?,
-        )
-        .map_err(|e| e.to_string())?;
-    let stop = pvi::stack::process::stop_on_signals()?;
+    }?;
+    run_dir.write_record(RunRecord::now(
+        "pvi run",
+        &args.config,
+        &args.overrides,
+        seed,
+        resume,
+        &config,
+    )?)?;
+    let stop = pvi::stack::process::stop_on_signals().map_err(Failure::runtime)?;
     let summary =
         pvi::stack::supervisor::run_stack(&args.config, seed, &args.overrides, &run_dir, &stop)
-            .map_err(|e| e.to_string())?;
+            .map_err(Failure::runtime)?;
     println!(
         "{:>7} {:>11} {:>9} {:>12} {:>8} {:>10}",
         "episode", "transitions", "return", "final err m", "success", "learner s"

@@ -26,6 +26,7 @@
 //! `--port 0` the port is the one the system chose), and stops cleanly on SIGTERM or Ctrl-C.
 
 use clap::{Parser, ValueEnum};
+use pvi::exit::Failure;
 use pvi::plant::robotino::{OmniDriveKinematics, RobotinoSim, RobotinoSimConfig};
 use pvi::plant::Plant;
 use std::io::{Read, Write};
@@ -48,7 +49,8 @@ enum Clock {
 #[command(
     name = "robotino-sim",
     about = "The Robotino simulator behind the Robotino REST API (GET /data/odometry, \
-             POST /data/omnidrive; plus GET /data/truth, which the real robot does not have)"
+             POST /data/omnidrive; plus GET /data/truth, which the real robot does not have)",
+    after_help = pvi::exit::EXIT_STATUS_HELP
 )]
 struct Args {
     /// Address to listen on.
@@ -263,31 +265,36 @@ fn realtime_loop(robot: Arc<Mutex<Robot>>, stop: Arc<AtomicBool>, period: Durati
     }
 }
 
-fn run(args: Args) -> Result<(), String> {
+fn run(args: Args) -> Result<(), Failure> {
     let config = match &args.config {
-        Some(p) => load_config(p)?,
+        Some(p) => load_config(p).map_err(Failure::usage)?,
         None => RobotinoSimConfig::default(),
     };
     let period = Duration::from_secs_f64(1.0 / config.control_hz);
-    let robot = Arc::new(Mutex::new(Robot::new(config, args.seed, args.clock)?));
+    let robot = Arc::new(Mutex::new(
+        Robot::new(config, args.seed, args.clock).map_err(Failure::usage)?,
+    ));
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         // A second signal while shutting down exits at once.
         signal_hook::flag::register_conditional_shutdown(sig, 1, Arc::clone(&stop))
             .and_then(|_| signal_hook::flag::register(sig, Arc::clone(&stop)))
-            .map_err(|e| format!("cannot install the signal handler: {e}"))?;
+            .map_err(|e| Failure::runtime_in("cannot install the signal handler", e))?;
     }
-    let server = tiny_http::Server::http((args.bind.as_str(), args.port))
-        .map_err(|e| format!("cannot listen on {}:{}: {e}", args.bind, args.port))?;
+    let server = tiny_http::Server::http((args.bind.as_str(), args.port)).map_err(|e| {
+        Failure::runtime_in(format!("cannot listen on {}:{}", args.bind, args.port), e)
+    })?;
     let addr = server
         .server_addr()
         .to_ip()
-        .ok_or("the server has no IP address")?;
+        .ok_or_else(|| Failure::runtime("the server has no IP address"))?;
     println!(
         "robotino-sim listening on http://{addr} (clock {:?}, seed {})",
         args.clock, args.seed
     );
-    std::io::stdout().flush().map_err(|e| e.to_string())?;
+    std::io::stdout()
+        .flush()
+        .map_err(|e| Failure::runtime_in("standard output", e))?;
     let ticker = (args.clock == Clock::Realtime).then(|| {
         let (robot, stop) = (Arc::clone(&robot), Arc::clone(&stop));
         std::thread::spawn(move || realtime_loop(robot, stop, period))
@@ -325,9 +332,6 @@ fn run(args: Args) -> Result<(), String> {
 fn main() -> ExitCode {
     match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("robotino-sim: {e}");
-            ExitCode::from(2)
-        }
+        Err(failure) => failure.report("robotino-sim"),
     }
 }

@@ -21,6 +21,7 @@
 //! - [`stack_config`]: the `[stack]` table of the run config (IPC, deadlines, peers, restarts),
 //!   below [`learn`] so that the run config can hold it.
 //! - [`stack`]: the plant loop, learner service, policy server and supervisor of the three-process stack.
+//! - [`exit`]: how the binaries end: the error a command fails with and its exit status.
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
 // Numerical kernels index several arrays in step; iterator chains would hide the algebra.
@@ -31,6 +32,7 @@ pub mod controller;
 pub mod data;
 pub mod durable;
 pub mod dynamics;
+pub mod exit;
 pub mod expectation;
 pub mod gp;
 pub mod halton;

@@ -340,3 +340,77 @@ fn sections_are_checked_against_each_other_before_any_child_starts() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Exit status 2 for a bad config (every binary and command that takes one, from the file and
+/// from `--set`), naming the key; 1 for a run that fails; both documented in `--help`.
+#[test]
+fn a_bad_config_exits_with_status_2_naming_the_key_and_a_failed_run_with_1() {
+    let dir = scratch("status");
+    let bin = |name: &str| PathBuf::from(env!("CARGO_BIN_EXE_pvi")).with_file_name(name);
+    let file = dir.join("bad.toml");
+    let mut table: toml::Table =
+        toml::from_str(&std::fs::read_to_string(config()).unwrap()).expect("robotino.toml");
+    table["stack"]
+        .as_table_mut()
+        .unwrap()
+        .insert("action_deadline_ms".into(), toml::Value::Float(-1.0));
+    std::fs::write(&file, toml::to_string(&table).unwrap()).unwrap();
+    let runs = dir.join("runs");
+    for (program, command) in [
+        ("pvi", Some("learn")),
+        ("pvi", Some("run")),
+        ("pvi", Some("experiment")),
+        ("plant", None),
+        ("learner", None),
+        ("policy", None),
+    ] {
+        for (config, set) in [
+            (config(), Some("stack.action_deadline_ms=-1")),
+            (file.clone(), None),
+        ] {
+            let mut c = Command::new(bin(program));
+            c.current_dir(&dir)
+                .args(command)
+                .arg("--config")
+                .arg(&config);
+            if let Some(set) = set {
+                c.args(["--set", set]);
+            }
+            if command != Some("experiment") {
+                c.arg("--run-dir").arg(runs.join(program));
+            }
+            let out = c.output().unwrap();
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            let case = format!("{program} {command:?} {set:?}");
+            assert_eq!(out.status.code(), Some(2), "{case}: {stderr}");
+            assert!(
+                stderr.contains("`stack.action_deadline_ms` must be in"),
+                "{case}: {stderr}"
+            );
+            assert!(!stderr.contains("panicked"), "{case}: {stderr}");
+        }
+    }
+    // A run that fails (a robot bridge nobody answers) is status 1.
+    let rest = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/robotino-rest.toml");
+    let out = Command::new(bin("pvi"))
+        .current_dir(&dir)
+        .args(["learn", "--config"])
+        .arg(&rest)
+        .args(["--set", "plant.robotino_rest.url=http://127.0.0.1:9"])
+        .arg("--run-dir")
+        .arg(runs.join("refused"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("127.0.0.1:9"), "{stderr}");
+    for program in ["pvi", "plant", "learner", "policy", "robotino-sim"] {
+        let out = Command::new(bin(program)).arg("--help").output().unwrap();
+        let help = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            help.contains("Exit status:") && help.contains("2  usage or configuration error"),
+            "{program} --help: {help}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -102,7 +102,7 @@ fn a_fresh_run_refuses_a_folder_that_holds_files_and_names_it() {
             .output()
             .unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "pvi {command}: accepted");
+        assert_eq!(out.status.code(), Some(2), "pvi {command}: {stderr}");
         assert!(
             stderr.contains(&format!(
                 "{}: the run folder is not empty",
@@ -128,7 +128,7 @@ fn a_fresh_run_refuses_a_folder_that_holds_files_and_names_it() {
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
         stderr.contains(&format!("{}: nothing to resume", missing.display())),
         "{stderr}"

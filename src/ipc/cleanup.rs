@@ -5,7 +5,7 @@ use iceoryx2::node::{Node, NodeState, NodeView};
 use iceoryx2::prelude::CallbackProgression;
 
 use super::config::IpcConfig;
-use super::error::IpcError;
+use super::error::{Iceoryx2Error, IpcError};
 use super::variant::Svc;
 
 /// Removes the resources of every dead iceoryx2 node (of any stack: a dead node is garbage
@@ -26,7 +26,7 @@ pub fn cleanup_stale_nodes(_config: &IpcConfig) -> Result<usize, IpcError> {
         CallbackProgression::Continue
     })
     .map_err(|e| IpcError::NodeList {
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     })?;
 
     let mut cleaned = 0;
@@ -55,7 +55,7 @@ pub fn dead_node_names() -> Result<Vec<String>, IpcError> {
         CallbackProgression::Continue
     })
     .map_err(|e| IpcError::NodeList {
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     })?;
     Ok(names)
 }

@@ -54,7 +54,7 @@ pub mod wait;
 
 pub use cleanup::cleanup_stale_nodes;
 pub use config::IpcConfig;
-pub use error::IpcError;
+pub use error::{Iceoryx2Error, IpcError};
 pub use messages::{
     ActionQuery, ActionReply, EpisodeEvent, EpisodeKind, ModelHeader, PayloadError, ReplyStatus,
     ServerAnnouncement, TransitionMsg, MAX_ACTION_DIM, MAX_STATE_DIM, TRANSITION_FALLBACK,

@@ -12,7 +12,7 @@ use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::prelude::CallbackProgression;
 use iceoryx2::service::port_factory::PortFactory;
 
-use super::error::IpcError;
+use super::error::{Iceoryx2Error, IpcError};
 use super::variant::Svc;
 
 /// Identity of one iceoryx2 node, unique on the machine (a restarted process has a new one).
@@ -44,7 +44,7 @@ pub(crate) fn peers_of<F: PortFactory<Service = Svc>>(
             CallbackProgression::Continue
         })
         .map_err(|e| IpcError::NodeList {
-            detail: format!("{e:?}"),
+            source: Iceoryx2Error::new(e),
         })?;
     Ok(peers)
 }

@@ -51,7 +51,7 @@ use iceoryx2::prelude::{
 use iceoryx2::sample::Sample;
 
 use super::config::IpcConfig;
-use super::error::IpcError;
+use super::error::{Iceoryx2Error, IpcError};
 use super::messages::{
     ActionQuery, ActionReply, EpisodeEvent, ModelHeader, ServerAnnouncement, TransitionMsg,
 };
@@ -184,57 +184,61 @@ impl ServiceNames {
 pub(crate) fn service_name(name: &str) -> Result<ServiceName, IpcError> {
     ServiceName::new(name).map_err(|e| IpcError::InvalidName {
         name: name.to_string(),
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     })
 }
 
-fn open_err(service: &str, e: impl std::fmt::Debug) -> IpcError {
+fn open_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
     IpcError::OpenService {
         service: service.to_string(),
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     }
 }
 
-fn port_err(service: &str, port: &'static str, e: impl std::fmt::Debug) -> IpcError {
+fn port_err(
+    service: &str,
+    port: &'static str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> IpcError {
     IpcError::CreatePort {
         service: service.to_string(),
         port,
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     }
 }
 
-fn loan_err(service: &str, e: impl std::fmt::Debug) -> IpcError {
+fn loan_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
     IpcError::Loan {
         service: service.to_string(),
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     }
 }
 
-fn send_err(service: &str, e: impl std::fmt::Debug) -> IpcError {
+fn send_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
     IpcError::Send {
         service: service.to_string(),
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     }
 }
 
-fn recv_err(service: &str, e: impl std::fmt::Debug) -> IpcError {
+fn recv_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
     IpcError::Receive {
         service: service.to_string(),
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     }
 }
 
-fn notify_err(service: &str, e: impl std::fmt::Debug) -> IpcError {
+fn notify_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
     IpcError::Notify {
         service: service.to_string(),
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     }
 }
 
 fn create_node(node_name: &str) -> Result<Node<Svc>, IpcError> {
     let name = NodeName::new(node_name).map_err(|e| IpcError::InvalidName {
         name: node_name.to_string(),
-        detail: format!("{e:?}"),
+        source: Iceoryx2Error::new(e),
     })?;
     NodeBuilder::new()
         .name(&name)
@@ -243,7 +247,7 @@ fn create_node(node_name: &str) -> Result<Node<Svc>, IpcError> {
         .create::<Svc>()
         .map_err(|e| IpcError::Node {
             node: node_name.to_string(),
-            detail: format!("{e:?}"),
+            source: Iceoryx2Error::new(e),
         })
 }
 
@@ -1444,7 +1448,7 @@ impl<C: Send + 'static> HistoryThread<C> {
             .map_err(|e| IpcError::CreatePort {
                 service: service.clone(),
                 port: "publisher thread",
-                detail: e.to_string(),
+                source: Iceoryx2Error::system(e),
             })?;
         let mut this = Self {
             cmd: Some(cmd_tx),

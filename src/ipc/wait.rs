@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use serde::{Deserialize, Serialize};
 
-use super::error::IpcError;
+use super::error::{Iceoryx2Error, IpcError};
 use super::variant::Svc;
 
 /// Default spin phase of [`WaitStrategy::SpinThenBlock`], in nanoseconds.
@@ -210,7 +210,7 @@ fn block_on(
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(IpcError::Wait {
             service: event_service.to_string(),
-            detail: format!("{e:?}"),
+            source: Iceoryx2Error::new(e),
         }),
     }
 }

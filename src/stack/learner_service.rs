@@ -323,11 +323,11 @@ pub fn run_learner(
                 // The config bounds what a run collects; a log from elsewhere could hold more.
                 let limit = super::check::MAX_LEARNER_TRANSITIONS;
                 if learner.data().len() > limit {
-                    return Err(StackError::Peer(format!(
-                        "{} transitions to learn from, more than the learner's limit of {limit} (the dynamics fit's memory grows as their square); is {} from another run?",
-                        learner.data().len(),
-                        log_path.display()
-                    )));
+                    return Err(StackError::TooManyTransitions {
+                        count: learner.data().len(),
+                        limit,
+                        log: log_path.clone(),
+                    });
                 }
                 let (mut model, stats) = learner.learn()?;
                 // A restarted learner numbers on from the model it reloaded.

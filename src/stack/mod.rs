@@ -23,9 +23,57 @@ pub enum StackError {
     /// An iceoryx2 service failed.
     #[error(transparent)]
     Ipc(#[from] crate::ipc::IpcError),
-    /// A peer process is missing or died.
+    /// A peer process is missing, died, or sent what could not be used.
     #[error("{0}")]
     Peer(String),
+    /// The run config could not be loaded or is invalid.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// A child process could not be started.
+    #[error("cannot start {}: {source}", program.display())]
+    Spawn {
+        /// The program.
+        program: std::path::PathBuf,
+        /// The system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The stack's binaries could not be found.
+    #[error("{reason}")]
+    Binaries {
+        /// Which binary is missing where, and what to do.
+        reason: String,
+        /// The system's error, if one is behind it.
+        #[source]
+        source: Option<std::io::Error>,
+    },
+    /// More transitions to learn from than the learner's limit.
+    #[error("{count} transitions to learn from, more than the learner's limit of {limit} (the dynamics fit's memory grows as their square); is {} from another run?", log.display())]
+    TooManyTransitions {
+        /// Transitions in the data set.
+        count: usize,
+        /// The limit.
+        limit: usize,
+        /// The log they came from.
+        log: std::path::PathBuf,
+    },
+    /// The run ended without completing; its summary says so.
+    #[error("{reason}; summary (completed: false) in {}", summary.display())]
+    Incomplete {
+        /// The first failure (which process, and its last error).
+        reason: String,
+        /// The summary file.
+        summary: std::path::PathBuf,
+    },
+    /// The run ended without completing, and its summary could not be written.
+    #[error("{reason}; and no summary: {source}")]
+    IncompleteWithoutSummary {
+        /// The first failure.
+        reason: String,
+        /// Why the summary could not be written.
+        #[source]
+        source: Box<StackError>,
+    },
     /// The plant backend failed.
     #[error("plant: {0}")]
     Plant(#[from] crate::plant::PlantError),

@@ -1,6 +1,8 @@
 //! What every stack binary shares: its command line, config loading, and a stop flag raised by
 //! SIGTERM or SIGINT.
 
+use crate::config::ConfigError;
+use crate::exit::Failure;
 use crate::learn::RunConfig;
 use crate::run_dir::RunDir;
 use std::path::PathBuf;
@@ -40,15 +42,14 @@ impl ProcessArgs {
     /// Loads the config (with the overrides) and checks the whole of it
     /// ([`super::check::check_run_config`]); returns it with the seed (`--seed`, else
     /// `episodes.seed`).
-    pub fn load(&self) -> Result<(RunConfig, u64), String> {
-        let config = super::check::load_run_config(&self.config, &self.overrides)
-            .map_err(|e| e.to_string())?;
+    pub fn load(&self) -> Result<(RunConfig, u64), ConfigError> {
+        let config = super::check::load_run_config(&self.config, &self.overrides)?;
         let seed = self.seed.unwrap_or(config.episodes.seed);
         Ok((config, seed))
     }
 
     /// Loads and validates the config and creates the run folder.
-    pub fn setup(&self) -> Result<ProcessSetup, String> {
+    pub fn setup(&self) -> Result<ProcessSetup, Failure> {
         let (config, seed) = self.load()?;
         let run_dir = self.run_dir.clone().unwrap_or_else(|| {
             PathBuf::from("runs").join(format!(
@@ -56,7 +57,7 @@ impl ProcessArgs {
                 config.stack.ipc.prefix.replace('/', "-")
             ))
         });
-        let run_dir = RunDir::open(&run_dir).map_err(|e| e.to_string())?;
+        let run_dir = RunDir::open(&run_dir)?;
         Ok(ProcessSetup {
             config,
             seed,
@@ -67,27 +68,37 @@ impl ProcessArgs {
 
 /// The `main` of a stack binary: quiets iceoryx2's default-config warning, loads the setup,
 /// installs the stop flag, runs `body`, and turns its outcome into an exit code with the
-/// error (prefixed by `name`) on stderr. `body` returns whether the process finished its job.
+/// error (prefixed by `name`) on stderr: 2 for a bad config or run folder, 1 when `body`
+/// fails ([`crate::exit`]). `body` returns whether the process finished its job.
 pub fn process_main(
     name: &str,
     args: &ProcessArgs,
-    body: impl FnOnce(&ProcessSetup, &AtomicBool) -> Result<bool, String>,
+    body: impl FnOnce(&ProcessSetup, &AtomicBool) -> Result<bool, Failure>,
 ) -> std::process::ExitCode {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
-    let result = args
-        .setup()
-        .and_then(|setup| stop_on_signals().and_then(|stop| body(&setup, &stop)));
+    let result = args.setup().and_then(|setup| {
+        let stop = stop_on_signals().map_err(Failure::runtime)?;
+        body(&setup, &stop)
+    });
     match result {
         Ok(true) => std::process::ExitCode::SUCCESS,
         Ok(false) => {
             eprintln!("{name}: stopped before the end of the run");
-            std::process::ExitCode::FAILURE
+            std::process::ExitCode::from(crate::exit::EXIT_FAILURE)
         }
-        Err(message) => {
-            eprintln!("{name}: {message}");
-            std::process::ExitCode::FAILURE
-        }
+        Err(failure) => failure.report(name),
     }
+}
+
+/// A signal handler could not be installed.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot handle signal {signal}: {source}")]
+pub struct SignalError {
+    /// The signal number.
+    pub signal: i32,
+    /// The system's error.
+    #[source]
+    pub source: std::io::Error,
 }
 
 /// A flag that SIGTERM, SIGINT and SIGHUP raise.
@@ -96,7 +107,7 @@ pub fn process_main(
 /// [`stop_with_parent`]) or the terminal hung up, the output is gone: standard output and error
 /// are pointed at `/dev/null` first, so that the messages of the clean shutdown cannot fail
 /// (`println!` panics on a closed pipe); the files of the run folder are written as usual.
-pub fn stop_on_signals() -> Result<Arc<AtomicBool>, String> {
+pub fn stop_on_signals() -> Result<Arc<AtomicBool>, SignalError> {
     let flag = Arc::new(AtomicBool::new(false));
     // SAFETY: getppid has no preconditions.
     let parent = unsafe { libc::getppid() };
@@ -118,10 +129,10 @@ pub fn stop_on_signals() -> Result<Arc<AtomicBool>, String> {
                     }
                 })
             }
-            .map_err(|e| format!("cannot handle signal {signal}: {e}"))?;
+            .map_err(|source| SignalError { signal, source })?;
         }
         signal_hook::flag::register(signal, Arc::clone(&flag))
-            .map_err(|e| format!("cannot handle signal {signal}: {e}"))?;
+            .map_err(|source| SignalError { signal, source })?;
     }
     Ok(flag)
 }

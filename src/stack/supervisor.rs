@@ -148,9 +148,10 @@ fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervis
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
     super::process::stop_with_parent(&mut command);
-    let mut child = command
-        .spawn()
-        .map_err(|e| StackError::Peer(format!("cannot start {}: {e}", program.display())))?;
+    let mut child = command.spawn().map_err(|source| StackError::Spawn {
+        program: program.to_path_buf(),
+        source,
+    })?;
     let mut forwarders = Vec::new();
     let last_error = Arc::new(Mutex::new(None));
     if let Some(out) = child.stdout.take() {
@@ -252,17 +253,22 @@ fn wait_for_learner(run_dir: &RunDir, limit: Duration) {
 
 /// The folder of this executable, where the `plant`, `learner` and `policy` binaries live.
 fn sibling(name: &str) -> Result<PathBuf, StackError> {
-    let exe =
-        std::env::current_exe().map_err(|e| StackError::Peer(format!("cannot locate pvi: {e}")))?;
+    let exe = std::env::current_exe().map_err(|e| StackError::Binaries {
+        reason: format!("cannot locate pvi: {e}"),
+        source: Some(e),
+    })?;
     let path = exe.with_file_name(name);
     if path.exists() {
         Ok(path)
     } else {
-        Err(StackError::Peer(format!(
-            "{} not found next to {}: build all binaries (cargo build --release)",
-            path.display(),
-            exe.display()
-        )))
+        Err(StackError::Binaries {
+            reason: format!(
+                "{} not found next to {}: build all binaries (cargo build --release)",
+                path.display(),
+                exe.display()
+            ),
+            source: None,
+        })
     }
 }
 
@@ -292,8 +298,7 @@ pub fn run_stack(
         args.push("--set".into());
         args.push(o.clone());
     }
-    let config = super::check::load_run_config(config_path, overrides)
-        .map_err(|e| StackError::Peer(e.to_string()))?;
+    let config = super::check::load_run_config(config_path, overrides)?;
     let restart = config.stack.restart.clone();
     let programs = [
         ("policy", sibling("policy")?),
@@ -429,11 +434,14 @@ pub fn run_stack(
     let written = run_dir.write_json(RunFile::Summary, &summary);
     match (failure, written) {
         (None, Ok(())) => Ok(summary),
-        (Some(reason), Ok(())) => Err(StackError::Peer(format!(
-            "{reason}; summary (completed: false) in {}",
-            summary_path.display()
-        ))),
-        (Some(reason), Err(e)) => Err(StackError::Peer(format!("{reason}; and no summary: {e}"))),
+        (Some(reason), Ok(())) => Err(StackError::Incomplete {
+            reason,
+            summary: summary_path,
+        }),
+        (Some(reason), Err(e)) => Err(StackError::IncompleteWithoutSummary {
+            reason,
+            source: Box::new(e.into()),
+        }),
         (None, Err(e)) => Err(e.into()),
     }
 }
