@@ -31,6 +31,7 @@
 //! the blackboard transport with `block`, `spinthenblock` and `busyspin`.
 //!
 //! ```text
+//! cargo bench --bench ipc_roundtrip -- --help   # every argument, with its default
 //! cargo bench --bench ipc_roundtrip -- [--queries N] [--rate-hz HZ] [--warmup N]
 //!     [--transports board,pubsub,reqresp] [--strategies busyspin,spinthenblock,block]
 //!     [--spin-ns NS] [--compute-ns NS] [--policy] [--multi-start] [--no-in-process]
@@ -601,65 +602,102 @@ struct Args {
     child_work: Work,
 }
 
+/// The command line (`cargo bench --bench ipc_roundtrip -- --help`).
+#[derive(clap::Parser)]
+#[command(
+    name = "ipc_roundtrip",
+    about = "Round-trip latency of an action query between two processes over iceoryx2"
+)]
+struct Cli {
+    /// Queries per case.
+    #[arg(long, default_value_t = 20_000)]
+    queries: u64,
+    /// Queries sent before recording starts.
+    #[arg(long, default_value_t = 500)]
+    warmup: u64,
+    /// Query rate.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// Transports to compare, comma separated: board, pubsub, reqresp (default: all three;
+    /// with --policy: board).
+    #[arg(long, value_delimiter = ',')]
+    transports: Option<Vec<String>>,
+    /// Wait strategies, comma separated: busyspin, spinthenblock, block.
+    #[arg(long, value_delimiter = ',')]
+    strategies: Option<Vec<String>>,
+    /// Spin time of spinthenblock, ns.
+    #[arg(long, default_value_t = DEFAULT_SPIN_NS)]
+    spin_ns: u64,
+    /// The server busy-waits this long per query, then echoes.
+    #[arg(long, default_value_t = 0)]
+    compute_ns: u64,
+    /// Also run every case with the real policy computation.
+    #[arg(long)]
+    policy: bool,
+    /// The policy with multi-start search (implies --policy).
+    #[arg(long)]
+    multi_start: bool,
+    /// Skip timing the policy computation in this process without IPC.
+    #[arg(long)]
+    no_in_process: bool,
+    /// Say more.
+    #[arg(long)]
+    verbose: bool,
+    /// Service prefix (the child gets the parent's).
+    #[arg(long, default_value = "")]
+    prefix: String,
+    /// Run as the policy-server child (the bench starts it).
+    #[arg(long, hide = true)]
+    child: bool,
+    /// The child's transport.
+    #[arg(long, hide = true, default_value = "board")]
+    transport: String,
+    /// The child's wait strategy.
+    #[arg(long, hide = true, default_value = "block")]
+    strategy: String,
+    /// The child's work (echo, busy:NS, policy, policy-ms).
+    #[arg(long, hide = true)]
+    work: Option<String>,
+    /// Passed by `cargo bench`.
+    #[arg(long, hide = true)]
+    bench: bool,
+}
+
 fn parse_args() -> Result<Args, BoxError> {
+    use clap::Parser;
+    let cli = Cli::parse();
     let mut a = Args {
-        child: false,
-        queries: 20_000,
-        warmup: 500,
-        rate_hz: 1000.0,
+        child: cli.child,
+        queries: cli.queries,
+        warmup: cli.warmup,
+        rate_hz: cli.rate_hz,
         transports: Vec::new(),
         strategies: Vec::new(),
         works: Vec::new(),
-        prefix: String::new(),
-        verbose: false,
-        in_process: true,
-        child_transport: Transport::Board,
-        child_strategy: WaitStrategy::Block,
-        child_work: Work::Echo,
+        prefix: cli.prefix,
+        verbose: cli.verbose,
+        in_process: !cli.no_in_process,
+        child_transport: Transport::parse(&cli.transport)?,
+        child_strategy: cli.strategy.parse()?,
+        child_work: match &cli.work {
+            Some(w) => Work::parse(w)?,
+            None => Work::Echo,
+        },
     };
-    let mut spin_ns = DEFAULT_SPIN_NS;
-    let mut compute_ns = 0u64;
-    let mut policy = false;
-    let mut multi_start = false;
-    let mut transports: Option<Vec<Transport>> = None;
-    let mut strategy_names: Option<Vec<String>> = None;
-    let mut it = std::env::args().skip(1);
-    while let Some(arg) = it.next() {
-        let mut val = || it.next().ok_or_else(|| format!("{arg} needs a value"));
-        match arg.as_str() {
-            "--child" => a.child = true,
-            "--queries" => a.queries = val()?.parse()?,
-            "--warmup" => a.warmup = val()?.parse()?,
-            "--rate-hz" => a.rate_hz = val()?.parse()?,
-            "--compute-ns" => compute_ns = val()?.parse()?,
-            "--policy" => policy = true,
-            "--multi-start" => {
-                policy = true;
-                multi_start = true;
-            }
-            "--spin-ns" => spin_ns = val()?.parse()?,
-            "--verbose" => a.verbose = true,
-            "--no-in-process" => a.in_process = false,
-            "--prefix" => a.prefix = val()?,
-            "--transport" => a.child_transport = Transport::parse(&val()?)?,
-            "--strategy" => a.child_strategy = val()?.parse()?,
-            "--work" => a.child_work = Work::parse(&val()?)?,
-            "--transports" => {
-                transports = Some(
-                    val()?
-                        .split(',')
-                        .map(Transport::parse)
-                        .collect::<Result<_, _>>()?,
-                )
-            }
-            "--strategies" => {
-                strategy_names = Some(val()?.split(',').map(str::to_string).collect())
-            }
-            // Passed by `cargo bench`.
-            "--bench" => {}
-            other => return Err(format!("unknown argument {other:?}").into()),
-        }
-    }
+    let spin_ns = cli.spin_ns;
+    let compute_ns = cli.compute_ns;
+    let multi_start = cli.multi_start;
+    let policy = cli.policy || multi_start;
+    let transports: Option<Vec<Transport>> = match &cli.transports {
+        Some(names) => Some(
+            names
+                .iter()
+                .map(|n| Transport::parse(n))
+                .collect::<Result<_, _>>()?,
+        ),
+        None => None,
+    };
+    let strategy_names: Option<Vec<String>> = cli.strategies;
     if policy && compute_ns > 0 {
         return Err("--compute-ns and --policy/--multi-start exclude each other".into());
     }
