@@ -8,7 +8,9 @@
 //! `m_i = k · (−sin θ_i · vx + cos θ_i · vy + rb · ω)`, with `k = 60 · gear / (2π · rw)` (rpm per m/s).
 //!
 //! Poses are `[x, y, θ]` (m, m, rad) with `θ` the yaw of the robot's +x axis in the outer frame.
+//! The planar rotations are glam's (`DMat2`, `DVec2`); the 3×3 wheel matrices nalgebra's.
 
+use glam::{DMat2, DVec2};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -179,33 +181,30 @@ pub fn wrap_angle(a: f64) -> f64 {
 /// Rotates a vector given in the robot's frame into the outer (world) frame, for a robot with yaw
 /// `theta` (rad).
 pub fn robot_to_world(theta: f64, v: [f64; 2]) -> [f64; 2] {
-    let (s, c) = theta.sin_cos();
-    [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+    (DMat2::from_angle(theta) * DVec2::from(v)).into()
 }
 
 /// Rotates a vector given in the outer (world) frame into the robot's frame, for a robot with yaw
 /// `theta` (rad).
 pub fn world_to_robot(theta: f64, v: [f64; 2]) -> [f64; 2] {
-    let (s, c) = theta.sin_cos();
-    [c * v[0] + s * v[1], -s * v[0] + c * v[1]]
+    // The inverse of a rotation is its transpose.
+    (DMat2::from_angle(theta).transpose() * DVec2::from(v)).into()
 }
 
 /// Composes poses: `local` (expressed in the frame of `base`) expressed in `base`'s outer frame.
 /// The result's angle is wrapped to `(−π, π]`.
 pub fn compose_pose(base: [f64; 3], local: [f64; 3]) -> [f64; 3] {
-    let d = robot_to_world(base[2], [local[0], local[1]]);
-    [
-        base[0] + d[0],
-        base[1] + d[1],
-        wrap_angle(base[2] + local[2]),
-    ]
+    let (origin, yaw) = (DVec2::new(base[0], base[1]), base[2]);
+    let p = origin + DMat2::from_angle(yaw) * DVec2::new(local[0], local[1]);
+    [p.x, p.y, wrap_angle(yaw + local[2])]
 }
 
 /// The pose `pose` (in the outer frame) expressed in the frame of `origin` (also in the outer
 /// frame), e.g. odometry relative to an episode's start pose. Inverse of [`compose_pose`].
 pub fn pose_relative_to(origin: [f64; 3], pose: [f64; 3]) -> [f64; 3] {
-    let d = world_to_robot(origin[2], [pose[0] - origin[0], pose[1] - origin[1]]);
-    [d[0], d[1], wrap_angle(pose[2] - origin[2])]
+    let (at, yaw) = (DVec2::new(origin[0], origin[1]), origin[2]);
+    let d = DMat2::from_angle(yaw).transpose() * (DVec2::new(pose[0], pose[1]) - at);
+    [d.x, d.y, wrap_angle(pose[2] - yaw)]
 }
 
 /// Exact pose change over `dt` seconds for a constant body twist `(vx, vy, ω)` (robot frame):
@@ -225,6 +224,40 @@ pub fn body_displacement(vx: f64, vy: f64, omega: f64, dt: f64) -> [f64; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The rotations as they were written out by hand before glam: glam's must give the same
+    /// bits (the transition tests compare runs bit for bit).
+    #[test]
+    fn glam_rotations_match_the_written_out_formulas_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for _ in 0..20_000 {
+            let theta: f64 = rng.random_range(-10.0..10.0);
+            let v = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)];
+            let (s, c) = theta.sin_cos();
+            let to_world = [c * v[0] - s * v[1], s * v[0] + c * v[1]];
+            let to_robot = [c * v[0] + s * v[1], -s * v[0] + c * v[1]];
+            assert_eq!(bits(&robot_to_world(theta, v)), bits(&to_world));
+            assert_eq!(bits(&world_to_robot(theta, v)), bits(&to_robot));
+            let base = [
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                theta,
+            ];
+            let local = [v[0], v[1], rng.random_range(-4.0..4.0)];
+            let composed = [
+                base[0] + to_world[0],
+                base[1] + to_world[1],
+                wrap_angle(base[2] + local[2]),
+            ];
+            assert_eq!(bits(&compose_pose(base, local)), bits(&composed));
+            let d = [local[0] - base[0], local[1] - base[1]];
+            let relative = [c * d[0] + s * d[1], -s * d[0] + c * d[1]];
+            let relative = [relative[0], relative[1], wrap_angle(local[2] - base[2])];
+            assert_eq!(bits(&pose_relative_to(base, local)), bits(&relative));
+        }
+    }
 
     const K: f64 = 60.0 * 32.0 / (2.0 * PI * 0.060); // 5092.958178940651 rpm per m/s
     const S60: f64 = 0.866_025_403_784_438_6; // sin 60°
