@@ -86,6 +86,17 @@ pub enum RunDirError {
         /// What to do instead.
         hint: &'static str,
     },
+    /// `--resume` was given another config or seed than the run it would continue.
+    #[error(
+        "{}: --resume needs the run's own config and seed: {what} (run.json records the run's; start a new run for another)",
+        path.display()
+    )]
+    ResumeMismatch {
+        /// The folder.
+        path: PathBuf,
+        /// The first difference, e.g. "`episodes.count` was 2, now 3".
+        what: String,
+    },
     /// `--resume` named a folder that does not exist.
     #[error("{}: nothing to resume: the run folder does not exist", path.display())]
     NothingToResume {
@@ -117,6 +128,7 @@ impl RunDirError {
     pub fn path(&self) -> &Path {
         match self {
             RunDirError::NotEmpty { path, .. }
+            | RunDirError::ResumeMismatch { path, .. }
             | RunDirError::NothingToResume { path }
             | RunDirError::Io { path, .. }
             | RunDirError::Json { path, .. } => path,
@@ -128,7 +140,9 @@ impl RunDirError {
     pub fn is_usage(&self) -> bool {
         matches!(
             self,
-            RunDirError::NotEmpty { .. } | RunDirError::NothingToResume { .. }
+            RunDirError::NotEmpty { .. }
+                | RunDirError::ResumeMismatch { .. }
+                | RunDirError::NothingToResume { .. }
         )
     }
 
@@ -271,9 +285,38 @@ impl RunDir {
     }
 
     /// Writes `run.json`. When the folder already holds one (a resumed run), the starts it
-    /// records are kept in the new record's [`RunRecord::earlier`].
+    /// records are kept in the new record's [`RunRecord::earlier`], and the resumed run must
+    /// have the same resolved config and seed as the run it continues (the processes resume
+    /// from files that run wrote; another episode count, say, would leave the learner's log and
+    /// the plant's out of step; the `[stack]` table may differ): otherwise
+    /// [`RunDirError::ResumeMismatch`], naming the first key that differs, and nothing is
+    /// written.
     pub fn write_record(&self, mut record: RunRecord) -> Result<(), RunDirError> {
         if let Some(mut previous) = self.read_json::<RunRecord>(RunFile::Record)? {
+            // The [stack] table (service prefix, deadlines, restarts) may change: the files
+            // the processes resume from do not depend on it.
+            let without_stack = |config: &serde_json::Value| {
+                let mut c = config.clone();
+                if let Some(table) = c.as_object_mut() {
+                    table.remove("stack");
+                }
+                c
+            };
+            let mismatch = if previous.seed != record.seed {
+                Some(format!("seed was {}, now {}", previous.seed, record.seed))
+            } else {
+                first_difference(
+                    "",
+                    &without_stack(&previous.config),
+                    &without_stack(&record.config),
+                )
+            };
+            if let Some(what) = mismatch {
+                return Err(RunDirError::ResumeMismatch {
+                    path: self.path.clone(),
+                    what,
+                });
+            }
             let mut earlier = std::mem::take(&mut previous.earlier);
             earlier.push(previous);
             earlier.append(&mut record.earlier);
@@ -340,6 +383,26 @@ impl RunRecord {
             earlier: Vec::new(),
         })
     }
+}
+
+/// The first key (in key order) at which two JSON values differ, as "`a.b` was X, now Y".
+fn first_difference(at: &str, was: &serde_json::Value, now: &serde_json::Value) -> Option<String> {
+    use serde_json::Value;
+    if let (Value::Object(a), Value::Object(b)) = (was, now) {
+        let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+        keys.sort();
+        keys.dedup();
+        let null = Value::Null;
+        return keys.into_iter().find_map(|k| {
+            let key = if at.is_empty() {
+                k.clone()
+            } else {
+                format!("{at}.{k}")
+            };
+            first_difference(&key, a.get(k).unwrap_or(&null), b.get(k).unwrap_or(&null))
+        });
+    }
+    (was != now).then(|| format!("`{at}` was {was}, now {now}"))
 }
 
 /// Writes `value` as pretty JSON to `path`, atomically.
@@ -543,6 +606,26 @@ mod tests {
         let back: RunRecord = dir.read_json(RunFile::Record).unwrap().unwrap();
         assert!(back.resumed);
         assert_eq!(back.earlier.len(), 2);
+        // Another config or seed is refused, naming the difference; run.json stays as it was.
+        let other = serde_json::json!({"episodes": {"count": 4}});
+        let e = dir
+            .write_record(
+                RunRecord::now("pvi run", Path::new("a.toml"), &[], 1, true, &other).unwrap(),
+            )
+            .unwrap_err();
+        assert!(e.is_usage(), "{e:?}");
+        assert!(
+            e.to_string().contains("`episodes.count` was 3, now 4"),
+            "{e}"
+        );
+        let e = dir
+            .write_record(
+                RunRecord::now("pvi run", Path::new("a.toml"), &[], 2, true, &config).unwrap(),
+            )
+            .unwrap_err();
+        assert!(e.to_string().contains("seed was 1, now 2"), "{e}");
+        let kept: RunRecord = dir.read_json(RunFile::Record).unwrap().unwrap();
+        assert_eq!(kept, back);
         assert_eq!(back.earlier[0], first);
         assert_eq!(back.earlier[1].overrides, vec!["episodes.count=4"]);
         std::fs::remove_dir_all(dir.path()).unwrap();

@@ -1,6 +1,6 @@
 //! The run folder from the command line: two `pvi learn` started together get two folders,
 //! each with a `run.json` saying what produced it; a fresh run refuses a folder that holds
-//! files, naming it; `--resume` needs a folder to resume.
+//! files, naming it; `--resume` needs a folder to resume, and the run's own config.
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -134,5 +134,33 @@ fn a_fresh_run_refuses_a_folder_that_holds_files_and_names_it() {
         "{stderr}"
     );
     assert!(!missing.exists());
+    // --resume needs the run's own config: another episode count is refused, naming it.
+    let earlier = dir.join("earlier");
+    let out = pvi(&dir)
+        .args(["learn", "--config"])
+        .arg(config("mountain-car.toml"))
+        .args(["--set", "episodes.count=1", "--run-dir"])
+        .arg(&earlier)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let record = std::fs::read(earlier.join("run.json")).unwrap();
+    let out = pvi(&dir)
+        .args(["run", "--resume", "--config"])
+        .arg(config("mountain-car.toml"))
+        .args(["--set", "episodes.count=2", "--run-dir"])
+        .arg(&earlier)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(
+            "--resume needs the run's own config and seed: `episodes.count` was 1, now 2"
+        ),
+        "{stderr}"
+    );
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("started"));
+    assert_eq!(std::fs::read(earlier.join("run.json")).unwrap(), record);
     std::fs::remove_dir_all(&dir).ok();
 }
