@@ -42,7 +42,7 @@ fn histogram() -> Histogram<u64> {
 
 /// The robot config's model for seed 0 (in-process, no compute budget so it is the same on
 /// every machine), or the model in `--model FILE`; and the config's policy settings.
-fn learned_robot_model() -> (pvi::model::LearnedModel, pvi::policy::ControllerConfig) {
+fn learned_robot_model() -> (pvi::model::LearnedModel, pvi::controller::ControllerConfig) {
     let args: Vec<String> = std::env::args().collect();
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml");
     let mut config: pvi::learn::RunConfig =
@@ -157,12 +157,12 @@ fn learned_model_part(samples: usize) {
         ("config, no budget", policy_config.multi_start, None),
         ("multi-start, no budget", true, None),
     ] {
-        let config = pvi::policy::ControllerConfig {
+        let config = pvi::controller::ControllerConfig {
             multi_start,
             budget_us: budget,
             ..policy_config.clone()
         };
-        let mut controller = pvi::policy::Controller::new(
+        let mut controller = pvi::controller::Controller::new(
             model.dynamics.state_dim(),
             policy.action_box.clone(),
             config,
@@ -276,7 +276,7 @@ fn main() {
     // Warm start as the policy server does it: from the last action of a trajectory of nearby states.
     // The policy server's settings (`ControllerConfig::default().search`); `--initial-step X`
     // overrides the first step of the climb.
-    let mut warm_config = pvi::policy::ControllerConfig::default().search;
+    let mut warm_config = pvi::controller::ControllerConfig::default().search;
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--initial-step") {
         warm_config.initial_step = args

@@ -4,18 +4,21 @@
 use clap::{Parser, Subcommand};
 use pvi::data::transitions::read_csv;
 use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
+use pvi::exit::Failure;
 use pvi::learn::{RunConfig, RunEvent};
 use pvi::model::LearnedModel;
+use pvi::run_dir::{RunDir, RunFile, RunRecord};
 use pvi::stack::process::ProcessArgs;
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(
     name = "pvi",
     version,
-    about = "Probabilistic Value Iteration: learn to control a plant from a few trials"
+    about = "Probabilistic Value Iteration: learn to control a plant from a few trials",
+    after_help = pvi::exit::EXIT_STATUS_HELP
 )]
 struct Cli {
     #[command(subcommand)]
@@ -48,11 +51,19 @@ enum Command {
         subset: bool,
     },
     /// Learn a task in one process (Algorithm 1) and write the run folder (default
-    /// runs/learn-<unix seconds>).
+    /// runs/learn-<UTC date>-<time>; a folder given with --run-dir must be new or empty).
     Learn(ProcessArgs),
     /// Run the three-process stack (policy server, learner, plant) over iceoryx2 and summarise
-    /// into the run folder (default runs/run-<unix seconds>).
-    Run(ProcessArgs),
+    /// into the run folder (default runs/run-<UTC date>-<time>; a folder given with --run-dir
+    /// must be new or empty, unless --resume).
+    Run {
+        #[command(flatten)]
+        args: ProcessArgs,
+        /// Continue the run in the existing --run-dir: the processes carry on from its logs
+        /// and model, as restarted ones do.
+        #[arg(long, requires = "run_dir")]
+        resume: bool,
+    },
     /// Learn a task for several seeds and summarise (success rate, errors, episodes to success).
     Experiment {
         /// Run config (TOML).
@@ -85,7 +96,7 @@ fn main() -> ExitCode {
             subset,
         } => fit(&transitions, &out, restarts, seed, max_transitions, subset),
         Command::Learn(args) => learn(&args),
-        Command::Run(args) => run(&args),
+        Command::Run { args, resume } => run(&args, resume),
         Command::Experiment {
             config,
             seeds,
@@ -96,10 +107,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(message) => {
-            eprintln!("pvi: {message}");
-            ExitCode::FAILURE
-        }
+        Err(failure) => failure.report("pvi"),
     }
 }
 
@@ -110,22 +118,22 @@ fn fit(
     seed: u64,
     max_transitions: usize,
     subset: bool,
-) -> Result<(), String> {
-    let mut data = read_csv(transitions).map_err(|e| e.to_string())?;
+) -> Result<(), Failure> {
+    let mut data = read_csv(transitions).map_err(Failure::runtime)?;
     if max_transitions == 0 {
-        return Err("--max-transitions must be at least 1".into());
+        return Err(Failure::usage("--max-transitions must be at least 1"));
     }
     if data.len() > max_transitions {
         let n = data.len();
         let inputs = data.state_dim() + data.action_dim();
         if !subset {
             let gb = (inputs * n * n * 8) as f64 / 1e9;
-            return Err(format!(
+            return Err(Failure::usage(format!(
                 "{}: {n} transitions, more than --max-transitions {max_transitions}: the fit's memory grows as the square of the transitions (the pairwise differences of the {inputs} inputs alone would take {gb:.1} GB); raise --max-transitions, or pass --subset to fit every {}-th transition ({} of {n})",
                 transitions.display(),
                 n.div_ceil(max_transitions),
                 n.div_ceil(n.div_ceil(max_transitions)),
-            ));
+            )));
         }
         let step = n.div_ceil(max_transitions);
         let mut kept =
@@ -137,7 +145,7 @@ fn fit(
                 data.action(i),
                 data.next_state(i),
             )
-            .map_err(|e| format!("{}: {e}", transitions.display()))?;
+            .map_err(|e| Failure::runtime_in(transitions.display(), e))?;
         }
         println!(
             "fitting every {step}-th transition of {}: {} of {n} (--subset)",
@@ -153,9 +161,9 @@ fn fit(
     };
     let started = std::time::Instant::now();
     let dynamics = DynamicsModel::fit(&data, &config).map_err(|e| {
-        format!(
-            "{}: fitting the dynamics failed: {e}",
-            transitions.display()
+        Failure::runtime_in(
+            format!("{}: fitting the dynamics failed", transitions.display()),
+            e,
         )
     })?;
     let seconds = started.elapsed().as_secs_f64();
@@ -164,7 +172,7 @@ fn fit(
         dynamics,
         policy: None,
     };
-    model.save_json(out).map_err(|e| e.to_string())?;
+    model.save_json(out).map_err(Failure::runtime)?;
     println!(
         "fitted {} state dimensions on {} transitions ({} inputs) in {seconds:.2} s -> {}",
         data.state_dim(),
@@ -191,13 +199,20 @@ fn fit(
     Ok(())
 }
 
-fn learn(args: &ProcessArgs) -> Result<(), String> {
+fn learn(args: &ProcessArgs) -> Result<(), Failure> {
     let (config, seed) = args.load()?;
-    let run_dir = args
-        .run_dir
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(format!("learn-{}", unix_seconds())));
-    std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    let run_dir = match &args.run_dir {
+        Some(path) => RunDir::create_fresh(path),
+        None => RunDir::create_unique(Path::new("runs"), "learn"),
+    }?;
+    run_dir.write_record(RunRecord::now(
+        "pvi learn",
+        &args.config,
+        &args.overrides,
+        seed,
+        false,
+        &config,
+    )?)?;
     println!(
         "{:>7} {:>11} {:>7} {:>9} {:>10} {:>9} {:>12} {:>8}",
         "episode",
@@ -234,27 +249,20 @@ fn learn(args: &ProcessArgs) -> Result<(), String> {
             );
         }
     })
-    .map_err(|e| e.to_string())?;
+    .map_err(Failure::runtime)?;
     if let Some(model) = &outcome.model {
         model
-            .save_json(&run_dir.join("model.json"))
-            .map_err(|e| e.to_string())?;
+            .save_json(&run_dir.file(RunFile::Model))
+            .map_err(Failure::runtime)?;
     }
+    let csv = run_dir.file(RunFile::Transitions);
     outcome
         .transitions
-        .write_csv(&run_dir.join("transitions.csv"))
-        .map_err(|e| e.to_string())?;
-    let episodes = serde_json::to_vec_pretty(&outcome.rows).map_err(|e| e.to_string())?;
-    pvi::durable::write_atomically(&run_dir.join("episodes.json"), &episodes)
-        .map_err(|e| format!("{}: {e}", run_dir.display()))?;
-    println!("run folder: {}", run_dir.display());
+        .write_csv(&csv)
+        .map_err(|e| Failure::runtime_in(csv.display(), e))?;
+    run_dir.write_json(RunFile::Episodes, &outcome.rows)?;
+    println!("run folder: {}", run_dir.path().display());
     Ok(())
-}
-
-fn unix_seconds() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs())
 }
 
 fn experiment(
@@ -263,15 +271,14 @@ fn experiment(
     count: u64,
     json: bool,
     overrides: &[String],
-) -> Result<(), String> {
-    let config: RunConfig =
-        pvi::stack::check::load_run_config(config_path, overrides).map_err(|e| e.to_string())?;
+) -> Result<(), Failure> {
+    let config: RunConfig = pvi::stack::check::load_run_config(config_path, overrides)?;
     let seeds: Vec<u64> = (first..first + count).collect();
-    let summary = pvi::learn::run_experiment(&config, &seeds).map_err(|e| e.to_string())?;
+    let summary = pvi::learn::run_experiment(&config, &seeds).map_err(Failure::runtime)?;
     if json {
         println!(
             "{}",
-            serde_json::to_string(&summary).map_err(|e| e.to_string())?
+            serde_json::to_string(&summary).map_err(Failure::runtime)?
         );
         return Ok(());
     }
@@ -308,17 +315,25 @@ fn experiment(
     Ok(())
 }
 
-fn run(args: &ProcessArgs) -> Result<(), String> {
+fn run(args: &ProcessArgs, resume: bool) -> Result<(), Failure> {
     // Validate here so a bad config fails once, not three times.
-    let (_, seed) = args.load()?;
-    let run_dir = args
-        .run_dir
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(format!("run-{}", unix_seconds())));
-    let stop = pvi::stack::process::stop_on_signals()?;
+    let (config, seed) = args.load()?;
+    let run_dir = match &args.run_dir {
+        Some(path) => RunDir::create(path, resume),
+        None => RunDir::create_unique(Path::new("runs"), "run"),
+    }?;
+    run_dir.write_record(RunRecord::now(
+        "pvi run",
+        &args.config,
+        &args.overrides,
+        seed,
+        resume,
+        &config,
+    )?)?;
+    let stop = pvi::stack::process::stop_on_signals().map_err(Failure::runtime)?;
     let summary =
         pvi::stack::supervisor::run_stack(&args.config, seed, &args.overrides, &run_dir, &stop)
-            .map_err(|e| e.to_string())?;
+            .map_err(Failure::runtime)?;
     println!(
         "{:>7} {:>11} {:>9} {:>12} {:>8} {:>10}",
         "episode", "transitions", "return", "final err m", "success", "learner s"
@@ -347,7 +362,7 @@ fn run(args: &ProcessArgs) -> Result<(), String> {
     );
     println!(
         "run folder: {} (summary.json, plant-roundtrip.hgrm, policy-compute.hgrm)",
-        run_dir.display()
+        run_dir.path().display()
     );
     Ok(())
 }

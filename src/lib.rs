@@ -13,20 +13,28 @@
 //! - [`vi`]: value iteration over the support points (discounted, or backward over an episode).
 //! - [`plan`]: the value functions a policy decides with (one discounted, or one per decision).
 //! - [`model`]: the learned model as a versioned, validated file.
+//! - [`controller`]: state in, action out: exploration, or the action search on a learned model.
 //! - [`data`]: transitions, their CSV format and the checksummed transition log.
 //! - [`durable`]: crash-safe (atomic) file writes for models, summaries and histograms.
+//! - [`run_dir`]: the run folder: unique creation, its file names, JSON and histogram I/O,
+//!   `run.json`.
 //! - [`learn`]: tasks, episodes, the learner and the in-process learning run.
 //! - [`plant`]: the plant interface and its backends (simulators, hardware bridges).
+//! - [`stack_config`]: the `[stack]` table of the run config (IPC, deadlines, peers, restarts),
+//!   below [`learn`] so that the run config can hold it.
 //! - [`stack`]: the plant loop, learner service, policy server and supervisor of the three-process stack.
+//! - [`exit`]: how the binaries end: the error a command fails with and its exit status.
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
 // Numerical kernels index several arrays in step; iterator chains would hide the algebra.
 #![allow(clippy::needless_range_loop)]
 
 pub mod config;
+pub mod controller;
 pub mod data;
 pub mod durable;
 pub mod dynamics;
+pub mod exit;
 pub mod expectation;
 pub mod gp;
 pub mod halton;
@@ -39,7 +47,9 @@ pub mod optim;
 pub mod plan;
 pub mod plant;
 pub mod policy;
+pub mod run_dir;
 pub mod stack;
+pub mod stack_config;
 pub mod support;
 pub mod synthetic;
 pub mod value;

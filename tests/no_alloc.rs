@@ -56,7 +56,7 @@ fn q_gradient_and_action_search_do_not_allocate() {
 
 #[test]
 fn the_controller_does_not_allocate_once_a_model_is_installed() {
-    use pvi::policy::{ActionSource, Controller, ControllerConfig};
+    use pvi::controller::{ActionSource, Controller, ControllerConfig};
     // With and without a compute budget (5 µs runs out in most queries: the anytime exit).
     for (multi_start, budget_us) in [
         (false, None),
@@ -111,8 +111,8 @@ fn learned_robot_model() -> pvi::model::LearnedModel {
 
 #[test]
 fn the_controller_does_not_allocate_on_an_episode_plan() {
+    use pvi::controller::{ActionSource, Controller, ControllerConfig};
     use pvi::plan::Plan;
-    use pvi::policy::{ActionSource, Controller, ControllerConfig};
     let model = learned_robot_model();
     let policy = model.policy.as_ref().unwrap();
     let Plan::Episode { stages } = &policy.plan else {

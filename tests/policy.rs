@@ -415,7 +415,7 @@ fn a_search_whose_q_is_not_finite_falls_back_to_the_safe_action() {
 
 #[test]
 fn an_exhausted_budget_answers_with_the_best_action_found_so_far() {
-    use pvi::policy::{ActionSource, Controller, ControllerConfig};
+    use pvi::controller::{ActionSource, Controller, ControllerConfig};
     use std::time::{Duration, Instant};
     let model = robot_model(30, 250, 6);
     let policy = model.policy.as_ref().unwrap();

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use serde::{Deserialize, Serialize};
 
-use super::error::IpcError;
-pub use super::Svc;
+use super::error::{Iceoryx2Error, IpcError};
+use super::variant::Svc;
 
 /// Default spin phase of [`WaitStrategy::SpinThenBlock`], in nanoseconds.
 pub const DEFAULT_SPIN_NS: u64 = 50_000;
@@ -210,7 +210,7 @@ fn block_on(
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(IpcError::Wait {
             service: event_service.to_string(),
-            detail: format!("{e:?}"),
+            source: Iceoryx2Error::new(e),
         }),
     }
 }

@@ -5,6 +5,7 @@ use super::episode::{run_episode, EpisodeRow};
 use super::learner::{LearnError, Learner, LearnerConfig};
 use super::task::{Task, TaskConfig, TaskKind};
 use crate::config::{check_range, Validate, ValidationError};
+use crate::controller::{Controller, ControllerConfig};
 use crate::data::transitions::Transitions;
 use crate::dynamics::{ActionMap, NamedActionMap};
 use crate::model::LearnedModel;
@@ -12,7 +13,6 @@ use crate::plant::mountain_car::{MountainCar, MountainCarConfig};
 use crate::plant::robotino::kinematics::OmniDriveKinematics;
 use crate::plant::robotino::{RobotinoRest, RobotinoRestConfig, RobotinoSim, RobotinoSimConfig};
 use crate::plant::{Plant, PlantError};
-use crate::policy::{Controller, ControllerConfig};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
 use thiserror::Error;
@@ -90,7 +90,7 @@ pub struct RunConfig {
     pub policy: ControllerConfig,
     /// The three-process stack (ignored by the in-process commands).
     #[serde(default)]
-    pub stack: crate::stack::StackConfig,
+    pub stack: crate::stack_config::StackConfig,
 }
 
 impl Validate for RunConfig {

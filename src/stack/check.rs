@@ -252,10 +252,7 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
         check_range(
             "policy.budget_us",
             budget,
-            (
-                Excluded(0.0),
-                Included(crate::policy::controller::MAX_BUDGET_US),
-            ),
+            (Excluded(0.0), Included(crate::controller::MAX_BUDGET_US)),
         )?;
     }
 

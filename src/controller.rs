@@ -7,8 +7,8 @@
 //! budget runs out it answers with the best action found, so compute alone never makes the
 //! plant miss its deadline.
 
-use super::search::{ActionBox, ActionSearch, SearchConfig, SearchError};
 use crate::model::LearnedModel;
+use crate::policy::search::{ActionBox, ActionSearch, SearchConfig, SearchError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
