@@ -426,7 +426,8 @@ pub fn run_stack(
     } else if !summary.cut_episodes.is_empty() {
         summary.completed = false;
         summary.incomplete = Some(format!(
-            "the plant died in episode(s) {:?}, which ended where they were and were not run again",
+            "episode(s) {:?} were cut (the plant died, or the robot stopped answering) and ended \
+             where they were; they were not run again",
             summary.cut_episodes
         ));
     }
