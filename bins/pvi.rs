@@ -35,9 +35,18 @@ enum Command {
         /// Where to write the model (JSON).
         #[arg(long)]
         out: PathBuf,
-        /// Random restarts of the likelihood maximisation per state dimension.
-        #[arg(long, default_value_t = 4)]
-        restarts: usize,
+        /// Fit with the dynamics settings of this run config's learner (state inputs, heading
+        /// frame, linear mean, action map, bounds, restarts), as the learner would; without it,
+        /// every state and action is a GP input with no mean.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override a key of --config: `--set learner.dynamics.restarts=8` (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE", requires = "config")]
+        overrides: Vec<String>,
+        /// Random restarts of the likelihood maximisation per state dimension (default 4, or
+        /// the config's `learner.dynamics.restarts`).
+        #[arg(long)]
+        restarts: Option<usize>,
         /// Seed of the random restarts.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -90,11 +99,14 @@ fn main() -> ExitCode {
         Command::Fit {
             transitions,
             out,
+            config,
+            overrides,
             restarts,
             seed,
             max_transitions,
             subset,
-        } => fit(&transitions, &out, restarts, seed, max_transitions, subset),
+        } => fit_settings(config.as_deref(), &overrides, restarts, seed)
+            .and_then(|settings| fit(&transitions, &out, &settings, max_transitions, subset)),
         Command::Learn(args) => learn(&args),
         Command::Run { args, resume } => run(&args, resume),
         Command::Experiment {
@@ -111,15 +123,53 @@ fn main() -> ExitCode {
     }
 }
 
+/// The dynamics settings of `pvi fit`: the config's learner's (for `seed`, named action maps
+/// resolved) or the plain defaults, with `restarts` if given.
+fn fit_settings(
+    config: Option<&Path>,
+    overrides: &[String],
+    restarts: Option<usize>,
+    seed: u64,
+) -> Result<(DynamicsFitConfig, Option<usize>), Failure> {
+    let (mut settings, state_dim) = match config {
+        Some(path) => {
+            let run = pvi::stack::check::load_run_config(path, overrides)?;
+            let mut learner = pvi::learn::run::learner_config_for_seed(&run, 0);
+            learner.dynamics.seed = learner.dynamics.seed.wrapping_add(seed);
+            (learner.dynamics, Some(run.task().state_dim()))
+        }
+        None => (
+            DynamicsFitConfig {
+                restarts: 4,
+                seed,
+                ..Default::default()
+            },
+            None,
+        ),
+    };
+    if let Some(r) = restarts {
+        settings.restarts = r;
+    }
+    Ok((settings, state_dim))
+}
+
 fn fit(
     transitions: &std::path::Path,
     out: &std::path::Path,
-    restarts: usize,
-    seed: u64,
+    (config, task_state_dim): &(DynamicsFitConfig, Option<usize>),
     max_transitions: usize,
     subset: bool,
 ) -> Result<(), Failure> {
     let mut data = read_csv(transitions).map_err(Failure::runtime)?;
+    if let Some(ds) = task_state_dim {
+        if data.state_dim() != *ds {
+            return Err(Failure::usage(format!(
+                "{}: {} state columns, but the config's task has a {ds}-dimensional state",
+                transitions.display(),
+                data.state_dim()
+            )));
+        }
+    }
     if max_transitions == 0 {
         return Err(Failure::usage("--max-transitions must be at least 1"));
     }
@@ -154,13 +204,8 @@ fn fit(
         );
         data = kept;
     }
-    let config = DynamicsFitConfig {
-        restarts,
-        seed,
-        ..Default::default()
-    };
     let started = std::time::Instant::now();
-    let dynamics = DynamicsModel::fit(&data, &config).map_err(|e| {
+    let dynamics = DynamicsModel::fit(&data, config).map_err(|e| {
         Failure::runtime_in(
             format!("{}: fitting the dynamics failed", transitions.display()),
             e,
@@ -177,7 +222,7 @@ fn fit(
         "fitted {} state dimensions on {} transitions ({} inputs) in {seconds:.2} s -> {}",
         data.state_dim(),
         data.len(),
-        data.state_dim() + data.action_dim(),
+        model.dynamics.state_inputs().len() + data.action_dim(),
         out.display()
     );
     println!(

@@ -141,3 +141,82 @@ fn fit_refuses_more_transitions_than_its_limit_or_fits_a_chosen_subset() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `pvi fit --config` fits with the config's learner settings (for the robot: the velocity
+/// inputs, the heading frame, the linear mean and the body-twist action map), as the learner
+/// does; without it, every state and action is an input. A config whose task does not match
+/// the file's state is refused with exit status 2.
+#[test]
+fn fit_with_a_config_uses_the_learners_dynamics_settings() {
+    let dir = scratch("config");
+    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config");
+    let run = dir.join("run");
+    let learned = Command::new(env!("CARGO_BIN_EXE_pvi"))
+        .args(["learn", "--config"])
+        .arg(config.join("robotino.toml"))
+        .args(["--set", "episodes.count=2", "--run-dir"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(
+        learned.status.success(),
+        "{}",
+        String::from_utf8_lossy(&learned.stderr)
+    );
+    let csv = run.join("transitions.csv");
+    let fit = |extra: &[&std::ffi::OsStr], out: &std::path::Path| {
+        Command::new(env!("CARGO_BIN_EXE_pvi"))
+            .args(["fit", "--restarts", "1", "--transitions"])
+            .arg(&csv)
+            .arg("--out")
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let with = dir.join("with.json");
+    let o = fit(
+        &[
+            "--config".as_ref(),
+            config.join("robotino.toml").as_os_str(),
+        ],
+        &with,
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let model: Value = serde_json::from_str(&std::fs::read_to_string(&with).unwrap()).unwrap();
+    let training = &model["training"];
+    assert_eq!(training["state_inputs"], serde_json::json!([3, 4, 5]));
+    assert_eq!(training["planar_pose"], serde_json::json!([0, 1, 2]));
+    assert_eq!(training["action_map"].as_array().map(Vec::len), Some(9));
+    for d in model["dynamics"].as_array().unwrap() {
+        assert_eq!(d["lengthscales"].as_array().unwrap().len(), 6);
+        assert!(d["linear_mean"].is_object(), "{d}");
+    }
+    pvi::model::LearnedModel::load_json(&with).unwrap();
+
+    let without = dir.join("without.json");
+    let o = fit(&[], &without);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let model: Value = serde_json::from_str(&std::fs::read_to_string(&without).unwrap()).unwrap();
+    assert!(model["training"]["action_map"].is_null());
+    for d in model["dynamics"].as_array().unwrap() {
+        assert_eq!(d["lengthscales"].as_array().unwrap().len(), 9);
+    }
+
+    let wrong = dir.join("wrong.json");
+    let o = fit(
+        &[
+            "--config".as_ref(),
+            config.join("mountain-car.toml").as_os_str(),
+        ],
+        &wrong,
+    );
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("transitions.csv") && err.contains("6 state columns"),
+        "{err}"
+    );
+    assert!(!wrong.exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
