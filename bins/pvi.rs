@@ -361,6 +361,9 @@ fn experiment(
 }
 
 fn run(args: &ProcessArgs, resume: bool) -> Result<(), Failure> {
+    // The supervisor opens iceoryx2 nodes too (to clean a killed child's resources): quiet the
+    // default-config warning as the children do.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     // Validate here so a bad config fails once, not three times.
     let (config, seed) = args.load()?;
     let run_dir = match &args.run_dir {
