@@ -87,6 +87,13 @@ enum Command {
         /// Print the summary as one JSON object on stdout.
         #[arg(long)]
         json: bool,
+        /// Seeds run at the same time (each seed's learner uses every core either way; with
+        /// more than 1 its learner seconds include waiting for the others).
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+        /// No progress lines on stderr.
+        #[arg(long)]
+        quiet: bool,
         /// Override a config key (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
@@ -114,8 +121,10 @@ fn main() -> ExitCode {
             seeds,
             first_seed,
             json,
+            jobs,
+            quiet,
             overrides,
-        } => experiment(&config, first_seed, seeds, json, &overrides),
+        } => experiment(&config, first_seed, seeds, json, jobs, quiet, &overrides),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -310,16 +319,43 @@ fn learn(args: &ProcessArgs) -> Result<(), Failure> {
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn experiment(
     config_path: &std::path::Path,
     first: u64,
     count: u64,
     json: bool,
+    jobs: usize,
+    quiet: bool,
     overrides: &[String],
 ) -> Result<(), Failure> {
+    if jobs == 0 {
+        return Err(Failure::usage("--jobs must be at least 1"));
+    }
     let config: RunConfig = pvi::stack::check::load_run_config(config_path, overrides)?;
     let seeds: Vec<u64> = (first..first + count).collect();
-    let summary = pvi::learn::run_experiment(&config, &seeds).map_err(Failure::runtime)?;
+    let finished = std::sync::atomic::AtomicUsize::new(0);
+    let started = std::time::Instant::now();
+    // One line per finished seed on stderr, so stdout stays the table or the JSON.
+    let progress = |seed: u64, rows: &[pvi::learn::EpisodeRow]| {
+        if quiet {
+            return;
+        }
+        let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        let last = rows.last();
+        let outcome = match last.and_then(|r| r.final_error_m) {
+            Some(e) => format!("final error {e:.4} m"),
+            None => format!("success {}", last.is_some_and(|r| r.success)),
+        };
+        let learner = rows.iter().map(|r| r.learner_seconds).fold(0.0, f64::max);
+        eprintln!(
+            "experiment: seed {seed} done ({n}/{}, {:.0} s): {outcome}, slowest learner step {learner:.2} s",
+            seeds.len(),
+            started.elapsed().as_secs_f64()
+        );
+    };
+    let summary =
+        pvi::learn::run_experiment(&config, &seeds, jobs, progress).map_err(Failure::runtime)?;
     if json {
         println!(
             "{}",
@@ -356,7 +392,15 @@ fn experiment(
         .filter(|s| *s > 0.0)
         .collect();
     let max = seconds.iter().fold(0.0f64, |m, s| m.max(*s));
-    println!("learner seconds per episode: max {max:.2}");
+    println!(
+        "learner seconds per episode: max {max:.2} ({} seeds at a time{})",
+        summary.seeds_in_parallel,
+        if summary.seeds_in_parallel > 1 {
+            ", so they include waiting for each other"
+        } else {
+            ""
+        }
+    );
     Ok(())
 }
 

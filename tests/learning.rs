@@ -317,3 +317,48 @@ fn pvi_experiment_prints_one_json_summary() {
         assert!(per_episode[1..].iter().all(|s| *s > 0.0), "{per_episode:?}");
     }
 }
+
+/// `--jobs` changes how many seeds run at once, not what they learn: one at a time gives the
+/// same errors, returns and transitions as two at a time; each finished seed is one progress
+/// line on stderr, and the summary says how many ran together.
+#[test]
+fn pvi_experiment_results_do_not_depend_on_jobs_and_progress_goes_to_stderr() {
+    let config = config_path("mountain-car.toml");
+    let run = |jobs: &str| {
+        let output = pvi(
+            &[
+                "experiment",
+                "--seeds",
+                "2",
+                "--json",
+                "--jobs",
+                jobs,
+                "--config",
+            ],
+            &[&config],
+        );
+        let summary: Value = serde_json::from_slice(&output.stdout).unwrap();
+        (summary, String::from_utf8(output.stderr).unwrap())
+    };
+    let (one, one_err) = run("1");
+    let (two, _) = run("2");
+    for key in [
+        "episodes_to_success",
+        "successes_by_episode",
+        "returns",
+        "transitions",
+    ] {
+        assert_eq!(one[key], two[key], "{key}");
+    }
+    assert_eq!(one["seeds_in_parallel"].as_u64(), Some(1));
+    assert_eq!(two["seeds_in_parallel"].as_u64(), Some(2));
+    let progress: Vec<&str> = one_err
+        .lines()
+        .filter(|l| l.starts_with("experiment: seed "))
+        .collect();
+    assert_eq!(progress.len(), 2, "{one_err}");
+    assert!(
+        progress[0].contains("(1/2") && progress[1].contains("(2/2"),
+        "{one_err}"
+    );
+}

@@ -37,15 +37,35 @@ pub struct ExperimentSummary {
     pub returns: Vec<Vec<f64>>,
     /// Transitions in the data set after the last episode.
     pub transitions: usize,
+    /// Seeds that ran at the same time: above 1 they shared the cores, and each seed's
+    /// `learner_seconds` include the waits that sharing caused.
+    pub seeds_in_parallel: usize,
 }
 
-/// Runs `seeds` (in parallel) and summarises them.
-pub fn run_experiment(config: &RunConfig, seeds: &[u64]) -> Result<ExperimentSummary, RunError> {
-    let runs: Vec<Vec<EpisodeRow>> = seeds
-        .par_iter()
-        .map(|seed| learn(config, *seed, |_| {}).map(|o| o.rows))
-        .collect::<Result<_, _>>()?;
-    Ok(summarise(config, seeds, &runs))
+/// Runs `seeds`, at most `jobs` at a time (each seed's learner still uses every core), calls
+/// `on_seed_done` as each seed finishes, and summarises them in seed order.
+pub fn run_experiment(
+    config: &RunConfig,
+    seeds: &[u64],
+    jobs: usize,
+    on_seed_done: impl Fn(u64, &[EpisodeRow]) + Sync,
+) -> Result<ExperimentSummary, RunError> {
+    let jobs = jobs.max(1);
+    let mut runs: Vec<Vec<EpisodeRow>> = Vec::with_capacity(seeds.len());
+    for group in seeds.chunks(jobs) {
+        let done: Vec<Vec<EpisodeRow>> = group
+            .par_iter()
+            .map(|seed| {
+                let rows = learn(config, *seed, |_| {})?.rows;
+                on_seed_done(*seed, &rows);
+                Ok(rows)
+            })
+            .collect::<Result<_, RunError>>()?;
+        runs.extend(done);
+    }
+    let mut summary = summarise(config, seeds, &runs);
+    summary.seeds_in_parallel = jobs.min(seeds.len()).max(1);
+    Ok(summary)
 }
 
 /// Summarises per-seed episode rows.
@@ -106,6 +126,7 @@ pub fn summarise(config: &RunConfig, seeds: &[u64], runs: &[Vec<EpisodeRow>]) ->
             .iter()
             .map(|rows| rows.iter().map(|r| r.episode_return).collect())
             .collect(),
+        seeds_in_parallel: 1,
         transitions: runs
             .first()
             .and_then(|rows| rows.last())
