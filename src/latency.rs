@@ -163,7 +163,8 @@ fn summarise(h: &Histogram<u64>) -> LatencySummary {
 }
 
 /// HdrHistogram's `outputPercentileDistribution` text: one line per percentile step (five steps
-/// per halving of the distance to 100 %), values divided by `scale`, then the summary footer.
+/// per halving of the distance to 100 %), values divided by `scale`, then the summary footer,
+/// whose last line names the unit of the values (recorded in ns: `scale` 1e3 gives µs).
 pub fn percentile_distribution(h: &Histogram<u64>, scale: f64) -> String {
     let mut out = String::new();
     let _ = writeln!(
@@ -204,6 +205,13 @@ pub fn percentile_distribution(h: &Histogram<u64>, scale: f64) -> String {
         h.buckets(),
         h.distinct_values()
     );
+    let unit = match scale {
+        s if s == 1.0 => "nanoseconds".to_string(),
+        s if s == 1e3 => "microseconds".to_string(),
+        s if s == 1e6 => "milliseconds".to_string(),
+        s => format!("nanoseconds / {s}"),
+    };
+    let _ = writeln!(out, "#[Unit    = {unit}]");
     out
 }
 
@@ -239,6 +247,14 @@ mod tests {
         let cols: Vec<&str> = last.split_whitespace().collect();
         assert_eq!(cols[2], "5", "{text}");
         assert!(text.contains("Total count    =            5"), "{text}");
+        // The file says its unit, and the values are in it: 400 µs is the largest sample.
+        assert_eq!(
+            text.lines().last(),
+            Some("#[Unit    = microseconds]"),
+            "{text}"
+        );
+        let max: f64 = last.split_whitespace().next().unwrap().parse().unwrap();
+        assert!((max - 400.0).abs() <= 0.5, "{text}");
     }
 
     #[test]
