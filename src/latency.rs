@@ -205,12 +205,17 @@ pub fn percentile_distribution(h: &Histogram<u64>, scale: f64) -> String {
         h.buckets(),
         h.distinct_values()
     );
-    let unit = match scale {
-        s if s == 1.0 => "nanoseconds".to_string(),
-        s if s == 1e3 => "microseconds".to_string(),
-        s if s == 1e6 => "milliseconds".to_string(),
-        s => format!("nanoseconds / {s}"),
-    };
+    let unit = [
+        (1.0, "nanoseconds"),
+        (1e3, "microseconds"),
+        (1e6, "milliseconds"),
+    ]
+    .iter()
+    .find(|(s, _)| *s == scale)
+    .map_or_else(
+        || format!("nanoseconds / {scale}"),
+        |(_, name)| name.to_string(),
+    );
     let _ = writeln!(out, "#[Unit    = {unit}]");
     out
 }
