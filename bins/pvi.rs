@@ -62,6 +62,22 @@ enum Command {
     /// Learn a task in one process (Algorithm 1) and write the run folder (default
     /// runs/learn-<UTC date>-<time>; a folder given with --run-dir must be new or empty).
     Learn(ProcessArgs),
+    /// Run a run folder's learned model with no learning and no exploration, on the simulator or
+    /// the hardware bridge its config names (change it with --set), and write eval.json there.
+    Eval {
+        /// The run folder (`pvi learn` or `pvi run`): its run.json and model.json.
+        run_dir: PathBuf,
+        /// Episodes to run.
+        #[arg(long, default_value_t = 5)]
+        episodes: usize,
+        /// Seed of the plant's noise (default: the run's seed + 1, so not the episodes it
+        /// learned from).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Override a key of the run's config: `--set plant.backend="robotino-rest"` (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+    },
     /// Run the three-process stack (policy server, learner, plant) over iceoryx2 and summarise
     /// into the run folder (default runs/run-<UTC date>-<time>; a folder given with --run-dir
     /// must be new or empty, unless --resume).
@@ -115,6 +131,12 @@ fn main() -> ExitCode {
         } => fit_settings(config.as_deref(), &overrides, restarts, seed)
             .and_then(|settings| fit(&transitions, &out, &settings, max_transitions, subset)),
         Command::Learn(args) => learn(&args),
+        Command::Eval {
+            run_dir,
+            episodes,
+            seed,
+            overrides,
+        } => eval(&run_dir, episodes, seed, &overrides),
         Command::Run { args, resume } => run(&args, resume),
         Command::Experiment {
             config,
@@ -316,6 +338,69 @@ fn learn(args: &ProcessArgs) -> Result<(), Failure> {
         .map_err(|e| Failure::runtime_in(csv.display(), e))?;
     run_dir.write_json(RunFile::Episodes, &outcome.rows)?;
     println!("run folder: {}", run_dir.path().display());
+    Ok(())
+}
+
+fn eval(
+    run_dir: &Path,
+    episodes: usize,
+    seed: Option<u64>,
+    overrides: &[String],
+) -> Result<(), Failure> {
+    if episodes == 0 {
+        return Err(Failure::usage("--episodes must be at least 1"));
+    }
+    let dir = RunDir::open(run_dir)?;
+    let record: RunRecord = dir.read_json(RunFile::Record)?.ok_or_else(|| {
+        Failure::usage(format!(
+            "{}: no {}: not a run folder of pvi learn or pvi run",
+            run_dir.display(),
+            RunFile::Record.name()
+        ))
+    })?;
+    let source = dir.file(RunFile::Record);
+    // The run's resolved config, through the same parser and checks as a config file, so that
+    // --set overrides and errors work as they do there.
+    let resolved: RunConfig = serde_json::from_value(record.config)
+        .map_err(|e| Failure::usage(format!("{}: its config: {e}", source.display())))?;
+    let text = toml::to_string(&resolved)
+        .map_err(|e| Failure::runtime_in(format!("{}: its config", source.display()), e))?;
+    let config: RunConfig = pvi::config::from_str_validated(
+        &text,
+        &source.display().to_string(),
+        overrides,
+        pvi::stack::check::check_run_config,
+    )?;
+    let model_path = dir.file(RunFile::Model);
+    let model = LearnedModel::load_json(&model_path).map_err(Failure::usage)?;
+    let seed = seed.unwrap_or(record.seed.wrapping_add(1));
+    println!(
+        "evaluating {} (model version {}) for {episodes} episodes, seed {seed}, no learning",
+        model_path.display(),
+        model.version
+    );
+    println!(
+        "{:>7} {:>9} {:>12} {:>8} {:>6}",
+        "episode", "return", "final err m", "success", "safe"
+    );
+    let rows = pvi::learn::run::evaluate(&config, model, seed, episodes, |r| {
+        println!(
+            "{:>7} {:>9.3} {:>12} {:>8} {:>6}",
+            r.episode,
+            r.episode_return,
+            r.final_error_m.map_or("-".into(), |e| format!("{e:.4}")),
+            r.success,
+            r.safe_fallbacks
+        );
+    })
+    .map_err(Failure::runtime)?;
+    dir.write_json(RunFile::Evaluation, &rows)?;
+    let ok = rows.iter().filter(|r| r.success).count();
+    println!(
+        "{ok}/{} episodes succeeded; {}",
+        rows.len(),
+        dir.file(RunFile::Evaluation).display()
+    );
     Ok(())
 }
 

@@ -47,6 +47,8 @@ pub enum RunFile {
     PolicyComputeHgrm,
     /// `policy-compute.hlog`: the same as an interval log.
     PolicyComputeHlog,
+    /// `eval.json`: the episodes `pvi eval` ran with the learned model.
+    Evaluation,
 }
 
 impl RunFile {
@@ -69,6 +71,7 @@ impl RunFile {
             RunFile::PlantComputeHgrm => "plant-compute.hgrm",
             RunFile::PolicyComputeHgrm => "policy-compute.hgrm",
             RunFile::PolicyComputeHlog => "policy-compute.hlog",
+            RunFile::Evaluation => "eval.json",
         }
     }
 }
@@ -651,6 +654,7 @@ mod tests {
             PlantComputeHgrm,
             PolicyComputeHgrm,
             PolicyComputeHlog,
+            Evaluation,
         ];
         let names: std::collections::BTreeSet<&str> = all.iter().map(|f| f.name()).collect();
         assert_eq!(names.len(), all.len());

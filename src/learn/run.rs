@@ -170,6 +170,18 @@ impl RunConfig {
         )
     }
 
+    /// Whether an episode succeeded: not cut, and the goal reached (mountain car) or the true
+    /// final position within `episodes.success_error_m` (robot).
+    pub fn judge(&self, result: &super::episode::EpisodeResult) -> bool {
+        result.cut.is_none()
+            && match self.task.kind {
+                TaskKind::MountainCar => result.reached_goal,
+                TaskKind::Robotino => result
+                    .final_error_m
+                    .is_some_and(|e| e <= self.episodes.success_error_m),
+            }
+    }
+
     /// The plant of the configured backend.
     pub fn make_plant(&self, seed: u64) -> Result<Box<dyn Plant>, PlantError> {
         Ok(match (self.task.kind, self.plant.backend) {
@@ -295,13 +307,7 @@ pub fn learn(
                 waited.as_secs_f64()
             );
         }
-        let success = result.cut.is_none()
-            && match task.kind {
-                TaskKind::MountainCar => result.reached_goal,
-                TaskKind::Robotino => result
-                    .final_error_m
-                    .is_some_and(|e| e <= config.episodes.success_error_m),
-            };
+        let success = config.judge(&result);
         let row = EpisodeRow {
             episode: episode + 1,
             transitions: learner.data().len(),
@@ -320,6 +326,63 @@ pub fn learn(
         model: learner.model().cloned(),
         transitions: learner.data().clone(),
     })
+}
+
+/// One episode of [`evaluate`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalEpisode {
+    /// The episode, from 1.
+    pub episode: usize,
+    /// Its return.
+    pub episode_return: f64,
+    /// Robot: the true final position error, metres.
+    pub final_error_m: Option<f64>,
+    /// Whether it succeeded ([`RunConfig::judge`]).
+    pub success: bool,
+    /// Decisions answered with the safe action (the model's search failed).
+    pub safe_fallbacks: usize,
+    /// Why the episode was cut short, if it was (a robot that stopped answering).
+    pub cut: Option<String>,
+}
+
+/// Runs `episodes` episodes of `model` on the configured plant (seeded with `seed`) with no
+/// learning and no exploration, calling `on_episode` after each.
+pub fn evaluate(
+    config: &RunConfig,
+    model: LearnedModel,
+    seed: u64,
+    episodes: usize,
+    mut on_episode: impl FnMut(&EvalEpisode),
+) -> Result<Vec<EvalEpisode>, RunError> {
+    let task = config.task();
+    let mut plant = config.make_plant(seed)?;
+    let mut controller = Controller::new(
+        task.state_dim(),
+        task.action_box.clone(),
+        config.policy.clone(),
+        exploration_seed(seed),
+    );
+    controller
+        .set_model(model)
+        .map_err(|e| LearnError::Vi(crate::vi::ViError::Search(e)))?;
+    let mut rows = Vec::with_capacity(episodes);
+    for episode in 0..episodes {
+        let result = run_episode(plant.as_mut(), &task, &mut controller, episode as u32)?;
+        if result.cut.is_some() {
+            plant.wait_available(&AtomicBool::new(false))?;
+        }
+        let row = EvalEpisode {
+            episode: episode + 1,
+            episode_return: result.episode_return,
+            final_error_m: result.final_error_m,
+            success: config.judge(&result),
+            safe_fallbacks: result.safe_fallbacks,
+            cut: result.cut.clone(),
+        };
+        on_episode(&row);
+        rows.push(row);
+    }
+    Ok(rows)
 }
 
 /// Progress of a run, for printing.
