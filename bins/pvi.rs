@@ -91,6 +91,46 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
     },
+    /// Measure the policy query round trip over iceoryx2 against a bare echo over the same
+    /// transport, alternating in one run, and print both percentile tables (µs), their
+    /// difference and the policy's compute time.
+    Latency {
+        #[command(flatten)]
+        probe: LatencyArgs,
+        /// Recorded queries of each kind (echo and policy).
+        #[arg(long, default_value_t = 10_000)]
+        queries: u64,
+        /// Query rate, Hz (both kinds together).
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        /// Print the figures as one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The server process of `pvi latency` (started by it).
+    #[command(hide = true)]
+    LatencyServer {
+        #[command(flatten)]
+        probe: LatencyArgs,
+        /// Service prefix.
+        #[arg(long)]
+        prefix: String,
+    },
+}
+
+/// What `pvi latency` and its server process share.
+#[derive(clap::Args)]
+struct LatencyArgs {
+    /// Run config (TOML): the policy settings, the wait strategy and the synthetic model's size.
+    #[arg(long)]
+    config: PathBuf,
+    /// Serve this run folder's model.json (default: a synthetic robot model of the config's
+    /// size).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// How both sides wait: block or busyspin (default: the config's stack.ipc.wait).
+    #[arg(long)]
+    wait: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -116,6 +156,13 @@ fn main() -> ExitCode {
             json,
             overrides,
         } => experiment(&config, first_seed, seeds, json, &overrides),
+        Command::Latency {
+            probe,
+            queries,
+            rate,
+            json,
+        } => latency(&probe, queries, rate, json),
+        Command::LatencyServer { probe, prefix } => latency_server(&probe, &prefix),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -413,4 +460,80 @@ fn run(args: &ProcessArgs, resume: bool) -> Result<(), Failure> {
         run_dir.path().display()
     );
     Ok(())
+}
+
+/// The config of `pvi latency` and the wait strategy it uses.
+fn latency_setup(
+    probe: &LatencyArgs,
+) -> Result<(pvi::learn::RunConfig, pvi::ipc::WaitStrategy), Failure> {
+    let config = pvi::stack::check::load_run_config(&probe.config, &[])?;
+    let wait = match &probe.wait {
+        Some(w) => w
+            .parse()
+            .map_err(|e| Failure::usage(format!("--wait {w:?}: {e}")))?,
+        None => config.stack.ipc.wait,
+    };
+    Ok((config, wait))
+}
+
+fn latency(probe: &LatencyArgs, queries: u64, rate_hz: f64, json: bool) -> Result<(), Failure> {
+    use pvi::stack::latency_probe::{format_report, probe_model, run_probe, ProbeOptions};
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let (config, wait) = latency_setup(probe)?;
+    if let Some(dir) = &probe.run_dir {
+        let model = dir.join("model.json");
+        if !model.is_file() {
+            return Err(Failure::usage(format!(
+                "--run-dir {}: no model.json in it (a folder written by pvi run or pvi learn)",
+                dir.display()
+            )));
+        }
+    }
+    if queries == 0 {
+        return Err(Failure::usage("--queries must be at least 1"));
+    }
+    if !(rate_hz > 0.0 && rate_hz.is_finite()) {
+        return Err(Failure::usage(format!(
+            "--rate must be a positive number of Hz, not {rate_hz}"
+        )));
+    }
+    // `/proc/self/exe` still names this binary if it is re-linked meanwhile.
+    let proc_exe = PathBuf::from("/proc/self/exe");
+    let exe = if proc_exe.exists() {
+        proc_exe
+    } else {
+        std::env::current_exe().map_err(Failure::runtime)?
+    };
+    let mut server = std::process::Command::new(exe);
+    server
+        .arg("latency-server")
+        .arg("--config")
+        .arg(&probe.config);
+    if let Some(dir) = &probe.run_dir {
+        server.arg("--run-dir").arg(dir);
+    }
+    let options = ProbeOptions {
+        queries,
+        rate_hz,
+        wait,
+    };
+    // A run folder's model that cannot be served is bad input.
+    let model = probe_model(&config, probe.run_dir.as_deref()).map_err(Failure::usage)?;
+    let report = run_probe(&config, &model, &options, server).map_err(Failure::runtime)?;
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).map_err(Failure::runtime)?
+        );
+    } else {
+        println!("{}", format_report(&report));
+    }
+    Ok(())
+}
+
+fn latency_server(probe: &LatencyArgs, prefix: &str) -> Result<(), Failure> {
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let (config, wait) = latency_setup(probe)?;
+    pvi::stack::latency_probe::serve(&config, probe.run_dir.as_deref(), prefix, wait)
+        .map_err(Failure::runtime)
 }

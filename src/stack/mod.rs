@@ -3,6 +3,7 @@
 //! `pvi run`. They talk over the iceoryx2 services of [`crate::ipc`].
 
 pub mod check;
+pub mod latency_probe;
 pub mod learner_service;
 pub mod plant_loop;
 pub mod policy_server;
