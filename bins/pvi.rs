@@ -519,7 +519,9 @@ fn latency(probe: &LatencyArgs, queries: u64, rate_hz: f64, json: bool) -> Resul
     };
     // A run folder's model that cannot be served is bad input.
     let model = probe_model(&config, probe.run_dir.as_deref()).map_err(Failure::usage)?;
-    let report = run_probe(&config, &model, &options, server).map_err(Failure::runtime)?;
+    // A signal ends the probe through its normal path, so the server process is stopped too.
+    let stop = pvi::stack::process::stop_on_signals().map_err(Failure::runtime)?;
+    let report = run_probe(&config, &model, &options, server, &stop).map_err(Failure::runtime)?;
     if json {
         println!(
             "{}",

@@ -258,12 +258,14 @@ fn loadavg() -> String {
 
 /// Runs the probe: spawns `server` (a command that runs [`serve`] on the same model, with the
 /// prefix and wait given as its last arguments `--prefix P --wait W`), alternates echo and
-/// policy queries, and returns the figures.
+/// policy queries, and returns the figures; `stop` set (a signal) ends it with an error, the
+/// server stopped.
 pub fn run_probe(
     config: &RunConfig,
     model: &ProbeModel,
     options: &ProbeOptions,
     mut server: Command,
+    stop: &AtomicBool,
 ) -> Result<ProbeReport, BoxError> {
     if options.queries == 0 {
         return Err("--queries must be at least 1".into());
@@ -339,6 +341,9 @@ pub fn run_probe(
     let total = 2 * (WARMUP + options.queries);
     let start = Instant::now();
     for i in 0..total {
+        if stop.load(Ordering::Relaxed) {
+            return Err("interrupted".into());
+        }
         let tick = start + period.mul_f64(i as f64);
         let now = Instant::now();
         if tick > now {
