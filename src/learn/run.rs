@@ -112,19 +112,7 @@ impl Validate for RunConfig {
         self.learner
             .validate(task.state_dim())
             .map_err(|e| e.within("learner"))?;
-        if let Some(map) = &self.learner.dynamics.action_map {
-            let resolved = match map {
-                ActionMap::Named(NamedActionMap::BodyTwist) => match self.body_twist_map() {
-                    Some(rows) => ActionMap::Matrix(rows),
-                    None => {
-                        return Err(ValidationError::new(
-                            "learner.dynamics.action_map",
-                            "\"body-twist\" needs task.kind = \"robotino\" (an omni-drive)",
-                        ))
-                    }
-                },
-                matrix => matrix.clone(),
-            };
+        if let Some(resolved) = self.resolved_action_map()? {
             resolved
                 .matrix(task.action_dim())
                 .map_err(|r| ValidationError::new("learner.dynamics.action_map", r))?;
@@ -180,6 +168,31 @@ impl RunConfig {
                     .final_error_m
                     .is_some_and(|e| e <= self.episodes.success_error_m),
             }
+    }
+
+    /// `learner.dynamics.action_map` with a named map replaced by its matrix, or why it cannot
+    /// be resolved for this task.
+    pub fn resolved_action_map(&self) -> Result<Option<ActionMap>, ValidationError> {
+        match &self.learner.dynamics.action_map {
+            Some(ActionMap::Named(NamedActionMap::BodyTwist)) => match self.body_twist_map() {
+                Some(rows) => Ok(Some(ActionMap::Matrix(rows))),
+                None => Err(ValidationError::new(
+                    "learner.dynamics.action_map",
+                    "\"body-twist\" needs task.kind = \"robotino\" (an omni-drive)",
+                )),
+            },
+            other => Ok(other.clone()),
+        }
+    }
+
+    /// The controller of a run seeded with `seed` (its exploration), with no model yet.
+    pub fn controller(&self, task: &Task, seed: u64) -> Controller {
+        Controller::new(
+            task.state_dim(),
+            task.action_box.clone(),
+            self.policy.clone(),
+            exploration_seed(seed),
+        )
     }
 
     /// The plant of the configured backend.
@@ -250,10 +263,9 @@ pub fn exploration_seed(seed: u64) -> u64 {
 pub fn learner_config_for_seed(config: &RunConfig, seed: u64) -> LearnerConfig {
     let mut learner = config.learner.clone();
     learner.dynamics.seed = learner.dynamics.seed.wrapping_add(seed);
-    if let Some(ActionMap::Named(NamedActionMap::BodyTwist)) = learner.dynamics.action_map {
-        if let Some(rows) = config.body_twist_map() {
-            learner.dynamics.action_map = Some(ActionMap::Matrix(rows));
-        }
+    // A validated config resolves; an unresolvable named map is left for the fit to refuse.
+    if let Ok(resolved) = config.resolved_action_map() {
+        learner.dynamics.action_map = resolved;
     }
     learner
 }
@@ -266,12 +278,7 @@ pub fn learn(
 ) -> Result<RunOutcome, RunError> {
     let task = config.task();
     let mut plant = config.make_plant(seed)?;
-    let mut controller = Controller::new(
-        task.state_dim(),
-        task.action_box.clone(),
-        config.policy.clone(),
-        exploration_seed(seed),
-    );
+    let mut controller = config.controller(&task, seed);
     let mut learner = Learner::new(task.clone(), learner_config_for_seed(config, seed));
     let mut rows = Vec::new();
     let mut stats = None;
@@ -356,12 +363,7 @@ pub fn evaluate(
 ) -> Result<Vec<EvalEpisode>, RunError> {
     let task = config.task();
     let mut plant = config.make_plant(seed)?;
-    let mut controller = Controller::new(
-        task.state_dim(),
-        task.action_box.clone(),
-        config.policy.clone(),
-        exploration_seed(seed),
-    );
+    let mut controller = config.controller(&task, seed);
     controller
         .set_model(model)
         .map_err(|e| LearnError::Vi(crate::vi::ViError::Search(e)))?;
