@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 use pvi::data::transitions::read_csv;
 use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
 use pvi::exit::Failure;
+use pvi::learn::record::{table_header, table_row};
 use pvi::learn::{RunConfig, RunEvent};
 use pvi::model::LearnedModel;
 use pvi::run_dir::{RunDir, RunFile, RunRecord};
@@ -336,17 +337,7 @@ fn learn(args: &ProcessArgs) -> Result<(), Failure> {
         false,
         &config,
     )?)?;
-    println!(
-        "{:>7} {:>11} {:>7} {:>9} {:>10} {:>9} {:>12} {:>8}",
-        "episode",
-        "transitions",
-        "support",
-        "VI sweeps",
-        "learner s",
-        "return",
-        "final err m",
-        "success"
-    );
+    println!("{}", table_header());
     let outcome = pvi::learn::learn(&config, seed, |event| match event {
         RunEvent::Learning {
             episode,
@@ -357,20 +348,7 @@ fn learn(args: &ProcessArgs) -> Result<(), Failure> {
                 eprint!("  learning for episode {episode} from {transitions} transitions ...\r");
             }
         }
-        RunEvent::Episode(row) => {
-            println!(
-                "{:>7} {:>11} {:>7} {:>9} {:>10.2} {:>9.3} {:>12} {:>8}",
-                row.episode,
-                row.transitions,
-                row.support_points,
-                row.vi_sweeps,
-                row.learner_seconds,
-                row.episode_return,
-                row.final_error_m
-                    .map_or("-".to_string(), |e| format!("{e:.4}")),
-                row.success
-            );
-        }
+        RunEvent::Episode(row) => println!("{}", table_row(row)),
     })
     .map_err(Failure::runtime)?;
     if let Some(model) = &outcome.model {
@@ -426,19 +404,9 @@ fn eval(
         model_path.display(),
         model.version
     );
-    println!(
-        "{:>7} {:>9} {:>12} {:>8} {:>6}",
-        "episode", "return", "final err m", "success", "safe"
-    );
+    println!("{}", table_header());
     let rows = pvi::learn::run::evaluate(&config, model, seed, episodes, |r| {
-        println!(
-            "{:>7} {:>9.3} {:>12} {:>8} {:>6}",
-            r.episode,
-            r.episode_return,
-            r.final_error_m.map_or("-".into(), |e| format!("{e:.4}")),
-            r.success,
-            r.safe_fallbacks
-        );
+        println!("{}", table_row(r));
     })
     .map_err(Failure::runtime)?;
     dir.write_json(RunFile::Evaluation, &rows)?;
@@ -469,7 +437,7 @@ fn experiment(
     let finished = std::sync::atomic::AtomicUsize::new(0);
     let started = std::time::Instant::now();
     // One line per finished seed on stderr, so stdout stays the table or the JSON.
-    let progress = |seed: u64, rows: &[pvi::learn::EpisodeRow]| {
+    let progress = |seed: u64, rows: &[pvi::learn::EpisodeRecord]| {
         if quiet {
             return;
         }
@@ -558,21 +526,9 @@ fn run(args: &ProcessArgs, resume: bool) -> Result<(), Failure> {
     let summary =
         pvi::stack::supervisor::run_stack(&args.config, seed, &args.overrides, &run_dir, &stop)
             .map_err(Failure::runtime)?;
-    println!(
-        "{:>7} {:>11} {:>9} {:>12} {:>8} {:>10}",
-        "episode", "transitions", "return", "final err m", "success", "learner s"
-    );
+    println!("{}", table_header());
     for e in &summary.episodes {
-        println!(
-            "{:>7} {:>11} {:>9.3} {:>12} {:>8} {:>10.2}",
-            e.episode,
-            e.transitions,
-            e.episode_return,
-            e.final_error_m
-                .map_or("-".to_string(), |v| format!("{v:.4}")),
-            e.success,
-            e.learner_seconds
-        );
+        println!("{}", table_row(e));
     }
     println!(
         "queries {} (answered {}), deadline misses {}; round trip p50 {:.1} µs p99 {:.1} µs; policy compute p50 {:.1} µs p99 {:.1} µs",

@@ -246,6 +246,10 @@ fn pvi_learn_writes_a_run_folder_that_pvi_fit_can_refit() {
         "return",
         "final_error_m",
         "success",
+        "safe_fallbacks",
+        "deadline_misses",
+        "model_version",
+        "cut",
     ];
     keys.sort_unstable();
     for (i, e) in episodes.iter().enumerate() {

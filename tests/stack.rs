@@ -34,6 +34,26 @@ fn hgrm_count(path: &Path) -> u64 {
         .unwrap()
 }
 
+/// The rows of the episode table in a command's output, each without its learner seconds.
+fn table(stdout: &str) -> Vec<Vec<String>> {
+    let header = pvi::learn::record::table_header();
+    let learner_s = header
+        .split_whitespace()
+        .position(|w| w == "learner")
+        .unwrap();
+    let mut lines = stdout.lines().skip_while(|l| *l != header).skip(1);
+    let mut rows = Vec::new();
+    while let Some(line) = lines
+        .next()
+        .filter(|l| l.trim_start().starts_with(char::is_numeric))
+    {
+        let mut fields: Vec<String> = line.split_whitespace().map(String::from).collect();
+        fields.remove(learner_s - 1); // "VI sweeps" is two words of the header
+        rows.push(fields);
+    }
+    rows
+}
+
 /// A policy compute budget (µs) that never runs out.
 const NO_BUDGET: &str = "policy.budget_us=1000000";
 
@@ -130,10 +150,24 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
     // bit for bit the transitions of the in-process run `pvi learn` does with the same seed, up
     // to the first episode with a deadline miss (a missed answer is replaced by the safe action,
     // which the in-process run never needs: a loaded machine may cause one).
-    let run_config: pvi::learn::RunConfig =
-        pvi::config::load(&config("robotino.toml"), &[NO_BUDGET.into()]).unwrap();
-    let in_process = pvi::learn::learn(&run_config, 0, |_| {}).unwrap();
-    assert_eq!(in_process.transitions.len(), data.len());
+    let learn_dir = scratch("forward-learn");
+    std::fs::remove_dir(&learn_dir).unwrap();
+    let learned = Command::new(env!("CARGO_BIN_EXE_pvi"))
+        .args(["learn", "--config"])
+        .arg(config("robotino.toml"))
+        .args(["--seed", "0", "--run-dir"])
+        .arg(&learn_dir)
+        .args(["--set", NO_BUDGET])
+        .output()
+        .unwrap();
+    let learn_stdout = String::from_utf8_lossy(&learned.stdout);
+    assert!(
+        learned.status.success(),
+        "{learn_stdout}\n{}",
+        String::from_utf8_lossy(&learned.stderr)
+    );
+    let in_process = pvi::data::transitions::read_csv(&learn_dir.join("transitions.csv")).unwrap();
+    assert_eq!(in_process.len(), data.len());
     let plant: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("plant-summary.json")).unwrap()).unwrap();
     let clean_episodes = plant["episodes"]
@@ -149,13 +183,40 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
         );
     }
     for i in 0..8 * clean_episodes {
-        let (a, b) = (&in_process.transitions, &data);
+        let (a, b) = (&in_process, &data);
         assert_eq!(
             (a.episode(i), a.state(i), a.action(i), a.next_state(i)),
             (b.episode(i), b.state(i), b.action(i), b.next_state(i)),
             "transition {i} differs between the stack and the in-process run"
         );
     }
+    // And both print the same table, but for the learner's seconds (a wall-clock figure), over
+    // the same episodes; the records in their files are the same.
+    let learn_rows = table(&learn_stdout);
+    let run_rows = table(&stdout);
+    assert_eq!(learn_rows.len(), 5, "{learn_stdout}");
+    assert_eq!(run_rows.len(), 5, "{stdout}");
+    assert_eq!(
+        learn_rows[..clean_episodes],
+        run_rows[..clean_episodes],
+        "pvi learn:\n{learn_stdout}\npvi run:\n{stdout}"
+    );
+    let learn_records: Vec<pvi::learn::EpisodeRecord> =
+        serde_json::from_slice(&std::fs::read(learn_dir.join("episodes.json")).unwrap()).unwrap();
+    let summary: pvi::stack::supervisor::RunSummary =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let timeless = |r: &pvi::learn::EpisodeRecord| pvi::learn::EpisodeRecord {
+        learner_seconds: 0.0,
+        ..r.clone()
+    };
+    for (a, b) in learn_records
+        .iter()
+        .zip(&summary.episodes)
+        .take(clean_episodes)
+    {
+        assert_eq!(timeless(a), timeless(b));
+    }
+    std::fs::remove_dir_all(&learn_dir).ok();
     std::fs::remove_dir_all(&dir).ok();
 }
 

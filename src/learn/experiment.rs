@@ -1,7 +1,7 @@
 //! Many seeds of one learning run, summarised the way the paper reports results: success rate,
 //! episodes to success, final errors and learner time.
 
-use super::episode::EpisodeRow;
+use super::record::EpisodeRecord;
 use super::run::{learn, RunConfig, RunError};
 use super::task::TaskKind;
 use rayon::prelude::*;
@@ -48,12 +48,12 @@ pub fn run_experiment(
     config: &RunConfig,
     seeds: &[u64],
     jobs: usize,
-    on_seed_done: impl Fn(u64, &[EpisodeRow]) + Sync,
+    on_seed_done: impl Fn(u64, &[EpisodeRecord]) + Sync,
 ) -> Result<ExperimentSummary, RunError> {
     let jobs = jobs.max(1);
-    let mut runs: Vec<Vec<EpisodeRow>> = Vec::with_capacity(seeds.len());
+    let mut runs: Vec<Vec<EpisodeRecord>> = Vec::with_capacity(seeds.len());
     for group in seeds.chunks(jobs) {
-        let done: Vec<Vec<EpisodeRow>> = group
+        let done: Vec<Vec<EpisodeRecord>> = group
             .par_iter()
             .map(|seed| {
                 let rows = learn(config, *seed, |_| {})?.rows;
@@ -69,7 +69,11 @@ pub fn run_experiment(
 }
 
 /// Summarises per-seed episode rows.
-pub fn summarise(config: &RunConfig, seeds: &[u64], runs: &[Vec<EpisodeRow>]) -> ExperimentSummary {
+pub fn summarise(
+    config: &RunConfig,
+    seeds: &[u64],
+    runs: &[Vec<EpisodeRecord>],
+) -> ExperimentSummary {
     let episodes = config.episodes.count;
     let kind = config.task.kind;
     let episodes_to_success: Vec<Option<usize>> = runs

@@ -1,15 +1,18 @@
 //! Learning the benchmark tasks end to end in one process (Algorithm 1): the tasks, the
-//! episode runner, the learner's work between episodes, and the run that ties them together.
-//! The three-process stack reuses these pieces.
+//! episode runner and the per-episode record (both shared with the plant process), the
+//! learner's work between episodes, and the run that ties them together. The three-process
+//! stack reuses these pieces.
 
 pub mod episode;
 pub mod experiment;
 pub mod learner;
+pub mod record;
 pub mod run;
 pub mod task;
 
-pub use episode::{run_episode, EpisodeResult, EpisodeRow};
+pub use episode::{run_episode, EpisodeOutcome, EpisodeResult};
 pub use experiment::{run_experiment, ExperimentSummary};
 pub use learner::{LearnError, LearnStats, Learner, LearnerConfig};
+pub use record::EpisodeRecord;
 pub use run::{learn, RunConfig, RunError, RunEvent, RunOutcome};
 pub use task::{Direction, RobotState, Task, TaskConfig, TaskKind};

@@ -1,8 +1,9 @@
 //! A whole learning run in one process (Algorithm 1): random episodes, then per episode learn
 //! a model and run its policy. The run config is the TOML file every command reads.
 
-use super::episode::{run_episode, EpisodeRow};
+use super::episode::{announce_cut, await_robot, run_episode, EpisodeResult};
 use super::learner::{LearnError, Learner, LearnerConfig};
+use super::record::EpisodeRecord;
 use super::task::{Task, TaskConfig, TaskKind};
 use crate::config::{check_range, Validate, ValidationError};
 use crate::controller::{Controller, ControllerConfig};
@@ -69,7 +70,7 @@ fn one() -> usize {
     1
 }
 fn default_success_error() -> f64 {
-    0.02
+    super::task::DEFAULT_SUCCESS_ERROR_M
 }
 
 /// A learning run's configuration: the TOML file of `pvi learn`, `pvi experiment` and the stack.
@@ -124,7 +125,7 @@ impl Validate for RunConfig {
 impl RunConfig {
     /// The resolved task.
     pub fn task(&self) -> Task {
-        match self.task.kind {
+        let mut task = match self.task.kind {
             TaskKind::MountainCar => Task::new(
                 &self.task,
                 &[-1.0],
@@ -139,7 +140,9 @@ impl RunConfig {
                 };
                 Task::new(&self.task, &[-limit; 3], &[limit; 3], 1.0 / control_hz)
             }
-        }
+        };
+        task.success_error_m = self.episodes.success_error_m;
+        task
     }
 
     /// The robot's wheel-speed → body-twist map `J⁻¹` (rows `vx`, `vy`, `ω` per rpm of each
@@ -156,18 +159,6 @@ impl RunConfig {
                 .map(|r| (0..3).map(|c| j_inv[(r, c)]).collect())
                 .collect(),
         )
-    }
-
-    /// Whether an episode succeeded: not cut, and the goal reached (mountain car) or the true
-    /// final position within `episodes.success_error_m` (robot).
-    pub fn judge(&self, result: &super::episode::EpisodeResult) -> bool {
-        result.cut.is_none()
-            && match self.task.kind {
-                TaskKind::MountainCar => result.reached_goal,
-                TaskKind::Robotino => result
-                    .final_error_m
-                    .is_some_and(|e| e <= self.episodes.success_error_m),
-            }
     }
 
     /// `learner.dynamics.action_map` with a named map replaced by its matrix, or why it cannot
@@ -243,8 +234,8 @@ pub enum RunError {
 /// A finished run: one row per episode, the last model and every transition.
 #[derive(Debug)]
 pub struct RunOutcome {
-    /// One row per episode.
-    pub rows: Vec<EpisodeRow>,
+    /// One record per episode.
+    pub rows: Vec<EpisodeRecord>,
     /// The model that drove the last episode (learned before it; the last episode's own data is
     /// in `transitions` but no model is fitted after it).
     pub model: Option<LearnedModel>,
@@ -296,34 +287,12 @@ pub fn learn(
         }
         let result = run_episode(plant.as_mut(), &task, &mut controller, episode as u32)?;
         learner.add(&result.transitions)?;
-        if let Some(reason) = &result.cut {
-            // The robot stopped on its own watchdog; its transitions until then are kept.
-            eprintln!(
-                "pvi: the robot is unavailable in episode {}: {reason}",
-                episode + 1
-            );
-            eprintln!(
-                "pvi: episode {} ended after {} of {} decisions (cut); waiting for the robot to answer again …",
-                episode + 1,
-                result.transitions.len(),
-                task.decisions
-            );
-            let waited = plant.wait_available(&AtomicBool::new(false))?;
-            eprintln!(
-                "pvi: the robot answers again after {:.1} s; zero velocity sent, next episode",
-                waited.as_secs_f64()
-            );
-        }
-        let success = config.judge(&result);
-        let row = EpisodeRow {
-            episode: episode + 1,
-            transitions: learner.data().len(),
+        after_cut(plant.as_mut(), &task, episode, &result)?;
+        let row = EpisodeRecord {
             support_points: stats.as_ref().map_or(0, |s| s.support_points),
             vi_sweeps: stats.as_ref().map_or(0, |s| s.vi_sweeps),
             learner_seconds: stats.as_ref().map_or(0.0, |s| s.seconds),
-            episode_return: result.episode_return,
-            final_error_m: result.final_error_m,
-            success,
+            ..result.outcome.record(episode as u32, learner.data().len())
         };
         on_event(RunEvent::Episode(&row));
         rows.push(row);
@@ -335,23 +304,6 @@ pub fn learn(
     })
 }
 
-/// One episode of [`evaluate`].
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct EvalEpisode {
-    /// The episode, from 1.
-    pub episode: usize,
-    /// Its return.
-    pub episode_return: f64,
-    /// Robot: the true final position error, metres.
-    pub final_error_m: Option<f64>,
-    /// Whether it succeeded ([`RunConfig::judge`]).
-    pub success: bool,
-    /// Decisions answered with the safe action (the model's search failed).
-    pub safe_fallbacks: usize,
-    /// Why the episode was cut short, if it was (a robot that stopped answering).
-    pub cut: Option<String>,
-}
-
 /// Runs `episodes` episodes of `model` on the configured plant (seeded with `seed`) with no
 /// learning and no exploration, calling `on_episode` after each.
 pub fn evaluate(
@@ -359,8 +311,8 @@ pub fn evaluate(
     model: LearnedModel,
     seed: u64,
     episodes: usize,
-    mut on_episode: impl FnMut(&EvalEpisode),
-) -> Result<Vec<EvalEpisode>, RunError> {
+    mut on_episode: impl FnMut(&EpisodeRecord),
+) -> Result<Vec<EpisodeRecord>, RunError> {
     let task = config.task();
     let mut plant = config.make_plant(seed)?;
     let mut controller = config.controller(&task, seed);
@@ -368,23 +320,32 @@ pub fn evaluate(
         .set_model(model)
         .map_err(|e| LearnError::Vi(crate::vi::ViError::Search(e)))?;
     let mut rows = Vec::with_capacity(episodes);
+    let mut transitions = 0;
     for episode in 0..episodes {
         let result = run_episode(plant.as_mut(), &task, &mut controller, episode as u32)?;
-        if result.cut.is_some() {
-            plant.wait_available(&AtomicBool::new(false))?;
-        }
-        let row = EvalEpisode {
-            episode: episode + 1,
-            episode_return: result.episode_return,
-            final_error_m: result.final_error_m,
-            success: config.judge(&result),
-            safe_fallbacks: result.safe_fallbacks,
-            cut: result.cut.clone(),
-        };
+        transitions += result.transitions.len();
+        after_cut(plant.as_mut(), &task, episode, &result)?;
+        let row = result.outcome.record(episode as u32, transitions);
         on_episode(&row);
         rows.push(row);
     }
     Ok(rows)
+}
+
+/// After an episode the robot cut short (its own watchdog stopped it; the transitions until
+/// then are kept): says so and waits for the robot.
+fn after_cut(
+    plant: &mut dyn Plant,
+    task: &Task,
+    episode: usize,
+    result: &EpisodeResult,
+) -> Result<(), PlantError> {
+    if let Some(reason) = &result.cut {
+        let steps = result.transitions.len() as u32;
+        announce_cut("pvi", episode as u32, steps, task.decisions, reason);
+        await_robot(plant, &AtomicBool::new(false), "pvi")?;
+    }
+    Ok(())
 }
 
 /// Progress of a run, for printing.
@@ -398,5 +359,5 @@ pub enum RunEvent<'a> {
         transitions: usize,
     },
     /// An episode ended.
-    Episode(&'a EpisodeRow),
+    Episode(&'a EpisodeRecord),
 }

@@ -7,6 +7,9 @@ use crate::plant::mountain_car::{GOAL_POSITION, MAX_POSITION, MAX_SPEED, MIN_POS
 use crate::policy::ActionBox;
 use serde::{Deserialize, Serialize};
 
+/// The default of `episodes.success_error_m`, metres.
+pub const DEFAULT_SUCCESS_ERROR_M: f64 = 0.02;
+
 /// Which benchmark.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -150,6 +153,9 @@ pub struct Task {
     pub decision_seconds: f64,
     /// Robot: the goal position `(x, y)` in the start frame.
     pub goal_xy: Option<[f64; 2]>,
+    /// Robot: an episode succeeds when its true final position error is at most this, metres
+    /// (`episodes.success_error_m`; [`Task::new`] sets the default, 0.02).
+    pub success_error_m: f64,
 }
 
 impl Task {
@@ -188,6 +194,7 @@ impl Task {
                     decision_every: config.decision_every,
                     decision_seconds,
                     goal_xy: None,
+                    success_error_m: DEFAULT_SUCCESS_ERROR_M,
                 }
             }
             TaskKind::Robotino => {
@@ -229,6 +236,7 @@ impl Task {
                     decision_every: config.decision_every,
                     decision_seconds,
                     goal_xy: Some(goal),
+                    success_error_m: DEFAULT_SUCCESS_ERROR_M,
                 }
             }
         }
@@ -266,6 +274,16 @@ impl Task {
     pub fn position_error(&self, truth: &[f64]) -> Option<f64> {
         self.goal_xy
             .map(|g| ((truth[0] - g[0]).powi(2) + (truth[1] - g[1]).powi(2)).sqrt())
+    }
+
+    /// The task's success rule for an episode that ran to its end: the goal reached at some
+    /// tick (mountain car), or the true final position within [`Task::success_error_m`] of
+    /// the goal (robot). A cut episode is never a success; the episode runner does not ask.
+    pub fn judge(&self, reached_goal: bool, final_error_m: Option<f64>) -> bool {
+        match self.kind {
+            TaskKind::MountainCar => reached_goal,
+            TaskKind::Robotino => final_error_m.is_some_and(|e| e <= self.success_error_m),
+        }
     }
 
     /// Mountain car: whether a true observation is at the goal (`x ≥ 0.45`).

@@ -6,6 +6,7 @@ use super::learner_service::LearnerReport;
 use super::plant_loop::PlantReport;
 use super::{RestartPolicy, StackError};
 use crate::latency::LatencySummary;
+use crate::learn::EpisodeRecord;
 use crate::run_dir::{RunDir, RunFile};
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, BufReader};
@@ -15,33 +16,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// One episode of a stack run.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct SummaryEpisode {
-    /// Episode number from 1.
-    pub episode: usize,
-    /// Transitions published by the plant so far.
-    pub transitions: usize,
-    /// Robot: true final position error, m.
-    pub final_error_m: Option<f64>,
-    /// Episode return.
-    #[serde(rename = "return")]
-    pub episode_return: f64,
-    /// Whether the episode met the task's criterion.
-    pub success: bool,
-    /// Learner seconds spent on the model that drove this episode (0 for random episodes).
-    pub learner_seconds: f64,
-    /// The plant died in this episode, which ended where it was: return, error and success
-    /// are not known (see [`RunSummary::cut_episodes`]).
-    #[serde(default)]
-    pub cut: bool,
-}
-
 /// The run's `summary.json`.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct RunSummary {
-    /// Per episode.
-    pub episodes: Vec<SummaryEpisode>,
+    /// Per episode: the plant's records, with the learner's figures of the model that drove
+    /// each.
+    pub episodes: Vec<EpisodeRecord>,
     /// Action queries the plant sent (over every plant incarnation; a plant that died loses the
     /// counts of the episode it died in).
     pub queries: u64,
@@ -472,17 +452,14 @@ pub fn summarise(run_dir: &RunDir) -> Result<RunSummary, StackError> {
         .map(|p| {
             p.episodes
                 .iter()
-                .map(|e| SummaryEpisode {
-                    episode: e.episode,
-                    transitions: e.transitions,
-                    final_error_m: e.final_error_m,
-                    episode_return: e.episode_return,
-                    success: e.success,
-                    learner_seconds: steps
-                        .iter()
-                        .find(|s| s.after_episode + 1 == e.episode)
-                        .map_or(0.0, |s| s.seconds),
-                    cut: e.cut,
+                .map(|e| {
+                    let step = steps.iter().find(|s| s.after_episode + 1 == e.episode);
+                    EpisodeRecord {
+                        support_points: step.map_or(0, |s| s.support_points),
+                        vi_sweeps: step.map_or(0, |s| s.vi_sweeps),
+                        learner_seconds: step.map_or(0.0, |s| s.seconds),
+                        ..e.clone()
+                    }
                 })
                 .collect()
         })
