@@ -28,7 +28,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Fit the dynamics GPs on a transitions CSV (columns s0.., a0.., n0..) and write the model.
+    /// Fit the dynamics GPs on a transitions CSV (a run folder's transitions.csv, or columns
+    /// s0.., a0.., n0..) and write the model.
     Fit {
         /// Transitions file, in the format `pvi learn` writes.
         #[arg(long)]
@@ -357,9 +358,9 @@ fn learn(args: &ProcessArgs) -> Result<(), Failure> {
             .map_err(Failure::runtime)?;
     }
     let csv = run_dir.file(RunFile::Transitions);
-    outcome
-        .transitions
-        .write_csv(&csv)
+    config
+        .task()
+        .write_transitions(&outcome.transitions, &csv)
         .map_err(|e| Failure::runtime_in(csv.display(), e))?;
     run_dir.write_json(RunFile::Episodes, &outcome.rows)?;
     println!("run folder: {}", run_dir.path().display());

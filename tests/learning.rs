@@ -219,10 +219,20 @@ fn pvi_learn_writes_a_run_folder_that_pvi_fit_can_refit() {
     assert_eq!(model.version, 2);
     assert!(model.policy.is_some());
 
-    // transitions.csv: every transition, in the columns `pvi fit` reads.
+    // transitions.csv: every transition, in columns named after the task (which `pvi fit`
+    // reads), episodes from 1, with each next state's reward.
     let csv = run_dir.join("transitions.csv");
-    let header = std::fs::read_to_string(&csv).unwrap();
-    assert_eq!(header.lines().next(), Some("episode,s0,s1,a0,n0,n1"));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(
+        text.lines().next(),
+        Some("episode,step,x,v,force,next_x,next_v,reward")
+    );
+    let first: Vec<&str> = text.lines().nth(1).unwrap().split(',').collect();
+    let last: Vec<&str> = text.lines().last().unwrap().split(',').collect();
+    assert_eq!((first[0], first[1]), ("1", "0"));
+    assert_eq!((last[0], last[1]), ("3", "59"));
+    let reward: f64 = first[7].parse().unwrap();
+    assert!((0.0..=1.0).contains(&reward), "{reward}");
     let data = pvi::data::transitions::read_csv(&csv).unwrap();
     assert_eq!(data.len(), 3 * 60);
     assert_eq!((data.state_dim(), data.action_dim()), (2, 1));
@@ -264,6 +274,21 @@ fn pvi_learn_writes_a_run_folder_that_pvi_fit_can_refit() {
             "{stdout}"
         );
         assert!(e["final_error_m"].is_null());
+    }
+    // The reward column adds up to each episode's return.
+    for (i, e) in episodes.iter().enumerate() {
+        let sum: f64 = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|f| f[0] == (i + 1).to_string())
+            .map(|f| f[7].parse::<f64>().unwrap())
+            .sum();
+        let ret = e["return"].as_f64().unwrap();
+        assert!(
+            (sum - ret).abs() <= 1e-9 * ret.abs().max(1.0),
+            "{sum} vs {ret}"
+        );
     }
     assert_eq!(episodes[0]["success"], Value::Bool(false));
     assert!(episodes.iter().any(|e| e["success"] == Value::Bool(true)));

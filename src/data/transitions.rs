@@ -23,6 +23,16 @@
 //! [`Transitions::write_csv`] writes the columns as `episode, s*, a*, n*` with the shortest
 //! representation that parses back to the same `f64`, so a write → read round trip is exact.
 //!
+//! # Named columns
+//!
+//! A run folder's `transitions.csv` ([`Transitions::write_named_csv`]) names its columns after
+//! the task instead: `episode, step, x, v, force, next_x, next_v, reward`. A header with a
+//! `next_…` column is read this way: every column `X` with a `next_X` is a state entry (in
+//! header order), `next_X` its next-state entry, and every other column an action entry, but
+//! for `episode`, `step`, `t` and `reward` (ignored on read: the reward follows from the
+//! next state). Episodes count from 1 there, as in every other file of a run folder (read back
+//! as [`Transitions::episode`] from 0); an episode 0 is an error.
+//!
 //! # Errors
 //!
 //! Every [`TransitionsError`] from the CSV functions names the source (the path for
@@ -40,6 +50,13 @@ use std::path::Path;
 /// `episode` (kept as [`Transitions::episode`]) and `t` (time step, ignored on read, not
 /// written).
 pub const ALLOWED_EXTRA_COLUMNS: &[&str] = &["episode", "t"];
+
+/// Column names of a file with named columns that are neither state nor action: `episode`,
+/// and `step`, `t` and `reward` (ignored on read).
+pub const NAMED_EXTRA_COLUMNS: &[&str] = &["episode", "step", "t", "reward"];
+
+/// The prefix of a next-state column in a file with named columns.
+pub const NEXT_PREFIX: &str = "next_";
 
 /// Which of the three vectors of a transition a value belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -237,6 +254,40 @@ pub enum TransitionsError {
         line: u64,
         /// The field's text.
         value: String,
+    },
+    /// A file with named columns holds an episode 0 (they count from 1 there).
+    #[error(
+        "{file}: file line {line}, column `episode`: episodes count from 1 in a file with named \
+         columns (next_…), got 0"
+    )]
+    EpisodeZero {
+        /// The path or source name.
+        file: String,
+        /// 1-based file line.
+        line: u64,
+    },
+    /// A file with named columns has a `next_X` column without its `X`.
+    #[error("{file}: column `{column}` (header field {position}) has no state column `{state}`")]
+    NextWithoutState {
+        /// The path or source name.
+        file: String,
+        /// The `next_…` column.
+        column: String,
+        /// The state column it needs.
+        state: String,
+        /// 1-based position in the header.
+        position: usize,
+    },
+    /// Column names given to [`Transitions::write_named_csv`] that a reader could not tell
+    /// apart.
+    #[error("{file}: cannot name the columns {names:?}: {reason}")]
+    BadColumnNames {
+        /// The path or sink name.
+        file: String,
+        /// The names.
+        names: Vec<String>,
+        /// What is wrong with them.
+        reason: String,
     },
     /// A data row has a different number of fields than the header.
     #[error("{file}: file line {line}: row has {found} fields, the header has {expected}")]
@@ -494,6 +545,98 @@ impl Transitions {
     }
 }
 
+impl Transitions {
+    /// Writes the set as CSV with named columns to `path`, atomically: `episode` (from 1),
+    /// `step` (from 0 within the episode), the state by `state_names`, the action by
+    /// `action_names`, the next state (`next_` and the state's names) and `reward` of the next
+    /// state (see the module docs).
+    pub fn write_named_csv(
+        &self,
+        path: &Path,
+        state_names: &[String],
+        action_names: &[String],
+        reward: impl Fn(&[f64]) -> f64,
+    ) -> Result<(), TransitionsError> {
+        let name = path.display().to_string();
+        let mut bytes = Vec::new();
+        self.to_named_csv_writer(&mut bytes, &name, state_names, action_names, reward)?;
+        crate::durable::write_atomically(path, &bytes).map_err(|source| TransitionsError::Io {
+            file: name,
+            op: "write",
+            source,
+        })
+    }
+
+    /// [`Transitions::write_named_csv`] to `writer`; `sink_name` names it in errors.
+    pub fn to_named_csv_writer<W: Write>(
+        &self,
+        writer: W,
+        sink_name: &str,
+        state_names: &[String],
+        action_names: &[String],
+        reward: impl Fn(&[f64]) -> f64,
+    ) -> Result<(), TransitionsError> {
+        let bad = |reason: String| TransitionsError::BadColumnNames {
+            file: sink_name.to_string(),
+            names: state_names.iter().chain(action_names).cloned().collect(),
+            reason,
+        };
+        if state_names.len() != self.state_dim || action_names.len() != self.action_dim {
+            return Err(bad(format!(
+                "the set has {} state and {} action entries",
+                self.state_dim, self.action_dim
+            )));
+        }
+        let mut header = vec!["episode".to_string(), "step".to_string()];
+        header.extend(state_names.iter().chain(action_names).cloned());
+        header.extend(state_names.iter().map(|n| format!("{NEXT_PREFIX}{n}")));
+        header.push("reward".into());
+        let mut seen = std::collections::BTreeSet::new();
+        for n in state_names.iter().chain(action_names) {
+            if n.is_empty()
+                || n.starts_with(NEXT_PREFIX)
+                || NAMED_EXTRA_COLUMNS.contains(&n.as_str())
+            {
+                return Err(bad(format!(
+                    "`{n}` is empty, reserved or starts with {NEXT_PREFIX}"
+                )));
+            }
+            if !seen.insert(n.as_str()) {
+                return Err(bad(format!("`{n}` is there twice")));
+            }
+        }
+        let mut w = csv::WriterBuilder::new().from_writer(writer);
+        let map = |e: csv::Error| csv_error(e, sink_name, "write");
+        w.write_record(&header).map_err(map)?;
+        let mut row: Vec<String> = Vec::with_capacity(header.len());
+        let mut step = 0usize;
+        for (i, t) in self.iter().enumerate() {
+            step = if i > 0 && self.episodes[i - 1] == t.episode {
+                step + 1
+            } else {
+                0
+            };
+            row.clear();
+            row.push((u64::from(t.episode) + 1).to_string());
+            row.push(step.to_string());
+            row.extend(
+                t.state
+                    .iter()
+                    .chain(t.action)
+                    .chain(t.next_state)
+                    .map(|v| format!("{v:?}")),
+            );
+            row.push(format!("{:?}", reward(t.next_state)));
+            w.write_record(&row).map_err(map)?;
+        }
+        w.flush().map_err(|source| TransitionsError::Io {
+            file: sink_name.to_string(),
+            op: "write",
+            source,
+        })
+    }
+}
+
 impl<'a> IntoIterator for &'a Transitions {
     type Item = Transition<'a>;
     type IntoIter = Box<dyn ExactSizeIterator<Item = Transition<'a>> + 'a>;
@@ -555,6 +698,58 @@ fn classify(name: &str) -> Option<Field> {
         return None;
     }
     digits.parse().ok().map(|i| Field::Value(part, i))
+}
+
+/// The field of every header column of a file with named columns (see the module docs), in
+/// header order; empty when the header has no `next_…` column.
+fn named_classifier(
+    header: &csv::StringRecord,
+    source_name: &str,
+) -> Result<Vec<Field>, TransitionsError> {
+    let names: Vec<&str> = header
+        .iter()
+        .enumerate()
+        .map(|(pos, n)| {
+            if pos == 0 {
+                n.trim_start_matches('\u{feff}')
+            } else {
+                n
+            }
+        })
+        .collect();
+    if !names.iter().any(|n| n.starts_with(NEXT_PREFIX)) {
+        return Ok(Vec::new());
+    }
+    let is_state = |n: &str| names.contains(&format!("{NEXT_PREFIX}{n}").as_str());
+    let states: Vec<&str> = names.iter().copied().filter(|n| is_state(n)).collect();
+    let mut actions = 0;
+    let mut fields = Vec::with_capacity(names.len());
+    for (pos, name) in names.iter().enumerate() {
+        let field = if let Some(state) = name.strip_prefix(NEXT_PREFIX) {
+            let index = states.iter().position(|s| *s == state).ok_or_else(|| {
+                TransitionsError::NextWithoutState {
+                    file: source_name.to_string(),
+                    column: name.to_string(),
+                    state: state.to_string(),
+                    position: pos + 1,
+                }
+            })?;
+            Field::Value(Part::NextState, index)
+        } else if let Some(index) = states.iter().position(|s| s == name) {
+            Field::Value(Part::State, index)
+        } else {
+            match *name {
+                "episode" => Field::Episode,
+                "t" | "step" | "reward" => Field::Ignored,
+                _ => {
+                    actions += 1;
+                    Field::Value(Part::Action, actions - 1)
+                }
+            }
+        };
+        fields.push(field);
+    }
+    Ok(fields)
 }
 
 /// The 1-based file line on which `record` starts.
@@ -624,6 +819,8 @@ pub fn from_csv_reader<R: Read>(
     }
 
     // Header.
+    let named = record.iter().any(|n| n.starts_with(NEXT_PREFIX));
+    let classify_named = named_classifier(&record, source_name)?;
     let mut fields = Vec::with_capacity(record.len());
     let mut names: Vec<String> = Vec::with_capacity(record.len());
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
@@ -644,7 +841,12 @@ pub fn from_csv_reader<R: Read>(
         }
         seen.insert(name.to_string(), pos);
         names.push(name.to_string());
-        let field = classify(name).ok_or_else(|| TransitionsError::UnknownColumn {
+        let field = if named {
+            classify_named.get(pos).copied()
+        } else {
+            classify(name)
+        };
+        let field = field.ok_or_else(|| TransitionsError::UnknownColumn {
             file: file(),
             column: name.to_string(),
             position: pos + 1,
@@ -733,6 +935,11 @@ pub fn from_csv_reader<R: Read>(
                         line,
                         value: text.to_string(),
                     })?;
+                    if named {
+                        episode = episode
+                            .checked_sub(1)
+                            .ok_or_else(|| TransitionsError::EpisodeZero { file: file(), line })?;
+                    }
                 }
                 Field::Value(part, i) => {
                     let v: f64 = text.parse().map_err(|_| TransitionsError::NonNumeric {
@@ -896,6 +1103,84 @@ mod tests {
         assert_eq!(back, t);
         // -0.0 keeps its sign.
         assert!(back.next_state(0)[1].is_sign_negative());
+    }
+
+    fn names(list: &[&str]) -> Vec<String> {
+        list.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn named_columns_round_trip_exactly_with_episodes_from_one_and_the_reward() {
+        let t = sample();
+        let mut buf = Vec::new();
+        let reward = |next: &[f64]| if next[1] > 2.0 { 1.0 } else { 0.25 };
+        t.to_named_csv_writer(
+            &mut buf,
+            "mem",
+            &names(&["x", "v"]),
+            &names(&["force"]),
+            reward,
+        )
+        .unwrap();
+        let text = String::from_utf8(buf).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "episode,step,x,v,force,next_x,next_v,reward");
+        // Episodes from 1; steps from 0 within each; the reward of each next state.
+        let column = |i: usize| {
+            lines[1..]
+                .iter()
+                .map(|l| l.split(',').nth(i).unwrap())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(column(0), ["1", "2", "2"]);
+        assert_eq!(column(1), ["0", "0", "1"]);
+        assert_eq!(column(7), ["0.25", "0.25", "1.0"]);
+        let back = parse(&text).unwrap();
+        assert_eq!(bits(&back), bits(&t));
+        assert_eq!(back.episodes(), t.episodes());
+        // Columns in any order: states are the names with a next_ partner, in header order.
+        let shuffled = "reward,next_v,force,v,episode,next_x,x\n0.5,2,3,4,1,6,7\n";
+        let back = parse(shuffled).unwrap();
+        assert_eq!(
+            (back.state(0), back.action(0)),
+            (&[4.0, 7.0][..], &[3.0][..])
+        );
+        assert_eq!((back.next_state(0), back.episode(0)), (&[2.0, 6.0][..], 0));
+    }
+
+    #[test]
+    fn named_columns_refuse_episode_zero_and_a_next_state_without_its_state() {
+        let err = parse("episode,x,force,next_x\n0,1,2,3\n").unwrap_err();
+        assert!(
+            matches!(err, TransitionsError::EpisodeZero { line: 2, .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("count from 1"), "{err}");
+        let err = parse("episode,x,force,next_x,next_y\n1,1,2,3,4\n").unwrap_err();
+        assert!(
+            err.to_string().contains("`next_y`") && err.to_string().contains("`y`"),
+            "{err}"
+        );
+        let err = parse("episode,x,next_x\n1,1,2\n").unwrap_err();
+        assert!(
+            matches!(err, TransitionsError::MissingColumn { .. }),
+            "{err}"
+        );
+        // Names a reader could not tell apart are refused by the writer.
+        let t = sample();
+        for (s, a) in [
+            (["x", "x"], ["f"]),
+            (["x", "next_v"], ["f"]),
+            (["x", "v"], ["reward"]),
+        ] {
+            let err = t
+                .to_named_csv_writer(Vec::new(), "mem", &names(&s), &names(&a), |_| 0.0)
+                .unwrap_err();
+            assert!(
+                matches!(err, TransitionsError::BadColumnNames { .. }),
+                "{err}"
+            );
+        }
     }
 
     #[test]

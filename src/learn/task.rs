@@ -2,10 +2,12 @@
 //! reward, the action box, the state box support points are spread over, and how a run is judged.
 
 use crate::config::{check_range, ensure, ValidationError};
+use crate::data::transitions::{Transitions, TransitionsError};
 use crate::model::RewardSpec;
 use crate::plant::mountain_car::{GOAL_POSITION, MAX_POSITION, MAX_SPEED, MIN_POSITION};
 use crate::policy::ActionBox;
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// The default of `episodes.success_error_m`, metres.
 pub const DEFAULT_SUCCESS_ERROR_M: f64 = 0.02;
@@ -250,6 +252,29 @@ impl Task {
     /// Action dimension.
     pub fn action_dim(&self) -> usize {
         self.action_box.dim()
+    }
+
+    /// Names of the action entries, for files: the car's `force`, the robot's wheel speeds.
+    pub fn action_names(&self) -> Vec<String> {
+        match self.kind {
+            TaskKind::MountainCar => vec!["force".into()],
+            TaskKind::Robotino => (0..self.action_dim())
+                .map(|i| format!("wheel{i}_rpm"))
+                .collect(),
+        }
+    }
+
+    /// Writes `data` as a run folder's `transitions.csv` at `path`: columns named after the
+    /// task's state and action entries, episodes from 1, and the reward of each next state
+    /// ([`Transitions::write_named_csv`]).
+    pub fn write_transitions(
+        &self,
+        data: &Transitions,
+        path: &Path,
+    ) -> Result<(), TransitionsError> {
+        data.write_named_csv(path, &self.state_names, &self.action_names(), |next| {
+            self.reward_of(next)
+        })
     }
 
     /// Extracts the learning state from a plant observation.

@@ -309,9 +309,7 @@ pub fn run_learner(
             }
             learner.add(&data)?;
             let csv = run_dir.file(RunFile::Transitions);
-            learner
-                .data()
-                .write_csv(&csv)
+            task.write_transitions(learner.data(), &csv)
                 .map_err(|e| StackError::file(&csv, e))?;
             report.transitions_in_data_set = learner.data().len();
             let next = ep as usize + 1;
