@@ -519,29 +519,7 @@ impl Transitions {
         writer: W,
         sink_name: &str,
     ) -> Result<(), TransitionsError> {
-        let mut w = csv::WriterBuilder::new().from_writer(writer);
-        let map = |e: csv::Error| csv_error(e, sink_name, "write");
-        w.write_record(self.csv_header()).map_err(map)?;
-        let mut row: Vec<String> = Vec::with_capacity(1 + 2 * self.state_dim + self.action_dim);
-        for t in self.iter() {
-            row.clear();
-            row.push(t.episode.to_string());
-            // `{:?}` is the shortest representation that round-trips (like `{}`), but switches to
-            // exponent notation for very large or small magnitudes, which keeps fields short.
-            row.extend(
-                t.state
-                    .iter()
-                    .chain(t.action)
-                    .chain(t.next_state)
-                    .map(|v| format!("{v:?}")),
-            );
-            w.write_record(&row).map_err(map)?;
-        }
-        w.flush().map_err(|source| TransitionsError::Io {
-            file: sink_name.to_string(),
-            op: "write",
-            source,
-        })
+        self.write_rows(writer, sink_name, &self.csv_header(), None)
     }
 }
 
@@ -605,9 +583,24 @@ impl Transitions {
                 return Err(bad(format!("`{n}` is there twice")));
             }
         }
+        self.write_rows(writer, sink_name, &header, Some(&reward))
+    }
+}
+
+impl Transitions {
+    /// Writes `header`, then a row per transition: with `reward` (the named format) the
+    /// episode from 1, the step within it, the values and the next state's reward; without, the
+    /// episode as stored and the values.
+    fn write_rows<W: Write>(
+        &self,
+        writer: W,
+        sink_name: &str,
+        header: &[String],
+        reward: Option<&dyn Fn(&[f64]) -> f64>,
+    ) -> Result<(), TransitionsError> {
         let mut w = csv::WriterBuilder::new().from_writer(writer);
         let map = |e: csv::Error| csv_error(e, sink_name, "write");
-        w.write_record(&header).map_err(map)?;
+        w.write_record(header).map_err(map)?;
         let mut row: Vec<String> = Vec::with_capacity(header.len());
         let mut step = 0usize;
         for (i, t) in self.iter().enumerate() {
@@ -617,8 +610,15 @@ impl Transitions {
                 0
             };
             row.clear();
-            row.push((u64::from(t.episode) + 1).to_string());
-            row.push(step.to_string());
+            match reward {
+                Some(_) => {
+                    row.push((u64::from(t.episode) + 1).to_string());
+                    row.push(step.to_string());
+                }
+                None => row.push(t.episode.to_string()),
+            }
+            // `{:?}` is the shortest representation that round-trips (like `{}`), but switches to
+            // exponent notation for very large or small magnitudes, which keeps fields short.
             row.extend(
                 t.state
                     .iter()
@@ -626,7 +626,9 @@ impl Transitions {
                     .chain(t.next_state)
                     .map(|v| format!("{v:?}")),
             );
-            row.push(format!("{:?}", reward(t.next_state)));
+            if let Some(reward) = reward {
+                row.push(format!("{:?}", reward(t.next_state)));
+            }
             w.write_record(&row).map_err(map)?;
         }
         w.flush().map_err(|source| TransitionsError::Io {
