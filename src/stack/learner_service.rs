@@ -2,7 +2,7 @@
 //! dynamics, picks support points, runs value iteration, writes the model to disk and
 //! publishes it (the policy server and the plant pick it up; a late subscriber gets the latest).
 
-use super::{log_error, read_json, write_json, StackError};
+use super::{read_json, write_json, StackError};
 use crate::data::log::{read_log_with_dims, LogReadReport, TransitionLog};
 use crate::data::transitions::Transitions;
 use crate::ipc::{
@@ -89,9 +89,7 @@ fn read_plant_log(
     if !path.exists() {
         return Ok(None);
     }
-    read_log_with_dims(&path, ds, da)
-        .map(Some)
-        .map_err(log_error)
+    Ok(Some(read_log_with_dims(&path, ds, da)?))
 }
 
 /// Collects transitions and learns at every episode end until `stop` is set or the last
@@ -124,7 +122,7 @@ pub fn run_learner(
     // Resume from the learner's own log and model file.
     let log_path = run_dir.file(RunFile::LearnerLog);
     if log_path.exists() {
-        let (data, log) = read_log_with_dims(&log_path, ds, da).map_err(log_error)?;
+        let (data, log) = read_log_with_dims(&log_path, ds, da)?;
         if let Ok(Some(previous)) =
             read_json::<LearnerReport>(&run_dir.file(RunFile::LearnerSummary))
         {
@@ -140,7 +138,10 @@ pub fn run_learner(
                     .entry(ep)
                     .or_insert_with(|| Transitions::new(ds, da))
                     .push_in_episode(ep, data.state(i), data.action(i), data.next_state(i))
-                    .map_err(|e| StackError::file(&log_path, e))?;
+                    .map_err(|source| StackError::LogEntry {
+                        path: log_path.clone(),
+                        source,
+                    })?;
             } else {
                 pending.entry(ep).or_default().insert(
                     *step,
@@ -189,7 +190,7 @@ pub fn run_learner(
             }
         }
     }
-    let mut log = TransitionLog::create_or_append(&log_path, ds, da).map_err(log_error)?;
+    let mut log = TransitionLog::create_or_append(&log_path, ds, da)?;
 
     let mut inbox: Vec<TransitionMsg> = Vec::with_capacity(1024);
     let mut last_scan = Instant::now();
@@ -222,8 +223,7 @@ pub fn run_learner(
             if entry.contains_key(&msg.step) {
                 continue;
             }
-            log.append(msg.episode, msg.step, s, a, n)
-                .map_err(log_error)?;
+            log.append(msg.episode, msg.step, s, a, n)?;
             entry.insert(msg.step, (s.to_vec(), a.to_vec(), n.to_vec()));
             report.transitions_received += 1;
         }
@@ -287,7 +287,7 @@ pub fn run_learner(
                     for (i, step) in plant.steps.iter().enumerate() {
                         if data.episode(i) == *ep && !entry.contains_key(step) {
                             let (s, a, n) = (data.state(i), data.action(i), data.next_state(i));
-                            log.append(*ep, *step, s, a, n).map_err(log_error)?;
+                            log.append(*ep, *step, s, a, n)?;
                             entry.insert(*step, (s.to_vec(), a.to_vec(), n.to_vec()));
                             report.transitions_recovered += 1;
                         }
@@ -309,8 +309,7 @@ pub fn run_learner(
             }
             learner.add(&data)?;
             let csv = run_dir.file(RunFile::Transitions);
-            task.write_transitions(learner.data(), &csv)
-                .map_err(|e| StackError::file(&csv, e))?;
+            task.write_transitions(learner.data(), &csv)?;
             report.transitions_in_data_set = learner.data().len();
             let next = ep as usize + 1;
             if next < config.episodes.count && next >= config.episodes.random {
@@ -334,7 +333,7 @@ pub fn run_learner(
                 let path = run_dir.file(RunFile::Model);
                 let body = model.to_json_bytes();
                 crate::durable::write_atomically(&path, &body)
-                    .map_err(|e| StackError::file(&path, e))?;
+                    .map_err(|e| StackError::io(&path, e))?;
                 let header = ModelHeader::for_body(model.version, MODEL_FORMAT_JSON, &body)
                     .with_dims(ds as u32, da as u32)
                     .with_episode(ep);
@@ -348,14 +347,13 @@ pub fn run_learner(
                     .push(LearnerStep::new(next, model.version, &stats));
             }
             // The episode is learned from: mark it so a restart does not learn from it again.
-            log.append_episode_end(ep, steps.len() as u32)
-                .map_err(log_error)?;
-            log.sync().map_err(log_error)?;
+            log.append_episode_end(ep, steps.len() as u32)?;
+            log.sync()?;
             done.insert(ep);
             write_json(&run_dir.file(RunFile::LearnerSummary), &report)?;
         }
     }
-    log.sync().map_err(log_error)?;
+    log.sync()?;
     report.transitions_in_data_set = learner.data().len();
     write_json(&run_dir.file(RunFile::LearnerSummary), &report)?;
     Ok(report)

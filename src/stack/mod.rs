@@ -27,6 +27,52 @@ pub enum StackError {
     /// A peer process is missing, died, or sent what could not be used.
     #[error("{0}")]
     Peer(String),
+    /// A message could not be put on the wire (a state, action or transition the fixed-size
+    /// payload cannot hold).
+    #[error("{what} not sendable: {source}")]
+    NotSendable {
+        /// Which message.
+        what: &'static str,
+        /// Why not.
+        #[source]
+        source: crate::ipc::PayloadError,
+    },
+    /// No policy server answered the plant's probe queries.
+    #[error("no policy server on `{service}`{}", no_server_detail(*.waited_s, reason))]
+    NoPolicyServer {
+        /// The announcement service it looked for.
+        service: String,
+        /// Seconds waited (`None`: `stack.on_missing_peer = "fail"`, it did not wait).
+        waited_s: Option<f64>,
+        /// What the last attempt met.
+        reason: String,
+    },
+    /// The policy server did not answer with a model that new in time.
+    #[error(
+        "the policy server did not answer with model version {version} within {timeout_s:.0} s"
+    )]
+    NoPolicyModel {
+        /// The model version waited for.
+        version: u64,
+        /// Seconds waited.
+        timeout_s: f64,
+    },
+    /// The learner did not publish a model that new in time.
+    #[error("no model version {wanted} from the learner after {timeout_s:.0} s (latest seen: {latest}); is `learner` running?")]
+    NoModel {
+        /// The model version waited for.
+        wanted: u64,
+        /// The newest version seen.
+        latest: u64,
+        /// Seconds waited.
+        timeout_s: f64,
+    },
+    /// A stop was asked for while waiting for a peer.
+    #[error("stopped while waiting for {waiting_for}")]
+    StoppedWaiting {
+        /// What was waited for.
+        waiting_for: &'static str,
+    },
     /// The run config could not be loaded or is invalid.
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
@@ -84,22 +130,58 @@ pub enum StackError {
     /// The run folder, or one of its files, could not be created, written or read.
     #[error(transparent)]
     RunDir(#[from] crate::run_dir::RunDirError),
-    /// A file of the run folder could not be written or read.
-    #[error("{path}: {message}")]
-    File {
+    /// A file of the run folder could not be written.
+    #[error("{}: {source}", path.display())]
+    Io {
         /// The file.
-        path: String,
-        /// What went wrong.
-        message: String,
+        path: std::path::PathBuf,
+        /// The system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Room for the run's summary could not be set aside in the run folder.
+    #[error("{}: cannot set room aside: {source}", path.display())]
+    Reserve {
+        /// The folder.
+        path: std::path::PathBuf,
+        /// The system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A transitions log could not be read or written (the error names the file).
+    #[error(transparent)]
+    Log(#[from] crate::data::log::LogError),
+    /// A transitions file could not be written (the error names the file).
+    #[error(transparent)]
+    Transitions(#[from] crate::data::transitions::TransitionsError),
+    /// A transition read from a log was refused.
+    #[error("{}: {source}", path.display())]
+    LogEntry {
+        /// The log.
+        path: std::path::PathBuf,
+        /// Why it was refused.
+        #[source]
+        source: crate::data::transitions::TransitionsError,
     },
 }
 
+/// The end of [`StackError::NoPolicyServer`]'s message: how long it waited and what it met, or
+/// what to do when it was not to wait.
+fn no_server_detail(waited_s: Option<f64>, reason: &str) -> String {
+    match waited_s {
+        Some(s) => format!(" after {s:.0} s ({reason})"),
+        None => format!(
+            " ({reason}); start `policy --config …` first, or set stack.on_missing_peer = \"wait\""
+        ),
+    }
+}
+
 impl StackError {
-    /// A file error naming the path.
-    pub fn file(path: &std::path::Path, message: impl std::fmt::Display) -> Self {
-        StackError::File {
-            path: path.display().to_string(),
-            message: message.to_string(),
+    /// An I/O error on the file at `path`.
+    pub fn io(path: &std::path::Path, source: std::io::Error) -> Self {
+        StackError::Io {
+            path: path.to_path_buf(),
+            source,
         }
     }
 }
@@ -117,16 +199,4 @@ pub(crate) fn read_json<T: for<'de> serde::Deserialize<'de>>(
     path: &std::path::Path,
 ) -> Result<Option<T>, StackError> {
     Ok(crate::run_dir::read_json(path)?)
-}
-
-/// A transitions-log error as a file error (its message without the path, which the error
-/// names already).
-pub(crate) fn log_error(e: crate::data::log::LogError) -> StackError {
-    let path = e.path().display().to_string();
-    let text = e.to_string();
-    let message = text
-        .strip_prefix(&format!("{path}: "))
-        .unwrap_or(&text)
-        .to_string();
-    StackError::File { path, message }
 }

@@ -4,7 +4,7 @@
 //! service as its sink; between episodes it waits for the learner's model, and a restarted
 //! plant carries its run on from its log.
 
-use super::{log_error, read_json, write_json, PeerPolicy, StackError};
+use super::{read_json, write_json, PeerPolicy, StackError};
 use crate::data::log::TransitionLog;
 use crate::ipc::{
     cleanup_stale_nodes, EpisodeEvent, IpcNode, PolicyClientPort, TransitionMsg,
@@ -137,7 +137,10 @@ impl DecisionSource for PolicyDecisions<'_> {
         action: &mut [f64],
     ) -> Result<Origin, StackError> {
         let query = crate::ipc::ActionQuery::new(0, state)
-            .map_err(|e| StackError::Peer(format!("state not sendable: {e}")))?
+            .map_err(|source| StackError::NotSendable {
+                what: "state",
+                source,
+            })?
             .with_position(episode, step);
         let sent = Instant::now();
         self.queries += 1;
@@ -200,12 +203,14 @@ impl TransitionSink<StackError> for Published<'_> {
             s.reward,
             self.decision_seconds,
         )
-        .map_err(|e| StackError::Peer(format!("transition not sendable: {e}")))?
+        .map_err(|source| StackError::NotSendable {
+            what: "transition",
+            source,
+        })?
         .with_model_version(s.model_version);
         // Logged first: what the plant published is in its log even if it dies now.
         self.log
-            .append(s.episode, s.step, s.state, s.action, s.next_state)
-            .map_err(log_error)?;
+            .append(s.episode, s.step, s.state, s.action, s.next_state)?;
         self.publisher.send_transition(&msg)?;
         self.published += 1;
         Ok(())
@@ -222,12 +227,15 @@ impl Published<'_> {
         misses: u64,
         episode_return: f64,
     ) -> Result<(), StackError> {
-        self.log
-            .append_episode_end(episode, steps)
-            .map_err(log_error)?;
-        self.log.sync().map_err(log_error)?;
-        let end = EpisodeEvent::end(episode, steps, misses as u32, episode_return)
-            .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
+        self.log.append_episode_end(episode, steps)?;
+        self.log.sync()?;
+        let end =
+            EpisodeEvent::end(episode, steps, misses as u32, episode_return).map_err(|source| {
+                StackError::NotSendable {
+                    what: "episode end",
+                    source,
+                }
+            })?;
         Ok(self.publisher.send_episode_event(&end)?)
     }
 }
@@ -240,7 +248,10 @@ fn probe(
 ) -> Result<Option<u64>, StackError> {
     let zeros = [0.0; crate::ipc::MAX_STATE_DIM];
     let query = crate::ipc::ActionQuery::new(0, &zeros[..state_dim])
-        .map_err(|e| StackError::Peer(format!("probe not sendable: {e}")))?
+        .map_err(|source| StackError::NotSendable {
+            what: "probe",
+            source,
+        })?
         .with_position(0, super::PROBE_STEP);
     client.send(query)?;
     Ok(client
@@ -277,17 +288,20 @@ fn connect_policy(
             },
         };
         if config.stack.on_missing_peer == PeerPolicy::Fail {
-            return Err(StackError::Peer(format!(
-                "no policy server on `{service}` ({error}); start `policy --config …` first, or set stack.on_missing_peer = \"wait\""
-            )));
+            return Err(StackError::NoPolicyServer {
+                service,
+                waited_s: None,
+                reason: error,
+            });
         }
         if started.elapsed().as_secs_f64() > config.stack.peer_timeout_s
             || stop.load(Ordering::Relaxed)
         {
-            return Err(StackError::Peer(format!(
-                "no policy server on `{service}` after {:.0} s ({error})",
-                started.elapsed().as_secs_f64()
-            )));
+            return Err(StackError::NoPolicyServer {
+                service,
+                waited_s: Some(started.elapsed().as_secs_f64()),
+                reason: error,
+            });
         }
         if !told {
             eprintln!("plant: waiting for a policy server on `{service}` …");
@@ -295,7 +309,11 @@ fn connect_policy(
         }
         std::thread::sleep(Duration::from_millis(200));
     }
-    port.ok_or_else(|| StackError::Peer(format!("no policy server on `{service}`")))
+    port.ok_or_else(|| StackError::NoPolicyServer {
+        service,
+        waited_s: Some(started.elapsed().as_secs_f64()),
+        reason: "no port".into(),
+    })
 }
 
 /// Runs every episode of `config` on `plant`, publishing transitions; writes
@@ -362,7 +380,7 @@ pub fn run_plant(
         (0, 0)
     };
     let mut sink = Published {
-        log: TransitionLog::create_or_append(&log_path, ds, da).map_err(log_error)?,
+        log: TransitionLog::create_or_append(&log_path, ds, da)?,
         publisher: &transitions,
         published,
         decision_seconds: period.as_secs_f64() * task.decision_every as f64,
@@ -440,17 +458,17 @@ pub fn run_plant(
     policy
         .roundtrip
         .write_hgrm(&hgrm)
-        .map_err(|e| StackError::file(&hgrm, e))?;
+        .map_err(|e| StackError::io(&hgrm, e))?;
     let hgrm = run_dir.join(RunFile::PlantComputeHgrm.name());
     policy
         .compute
         .write_hgrm(&hgrm)
-        .map_err(|e| StackError::file(&hgrm, e))?;
+        .map_err(|e| StackError::io(&hgrm, e))?;
     let hlog = run_dir.join(RunFile::PlantRoundtripHlog.name());
     policy
         .roundtrip
         .write_interval_log(&hlog, "plant-roundtrip")
-        .map_err(|e| StackError::file(&hlog, e))?;
+        .map_err(|e| StackError::io(&hlog, e))?;
     write_json(&run_dir.join(RunFile::PlantSummary.name()), &report)?;
     Ok(report)
 }
@@ -468,7 +486,7 @@ fn resume(
     transitions: &TransitionPublisher,
 ) -> Result<(usize, usize), StackError> {
     let log_path = run_dir.join(RunFile::PlantLog.name());
-    let (data, log) = crate::data::log::read_log_with_dims(&log_path, ds, da).map_err(log_error)?;
+    let (data, log) = crate::data::log::read_log_with_dims(&log_path, ds, da)?;
     if let Ok(Some(previous)) =
         read_json::<PlantReport>(&run_dir.join(RunFile::PlantSummary.name()))
     {
@@ -483,11 +501,11 @@ fn resume(
     let published = data.len();
     let last_ended = log.episode_ends.iter().map(|(ep, _)| *ep).max();
     let last_seen = data.episodes().iter().copied().max();
-    let mut log_file = TransitionLog::create_or_append(&log_path, ds, da).map_err(log_error)?;
+    let mut log_file = TransitionLog::create_or_append(&log_path, ds, da)?;
     if let Some(cut) = last_seen.filter(|ep| last_ended.is_none_or(|e| *ep > e)) {
         let steps = data.episodes().iter().filter(|e| **e == cut).count() as u32;
-        log_file.append_episode_end(cut, steps).map_err(log_error)?;
-        log_file.sync().map_err(log_error)?;
+        log_file.append_episode_end(cut, steps)?;
+        log_file.sync()?;
         // The summary row is written before the log's episode end: a row means the
         // episode finished and only its end marker and event were lost with the crash.
         let finished = report
@@ -498,7 +516,10 @@ fn resume(
             Some(r) => EpisodeEvent::end(cut, steps, r.deadline_misses as u32, r.episode_return),
             None => EpisodeEvent::end(cut, steps, 0, 0.0),
         }
-        .map_err(|e| StackError::Peer(format!("episode end not sendable: {e}")))?;
+        .map_err(|source| StackError::NotSendable {
+            what: "episode end",
+            source,
+        })?;
         transitions.send_episode_event(&end)?;
         let cut = cut as usize + 1;
         if finished.is_some() {
@@ -567,14 +588,12 @@ fn wait_for_policy_model(
             None => follow_policy(node, client),
         }
         if stop.load(Ordering::Relaxed) {
-            return Err(StackError::Peer(
-                "stopped while waiting for the policy server".into(),
-            ));
+            return Err(StackError::StoppedWaiting {
+                waiting_for: "the policy server",
+            });
         }
         if started.elapsed().as_secs_f64() > timeout_s {
-            return Err(StackError::Peer(format!(
-                "the policy server did not answer with model version {version} within {timeout_s:.0} s"
-            )));
+            return Err(StackError::NoPolicyModel { version, timeout_s });
         }
     }
 }
@@ -597,12 +616,16 @@ fn wait_for_model(
             return Ok(latest);
         }
         if stop.load(Ordering::Relaxed) {
-            return Err(StackError::Peer("stopped while waiting for a model".into()));
+            return Err(StackError::StoppedWaiting {
+                waiting_for: "a model",
+            });
         }
         if started.elapsed().as_secs_f64() > timeout_s {
-            return Err(StackError::Peer(format!(
-                "no model version {wanted} from the learner after {timeout_s:.0} s (latest seen: {latest}); is `learner` running?"
-            )));
+            return Err(StackError::NoModel {
+                wanted,
+                latest,
+                timeout_s,
+            });
         }
         if !told && started.elapsed() > Duration::from_secs(2) {
             eprintln!("plant: waiting for model version {wanted} from the learner …");

@@ -288,8 +288,13 @@ pub fn run_stack(
     let summary_path = run_dir.file(RunFile::Summary);
     // Room for the summary, kept until it is written: a run that fills the disk still ends
     // with one.
-    let reserve = crate::durable::Reserve::new(&summary_path, summary_room(&config))
-        .map_err(|e| StackError::file(run_dir.path(), format!("cannot set room aside: {e}")))?;
+    let reserve =
+        crate::durable::Reserve::new(&summary_path, summary_room(&config)).map_err(|source| {
+            StackError::Reserve {
+                path: run_dir.path().to_path_buf(),
+                source,
+            }
+        })?;
     let mut children = Vec::new();
     for (name, program) in &programs {
         children.push(spawn(name, program, &args)?);
