@@ -587,6 +587,9 @@ impl Transitions {
     }
 }
 
+/// The reward of a next state, for the named format's `reward` column.
+type RewardOf<'a> = dyn Fn(&[f64]) -> f64 + 'a;
+
 impl Transitions {
     /// Writes `header`, then a row per transition: with `reward` (the named format) the
     /// episode from 1, the step within it, the values and the next state's reward; without, the
@@ -596,7 +599,7 @@ impl Transitions {
         writer: W,
         sink_name: &str,
         header: &[String],
-        reward: Option<&dyn Fn(&[f64]) -> f64>,
+        reward: Option<&RewardOf<'_>>,
     ) -> Result<(), TransitionsError> {
         let mut w = csv::WriterBuilder::new().from_writer(writer);
         let map = |e: csv::Error| csv_error(e, sink_name, "write");
