@@ -41,6 +41,13 @@ pub struct DynamicsFitConfig {
     pub planar_pose: Option<[usize; 3]>,
     /// A linear map of the action into the GP input: the GPs see `M a` instead of `a`.
     pub action_map: Option<ActionMap>,
+    /// State entries subtracted from the (mapped) action inputs, one per action: the GPs see
+    /// `M a − s[i]`, the commanded change of a velocity the state holds.
+    pub action_relative_to: Option<Vec<usize>>,
+    /// With `linear_mean`: each action input's term saturates, `s tanh(w u / s)` with the level
+    /// `s` fitted beside the weights (a drive's ramp or torque limit caps the response to a
+    /// large command; a large fitted `s` is the linear mean).
+    pub saturating_mean: bool,
 }
 
 /// Most action dimensions an [`ActionMap`] may map (the gradient is chained on the stack).
@@ -90,6 +97,20 @@ impl ActionMap {
     }
 }
 
+/// State entries subtracted from the action inputs: one per action, each a state index.
+fn check_action_relative_to(rel: &[usize], state_dim: usize, action_dim: usize) -> Result<(), String> {
+    if rel.len() != action_dim {
+        return Err(format!(
+            "has {} entries for {action_dim} actions (one state entry per action)",
+            rel.len()
+        ));
+    }
+    if let Some(d) = rel.iter().find(|d| **d >= state_dim) {
+        return Err(format!("names state entry {d}; the state has {state_dim}"));
+    }
+    Ok(())
+}
+
 /// A row-major action map: `action_dim²` finite numbers, at most [`MAX_MAPPED_ACTIONS`] actions.
 fn check_action_map(map: &[f64], action_dim: usize) -> Result<(), String> {
     if action_dim > MAX_MAPPED_ACTIONS {
@@ -126,6 +147,8 @@ impl Default for DynamicsFitConfig {
             intercept: true,
             planar_pose: None,
             action_map: None,
+            action_relative_to: None,
+            saturating_mean: false,
         }
     }
 }
@@ -138,13 +161,165 @@ pub struct LinearMean {
     pub weights: Vec<f64>,
     /// The intercept.
     pub bias: f64,
+    /// Saturation levels of the last inputs (the action's): their terms are `s tanh(w x / s)`
+    /// instead of `w x`. Absent: the mean is linear.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub saturation: Option<Vec<f64>>,
 }
 
 impl LinearMean {
-    /// `wᵀx + b`.
+    /// Index of the first saturating input (the input count when none saturates).
+    fn first_saturating(&self) -> usize {
+        self.weights.len() - self.saturation.as_ref().map_or(0, Vec::len)
+    }
+
+    /// `b + Σ w_d x_d` over the linear inputs plus `Σ s_c tanh(w_c x_c / s_c)` over the
+    /// saturating ones.
     #[inline]
     pub fn eval(&self, x: &[f64]) -> f64 {
-        self.bias + self.weights.iter().zip(x).map(|(w, v)| w * v).sum::<f64>()
+        let lin = self.first_saturating();
+        let mut m = self.bias
+            + self.weights[..lin]
+                .iter()
+                .zip(x)
+                .map(|(w, v)| w * v)
+                .sum::<f64>();
+        if let Some(sat) = &self.saturation {
+            for (c, level) in sat.iter().enumerate() {
+                let d = lin + c;
+                m += level * (self.weights[d] * x[d] / level).tanh();
+            }
+        }
+        m
+    }
+
+    /// `∂m/∂x_d` at `x`.
+    #[inline]
+    pub fn slope(&self, d: usize, x: &[f64]) -> f64 {
+        let lin = self.first_saturating();
+        match &self.saturation {
+            Some(sat) if d >= lin => {
+                let t = (self.weights[d] * x[d] / sat[d - lin]).tanh();
+                self.weights[d] * (1.0 - t * t)
+            }
+            _ => self.weights[d],
+        }
+    }
+
+    /// Whether the weights, bias and saturation levels are finite (levels positive) and
+    /// there are `dim` weights.
+    pub fn is_valid(&self, dim: usize) -> bool {
+        self.weights.len() == dim
+            && self
+                .weights
+                .iter()
+                .chain([&self.bias])
+                .all(|v| v.is_finite())
+            && self.saturation.as_ref().is_none_or(|s| {
+                s.len() <= dim && s.iter().all(|v| v.is_finite() && *v > 0.0)
+            })
+    }
+
+    /// [`Self::fit`] with the last `saturating` inputs' terms saturating: least squares with
+    /// the same ridge penalty over the weights and the log saturation levels, from the ridge
+    /// solution nearly linear and nearly saturated; the better fit wins.
+    pub fn fit_saturating(
+        inputs: &[f64],
+        dim: usize,
+        saturating: usize,
+        targets: &[f64],
+        ridge: f64,
+        intercept: bool,
+    ) -> Self {
+        let linear = Self::fit(inputs, dim, targets, ridge, intercept);
+        let n = targets.len();
+        let saturating = saturating.min(dim);
+        let reach = targets
+            .iter()
+            .map(|y| (y - linear.bias).abs())
+            .fold(0.0f64, f64::max);
+        if saturating == 0 || n < 2 || reach <= 0.0 || !reach.is_finite() {
+            return linear;
+        }
+        let scale: Vec<f64> = (0..dim)
+            .map(|d| {
+                let var = inputs.iter().skip(d).step_by(dim).map(|v| v * v).sum::<f64>() / n as f64;
+                if var > 0.0 && var.is_finite() {
+                    var.sqrt()
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let lin = dim - saturating;
+        let p = dim + saturating;
+        // Parameters: weights on unit-spread inputs, then ln s per saturating input.
+        let objective = |theta: &[f64], grad: &mut [f64]| -> f64 {
+            grad.iter_mut().for_each(|g| *g = 0.0);
+            let mut sse = 0.0;
+            for (i, y) in targets.iter().enumerate() {
+                let row = &inputs[i * dim..(i + 1) * dim];
+                let mut m = linear.bias;
+                for d in 0..lin {
+                    m += theta[d] * row[d] / scale[d];
+                }
+                for c in 0..saturating {
+                    let d = lin + c;
+                    let level = theta[dim + c].exp();
+                    m += level * (theta[d] * row[d] / scale[d] / level).tanh();
+                }
+                let r = m - y;
+                sse += r * r;
+                let g = 2.0 * r / n as f64;
+                for d in 0..lin {
+                    grad[d] += g * row[d] / scale[d];
+                }
+                for c in 0..saturating {
+                    let d = lin + c;
+                    let level = theta[dim + c].exp();
+                    let z = theta[d] * row[d] / scale[d];
+                    let t = (z / level).tanh();
+                    let sech2 = 1.0 - t * t;
+                    grad[d] += g * sech2 * row[d] / scale[d];
+                    // ∂/∂ln s of s tanh(z/s) = s tanh(z/s) − z sech²(z/s).
+                    grad[dim + c] += g * (level * t - z * sech2);
+                }
+            }
+            let pen = ridge.max(1e-12);
+            for d in 0..dim {
+                grad[d] += 2.0 * pen * theta[d];
+            }
+            sse / n as f64 + pen * theta[..dim].iter().map(|w| w * w).sum::<f64>()
+        };
+        let (lo_s, hi_s) = ((0.01 * reach).ln(), (100.0 * reach).ln());
+        let mut lo = vec![-1e6; p];
+        let mut hi = vec![1e6; p];
+        lo[dim..].iter_mut().for_each(|v| *v = lo_s);
+        hi[dim..].iter_mut().for_each(|v| *v = hi_s);
+        let options = crate::optim::LbfgsOptions {
+            max_iterations: 300,
+            gradient_tolerance: 1e-9,
+            value_tolerance: 1e-12,
+            ..Default::default()
+        };
+        let mut optimiser = crate::optim::BoundedLbfgs::new(p, 10);
+        let mut best: Option<(f64, Vec<f64>)> = None;
+        for start_level in [hi_s - 1.0, reach.ln()] {
+            let mut theta: Vec<f64> = (0..dim).map(|d| linear.weights[d] * scale[d]).collect();
+            theta.resize(p, start_level);
+            let report = optimiser.minimize(&mut theta, &lo, &hi, &options, objective);
+            if report.value.is_finite() && best.as_ref().is_none_or(|(v, _)| report.value < *v) {
+                best = Some((report.value, theta));
+            }
+        }
+        let Some((_, theta)) = best else {
+            return linear;
+        };
+        Self {
+            weights: (0..dim).map(|d| theta[d] / scale[d]).collect(),
+            bias: linear.bias,
+            saturation: Some(theta[dim..].iter().map(|v| v.exp()).collect()),
+        }
     }
 
     /// Ridge regression of `targets` on `inputs` (row-major, `dim` columns), scaling each
@@ -197,7 +372,11 @@ impl LinearMean {
             .unwrap_or_else(|| DVector::zeros(dim));
         let weights: Vec<f64> = (0..dim).map(|d| w[d] / scale_x[d]).collect();
         let bias = mean_y - weights.iter().zip(&mean_x).map(|(w, m)| w * m).sum::<f64>();
-        Self { weights, bias }
+        Self {
+            weights,
+            bias,
+            saturation: None,
+        }
     }
 }
 
@@ -219,6 +398,8 @@ pub struct DynamicsModel {
     planar_pose: Option<[usize; 3]>,
     /// Row-major map of the action into the GP input, if any.
     action_map: Option<Vec<f64>>,
+    /// State entries subtracted from the mapped action inputs, if any.
+    action_relative_to: Option<Vec<usize>>,
     dims: Vec<DimensionModel>,
     /// Each dimension's GP laid out for the vectorised predictions.
     query: Vec<QueryGp>,
@@ -301,6 +482,16 @@ impl DynamicsModel {
                 map_action(map, &mut row[state_inputs.len()..]);
             }
         }
+        if let Some(rel) = &config.action_relative_to {
+            check_action_relative_to(rel, ds, da)
+                .map_err(|r| GpError::InvalidValue(format!("dynamics.action_relative_to {r}")))?;
+            for (i, row) in inputs.chunks_exact_mut(dim).enumerate() {
+                let s = data.state(i);
+                for (o, d) in row[state_inputs.len()..].iter_mut().zip(rel) {
+                    *o -= s[*d];
+                }
+            }
+        }
         let planar_pose = config.planar_pose;
         check_planar_pose(planar_pose, ds)?;
         let dims = (0..ds)
@@ -310,7 +501,18 @@ impl DynamicsModel {
                     .map(|i| local_delta(planar_pose, data.state(i), data.next_state(i), j))
                     .collect();
                 let mean = config.linear_mean.then(|| {
-                    LinearMean::fit(&inputs, dim, &deltas, config.ridge, config.intercept)
+                    if config.saturating_mean {
+                        LinearMean::fit_saturating(
+                            &inputs,
+                            dim,
+                            da,
+                            &deltas,
+                            config.ridge,
+                            config.intercept,
+                        )
+                    } else {
+                        LinearMean::fit(&inputs, dim, &deltas, config.ridge, config.intercept)
+                    }
                 });
                 let targets = residual(&inputs, dim, &deltas, mean.as_ref());
                 let options = FitOptions {
@@ -323,11 +525,28 @@ impl DynamicsModel {
                 Ok(DimensionModel { mean, gp })
             })
             .collect::<Result<Vec<_>, GpError>>()?;
-        let model = Self::from_parts(ds, da, state_inputs, planar_pose, dims)?;
-        match action_map {
-            Some(map) => model.with_action_map(map),
+        let mut model = Self::from_parts(ds, da, state_inputs, planar_pose, dims)?;
+        if let Some(map) = action_map {
+            model = model.with_action_map(map)?;
+        }
+        match &config.action_relative_to {
+            Some(rel) => model.with_action_relative_to(rel.clone()),
             None => Ok(model),
         }
+    }
+
+    /// The same model with state entries `rel[c]` subtracted from action input `c` (after the
+    /// action map): the GPs see `M a − s[rel]` (the training inputs must already be so).
+    pub fn with_action_relative_to(mut self, rel: Vec<usize>) -> Result<Self, GpError> {
+        check_action_relative_to(&rel, self.state_dim, self.action_dim)
+            .map_err(|r| GpError::InvalidValue(format!("action_relative_to {r}")))?;
+        self.action_relative_to = Some(rel);
+        Ok(self)
+    }
+
+    /// The state entries subtracted from the action inputs, if any.
+    pub fn action_relative_to(&self) -> Option<&[usize]> {
+        self.action_relative_to.as_deref()
     }
 
     /// The same model with the GPs seeing `M a` instead of the action `a` (`map` row-major,
@@ -376,15 +595,10 @@ impl DynamicsModel {
                 )));
             }
             if let Some(mean) = &m.mean {
-                if mean.weights.len() != dim
-                    || mean
-                        .weights
-                        .iter()
-                        .chain([&mean.bias])
-                        .any(|v| !v.is_finite())
-                {
+                if !mean.is_valid(dim) {
                     return Err(GpError::InvalidValue(format!(
-                        "linear mean {j} needs {dim} finite weights and a finite bias"
+                        "linear mean {j} needs {dim} finite weights, a finite bias and at most \
+                         {dim} positive finite saturation levels"
                     )));
                 }
             }
@@ -396,6 +610,7 @@ impl DynamicsModel {
             state_inputs,
             planar_pose,
             action_map: None,
+            action_relative_to: None,
             dims,
             query,
         })
@@ -469,6 +684,11 @@ impl DynamicsModel {
         if let Some(map) = &self.action_map {
             map_action(map, &mut x[k..]);
         }
+        if let Some(rel) = &self.action_relative_to {
+            for (o, d) in x[k..].iter_mut().zip(rel) {
+                *o -= s[*d];
+            }
+        }
     }
 
     /// Mean and variance of the next state for state `s` and action `a` (vectorised,
@@ -538,8 +758,8 @@ impl DynamicsModel {
             }
             let prior = match &m.mean {
                 Some(l) => {
-                    for (gr, w) in dm.iter_mut().zip(&l.weights[first..]) {
-                        *gr += w;
+                    for (c, gr) in dm.iter_mut().enumerate() {
+                        *gr += l.slope(first + c, &ws.x);
                     }
                     l.eval(&ws.x)
                 }
@@ -608,8 +828,8 @@ impl DynamicsModel {
             );
             let prior = match &m.mean {
                 Some(l) => {
-                    for (g, w) in dm.iter_mut().zip(&l.weights[first..]) {
-                        *g += w;
+                    for (c, g) in dm.iter_mut().enumerate() {
+                        *g += l.slope(first + c, &ws.x);
                     }
                     l.eval(&ws.x)
                 }
@@ -770,6 +990,84 @@ fn resolve_state_inputs(
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// Inputs `[v, u]` and the response of a velocity ramp: the change `clamp(u, ±0.1)` of
+    /// the commanded change `u`, plus a small linear drag in `v`.
+    fn ramp_data(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut inputs = Vec::new();
+        let mut targets = Vec::new();
+        for _ in 0..n {
+            let (v, u): (f64, f64) = (rng.random_range(-0.5..0.5), rng.random_range(-0.8..0.8));
+            inputs.extend([v, u]);
+            targets.push(-0.05 * v + u.clamp(-0.1, 0.1));
+        }
+        (inputs, targets)
+    }
+
+    #[test]
+    fn a_saturating_mean_fits_a_ramp_the_linear_one_cannot() {
+        let (inputs, targets) = ramp_data(60, 4);
+        let rms = |m: &LinearMean| {
+            let sse: f64 = inputs
+                .chunks_exact(2)
+                .zip(&targets)
+                .map(|(x, y)| (m.eval(x) - y).powi(2))
+                .sum();
+            (sse / targets.len() as f64).sqrt()
+        };
+        let linear = LinearMean::fit(&inputs, 2, &targets, 1e-4, false);
+        let saturating = LinearMean::fit_saturating(&inputs, 2, 1, &targets, 1e-4, false);
+        let level = saturating.saturation.as_ref().unwrap()[0];
+        assert!(
+            rms(&saturating) < 0.25 * rms(&linear),
+            "saturating rms {} vs linear {}",
+            rms(&saturating),
+            rms(&linear)
+        );
+        assert!((0.08..0.13).contains(&level), "level {level} (ramp 0.1)");
+        // Far past the data the saturating mean stays at the ramp's limit; the linear one does not.
+        let far = [0.0, 3.0];
+        assert!((saturating.eval(&far) - 0.1).abs() < 0.03, "{}", saturating.eval(&far));
+        assert!(linear.eval(&far) > 0.2, "{}", linear.eval(&far));
+        // On linear data the fit stays linear: the level goes to the top of its range.
+        let lin_targets: Vec<f64> = inputs.chunks_exact(2).map(|x| 0.3 * x[0] - 0.2 * x[1]).collect();
+        let m = LinearMean::fit_saturating(&inputs, 2, 1, &lin_targets, 1e-8, false);
+        let err = inputs
+            .chunks_exact(2)
+            .zip(&lin_targets)
+            .map(|(x, y)| (m.eval(x) - y).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 2e-3, "largest error {err} on linear data");
+    }
+
+    #[test]
+    fn the_saturating_mean_slope_is_its_derivative() {
+        let m = LinearMean {
+            weights: vec![0.3, -1.2, 0.8],
+            bias: 0.01,
+            saturation: Some(vec![0.05, 0.2]),
+        };
+        for x in [[0.1, 0.02, -0.1], [-0.4, 0.3, 0.5], [0.0, -0.01, 0.0]] {
+            for d in 0..3 {
+                let h = 1e-6;
+                let (mut up, mut down) = (x, x);
+                up[d] += h;
+                down[d] -= h;
+                let fd = (m.eval(&up) - m.eval(&down)) / (2.0 * h);
+                assert!(
+                    (fd - m.slope(d, &x)).abs() < 1e-8,
+                    "x {x:?} d {d}: {fd} vs {}",
+                    m.slope(d, &x)
+                );
+            }
+        }
+        // The saturating terms are bounded by their levels.
+        assert!(m.eval(&[0.0, 100.0, 0.0]) - 0.01 >= -0.05 - 1e-12);
+        assert!(!LinearMean { saturation: Some(vec![0.0, 1.0]), ..m.clone() }.is_valid(3));
+        assert!(!LinearMean { saturation: Some(vec![1.0; 4]), ..m.clone() }.is_valid(3));
+        assert!(m.is_valid(3));
+    }
 
     /// `|got − want| ≤ 1e-9 · max(|want|, floor)` entry by entry.
     fn close(what: &str, got: &[f64], want: &[f64], floor: f64) {

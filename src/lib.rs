@@ -47,6 +47,7 @@ pub mod optim;
 pub mod plan;
 pub mod plant;
 pub mod policy;
+pub mod reward;
 pub mod run_dir;
 pub mod stack;
 pub mod stack_config;

@@ -8,6 +8,7 @@
 
 use crate::dynamics::{DimensionModel, DynamicsModel, LinearMean};
 use crate::expectation::SeSum;
+use crate::reward::Reward;
 use crate::gp::{Gp, GpHyperparameters};
 use crate::plan::Plan;
 use crate::policy::{ActionBox, ActionValue};
@@ -84,6 +85,10 @@ pub struct TrainingData {
     /// (the rows of `inputs` then hold `[s_I; M a]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_map: Option<Vec<f64>>,
+    /// State entries subtracted from the (mapped) action inputs, one per action, if any (the
+    /// rows of `inputs` then hold `[s_I; M a − s_rel]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_relative_to: Option<Vec<usize>>,
     /// One row `[s_I; a]` per transition.
     pub inputs: Vec<Vec<f64>>,
     /// `targets[j][i]`: the GP target of transition `i`, `s'_j − s_j` minus the linear mean
@@ -101,12 +106,53 @@ pub struct RewardSpec {
     pub weights: Vec<f64>,
     /// Cost width `c`.
     pub cost_width: f64,
+    /// A narrower bump mixed in, if any: the reward is then
+    /// `(1 − share) · bump(c) + share · bump(precision.cost_width)`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub precision: Option<PrecisionTerm>,
+}
+
+/// The narrow bump of a [`RewardSpec`]: its width and its share of the reward.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrecisionTerm {
+    /// Cost width of the narrow bump.
+    pub cost_width: f64,
+    /// Its share of the reward, in `(0, 1)`.
+    pub share: f64,
 }
 
 impl RewardSpec {
-    /// The reward as an SE sum.
-    pub fn to_se_sum(&self) -> Result<SeSum, crate::expectation::SeSumError> {
-        SeSum::saturating_reward(&self.goal, &self.weights, self.cost_width)
+    /// The reward as a sum of SE bumps, each with its closed-form expectation.
+    pub fn to_reward(&self) -> Result<Reward, crate::expectation::SeSumError> {
+        let wide = SeSum::saturating_reward(&self.goal, &self.weights, self.cost_width)?;
+        match self.precision {
+            None => Ok(Reward::from(wide)),
+            Some(p) => {
+                if !(p.share > 0.0 && p.share < 1.0) {
+                    return Err(crate::expectation::SeSumError::InvalidValue(format!(
+                        "precision share {} (must be in (0, 1))",
+                        p.share
+                    )));
+                }
+                let narrow = SeSum::saturating_reward(&self.goal, &self.weights, p.cost_width)?;
+                Reward::new(vec![(1.0 - p.share, wide), (p.share, narrow)])
+            }
+        }
+    }
+
+    /// `R(s)` of a learning state, in plain arithmetic.
+    pub fn eval(&self, state: &[f64]) -> f64 {
+        let mut d2 = 0.0;
+        for (i, s) in state.iter().enumerate() {
+            let e = self.weights[i] * (s - self.goal[i]);
+            d2 += e * e;
+        }
+        let bump = |c: f64| (-d2 / (2.0 * c * c)).exp();
+        match self.precision {
+            None => bump(self.cost_width),
+            Some(p) => (1.0 - p.share) * bump(self.cost_width) + p.share * bump(p.cost_width),
+        }
     }
 }
 
@@ -190,7 +236,7 @@ pub struct Policy {
     /// The reward as written in the file.
     pub reward_spec: RewardSpec,
     /// The reward as an SE sum.
-    pub reward: SeSum,
+    pub reward: Reward,
     /// Action bounds.
     pub action_box: ActionBox,
     /// The value functions.
@@ -255,6 +301,7 @@ impl LearnedModel {
                 state_inputs: (!all_states).then(|| self.dynamics.state_inputs().to_vec()),
                 planar_pose: self.dynamics.planar_pose(),
                 action_map: self.dynamics.action_map().map(<[f64]>::to_vec),
+                action_relative_to: self.dynamics.action_relative_to().map(<[usize]>::to_vec),
                 inputs,
                 targets: dims.iter().map(|m| m.gp.targets().to_vec()).collect(),
             },
@@ -433,6 +480,11 @@ impl LearnedModel {
                 .with_action_map(map)
                 .map_err(|e| invalid("training.action_map", e.to_string()))?;
         }
+        if let Some(rel) = file.training.action_relative_to {
+            dynamics = dynamics
+                .with_action_relative_to(rel)
+                .map_err(|e| invalid("training.action_relative_to", e.to_string()))?;
+        }
         let policy = match file.policy {
             None => None,
             Some(p) => Some(Self::policy_from_record(p, ds, da).map_err(|r| invalid(&r.0, r.1))?),
@@ -514,7 +566,7 @@ impl LearnedModel {
         }
         let reward = p
             .reward
-            .to_se_sum()
+            .to_reward()
             .map_err(|e| err("policy.reward", e.to_string()))?;
         p.action_box
             .validate(da)

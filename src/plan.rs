@@ -11,7 +11,7 @@
 //! last decision's `Q`.
 
 use crate::dynamics::DynamicsModel;
-use crate::expectation::SeSum;
+use crate::reward::Reward;
 use crate::policy::ActionValue;
 use crate::value::ValueFunction;
 
@@ -66,7 +66,7 @@ impl Plan {
     pub fn action_value<'a>(
         &'a self,
         dynamics: &'a DynamicsModel,
-        reward: &'a SeSum,
+        reward: &'a Reward,
         step: usize,
     ) -> ActionValue<'a> {
         match self {

@@ -99,9 +99,10 @@ pub fn robot_model(transitions: usize, support_points: usize, seed: u64) -> Lear
         goal: vec![1.0, 0.0, 0.0],
         weights: vec![1.0, 1.0, 0.0],
         cost_width: 0.25,
+        precision: None,
     };
     let reward = reward_spec
-        .to_se_sum()
+        .to_reward()
         .unwrap_or_else(|e| panic!("synthetic reward: {e}"));
     LearnedModel {
         version: 1,

@@ -8,7 +8,7 @@
 //!   stage's search warm-started from the stage after it.
 
 use crate::dynamics::DynamicsModel;
-use crate::expectation::SeSum;
+use crate::reward::Reward;
 use crate::gp::GpError;
 use crate::policy::search::{SearchError, MAX_WARM_STARTS};
 use crate::policy::{ActionBox, ActionSearch, ActionValue, SearchConfig};
@@ -102,7 +102,7 @@ pub enum ViError {
 /// values, weights and stored optimal actions in place.
 pub fn value_iteration(
     dynamics: &DynamicsModel,
-    reward: &SeSum,
+    reward: &Reward,
     value: &mut ValueFunction,
     action_box: &ActionBox,
     config: &ViConfig,
@@ -179,7 +179,7 @@ pub fn value_iteration(
 /// stage of the same decision, or its nearest, at the nearest support point).
 pub fn backward_induction(
     dynamics: &DynamicsModel,
-    reward: &SeSum,
+    reward: &Reward,
     basis: &Arc<ValueBasis>,
     warm: Option<&[ValueFunction]>,
     action_box: &ActionBox,

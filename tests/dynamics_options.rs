@@ -134,6 +134,28 @@ fn combinations() -> Vec<(String, DynamicsFitConfig)> {
             },
         ));
     }
+    // ... and seeing the commanded change of the body velocity (twist minus the state's
+    // velocity), with the linear mean's action terms saturating or not.
+    for saturating_mean in [false, true] {
+        out.push((
+            format!(
+                "linear_mean state_inputs=[3, 4, 5] planar_pose action_map=body-twist \
+                 action_relative_to=[3, 4, 5] saturating_mean={saturating_mean}"
+            ),
+            DynamicsFitConfig {
+                restarts: 1,
+                max_iterations: 100,
+                state_inputs: Some(vec![3, 4, 5]),
+                linear_mean: true,
+                intercept: false,
+                planar_pose: Some([0, 1, 2]),
+                action_map: Some(ActionMap::Matrix(body_twist_rows())),
+                action_relative_to: Some(vec![3, 4, 5]),
+                saturating_mean,
+                ..Default::default()
+            },
+        ));
+    }
     out
 }
 
@@ -152,8 +174,9 @@ fn body_twist_rows() -> Vec<Vec<f64>> {
 }
 
 /// The GP's action inputs for action `a`: `M a` when the model maps its actions.
-fn gp_action(model: &DynamicsModel, a: &[f64]) -> Vec<f64> {
-    match model.action_map() {
+/// minus the state entries it is relative to.
+fn gp_action(model: &DynamicsModel, s: &[f64], a: &[f64]) -> Vec<f64> {
+    let mut x = match model.action_map() {
         None => a.to_vec(),
         Some(m) => {
             let da = a.len();
@@ -161,7 +184,13 @@ fn gp_action(model: &DynamicsModel, a: &[f64]) -> Vec<f64> {
                 .map(|r| (0..da).map(|c| m[r * da + c] * a[c]).sum())
                 .collect()
         }
+    };
+    if let Some(rel) = model.action_relative_to() {
+        for (x, d) in x.iter_mut().zip(rel) {
+            *x -= s[*d];
+        }
     }
+    x
 }
 
 fn predict(model: &DynamicsModel, s: &[f64], a: &[f64]) -> (Vec<f64>, Vec<f64>) {
@@ -202,7 +231,7 @@ fn roundoff(model: &DynamicsModel, s: &[f64], a: &[f64]) -> (Vec<f64>, Vec<f64>)
         .state_inputs()
         .iter()
         .map(|d| s[*d])
-        .chain(gp_action(model, a))
+        .chain(gp_action(model, s, a))
         .collect();
     let (mut dm, mut dv) = (Vec::new(), Vec::new());
     for (j, m) in model.dims().iter().enumerate() {
@@ -569,8 +598,13 @@ fn model_with_policy(dynamics: DynamicsModel, seed: u64) -> LearnedModel {
         goal: vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         weights: vec![1.0, 1.0, 0.5, 0.5, 0.5, 0.0],
         cost_width: 0.25,
+        // A two-width reward, so that the gradient checks cover its sum.
+        precision: Some(pvi::model::PrecisionTerm {
+            cost_width: 0.1,
+            share: 0.5,
+        }),
     };
-    let reward = reward_spec.to_se_sum().unwrap();
+    let reward = reward_spec.to_reward().unwrap();
     LearnedModel {
         version: 7,
         dynamics,
@@ -697,6 +731,20 @@ fn model_file_round_trips_with_every_option_combination() {
             config.action_map.is_some(),
             "{label}"
         );
+        assert_eq!(
+            loaded.dynamics.action_relative_to(),
+            config.action_relative_to.as_deref(),
+            "{label}"
+        );
+        if config.saturating_mean {
+            assert!(
+                model.dynamics.dims().iter().all(|d| d
+                    .mean
+                    .as_ref()
+                    .is_some_and(|m| m.saturation.as_ref().is_some_and(|s| s.len() == 3))),
+                "{label}: every dimension's mean saturates in the 3 action inputs"
+            );
+        }
         for (a, b) in model.dynamics.dims().iter().zip(loaded.dynamics.dims()) {
             assert_eq!(a.mean, b.mean, "{label}");
         }

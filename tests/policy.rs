@@ -86,7 +86,7 @@ fn search_finds_the_brute_force_maximum() {
 }
 
 /// A 1-D integrator `s' = s + 0.1·a` with the goal at 0, learned from exact data.
-fn integrator() -> (DynamicsModel, SeSum, ActionBox) {
+fn integrator() -> (DynamicsModel, pvi::reward::Reward, ActionBox) {
     let mut data = pvi::data::transitions::Transitions::new(1, 1);
     for i in 0..25 {
         let s = -1.0 + 2.0 * (i % 5) as f64 / 4.0;
@@ -94,7 +94,7 @@ fn integrator() -> (DynamicsModel, SeSum, ActionBox) {
         data.push(&[s], &[a], &[s + 0.1 * a]).unwrap();
     }
     let dynamics = DynamicsModel::fit(&data, &Default::default()).unwrap();
-    let reward = SeSum::saturating_reward(&[0.0], &[1.0], 0.2).unwrap();
+    let reward = pvi::reward::Reward::from(SeSum::saturating_reward(&[0.0], &[1.0], 0.2).unwrap());
     let action_box = ActionBox {
         lo: vec![-1.0],
         hi: vec![1.0],
@@ -347,6 +347,7 @@ fn an_episode_plan_round_trips_through_json() {
                 goal: vec![0.0],
                 weights: vec![1.0],
                 cost_width: 0.2,
+                precision: None,
             },
             reward,
             action_box,

@@ -6,7 +6,7 @@ use super::task::Task;
 use crate::config::{check_range, ensure, ValidationError};
 use crate::data::transitions::{Transitions, TransitionsError};
 use crate::dynamics::{DynamicsFitConfig, DynamicsModel};
-use crate::expectation::SeSum;
+use crate::reward::Reward;
 use crate::gp::{GpError, GpHyperparameters};
 use crate::halton::halton;
 use crate::model::{LearnedModel, Policy};
@@ -173,6 +173,19 @@ impl LearnerConfig {
             "dynamics.max_iterations",
             || "must be positive".into(),
         )?;
+        ensure(
+            !self.dynamics.saturating_mean || self.dynamics.linear_mean,
+            "dynamics.saturating_mean",
+            || "needs dynamics.linear_mean = true (it saturates the linear mean's action terms)".into(),
+        )?;
+        if let Some(rel) = &self.dynamics.action_relative_to {
+            if let Some(d) = rel.iter().find(|d| **d >= state_dim) {
+                return Err(ValidationError::new(
+                    "dynamics.action_relative_to",
+                    format!("names state entry {d}; the learning state has {state_dim}"),
+                ));
+            }
+        }
         let b = &self.dynamics.bounds;
         for (key, r) in [
             ("lengthscale", b.lengthscale),
@@ -279,7 +292,7 @@ impl Learner {
         let reward = self
             .task
             .reward
-            .to_se_sum()
+            .to_reward()
             .map_err(|e| GpError::InvalidValue(e.to_string()))?;
         let mut support = self.initial_support();
 
@@ -365,7 +378,7 @@ impl Learner {
     fn value_iteration(
         &self,
         dynamics: &DynamicsModel,
-        reward: &SeSum,
+        reward: &Reward,
         support: &SupportSet,
         warm: Option<&Plan>,
     ) -> Result<Round, LearnError> {
@@ -438,7 +451,7 @@ impl Learner {
     fn rollouts(
         &self,
         dynamics: &DynamicsModel,
-        reward: &SeSum,
+        reward: &Reward,
         plan: &Plan,
         support: &mut SupportSet,
     ) {

@@ -4,7 +4,7 @@
 use super::episode::{run_episode, EpisodeRow};
 use super::learner::{LearnError, Learner, LearnerConfig};
 use super::task::{Task, TaskConfig, TaskKind};
-use crate::config::{check_range, Validate, ValidationError};
+use crate::config::{check_range, ensure, Validate, ValidationError};
 use crate::controller::{Controller, ControllerConfig};
 use crate::data::transitions::Transitions;
 use crate::dynamics::{ActionMap, NamedActionMap};
@@ -116,6 +116,19 @@ impl Validate for RunConfig {
             resolved
                 .matrix(task.action_dim())
                 .map_err(|r| ValidationError::new("learner.dynamics.action_map", r))?;
+        }
+        if let Some(rel) = &self.learner.dynamics.action_relative_to {
+            ensure(
+                rel.len() == task.action_dim(),
+                "learner.dynamics.action_relative_to",
+                || {
+                    format!(
+                        "has {} entries for {} actions (one state entry per action input)",
+                        rel.len(),
+                        task.action_dim()
+                    )
+                },
+            )?;
         }
         Ok(())
     }

@@ -2,7 +2,7 @@
 //! reward, the action box, the state box support points are spread over, and how a run is judged.
 
 use crate::config::{check_range, ensure, ValidationError};
-use crate::model::RewardSpec;
+use crate::model::{PrecisionTerm, RewardSpec};
 use crate::plant::mountain_car::{GOAL_POSITION, MAX_POSITION, MAX_SPEED, MIN_POSITION};
 use crate::policy::ActionBox;
 use serde::{Deserialize, Serialize};
@@ -80,6 +80,13 @@ pub struct TaskConfig {
     pub goal_x: f64,
     /// Cost width `c` of the saturating reward (default 0.25 for the robot, 0.15 for the car).
     pub cost_width: Option<f64>,
+    /// Width of a narrower bump mixed into the reward (none by default): it is steep where the
+    /// wide one is flat, near the goal.
+    #[serde(default)]
+    pub precision_cost_width: Option<f64>,
+    /// Share of the narrow bump in the reward (the wide one has the rest), in `(0, 1)`.
+    #[serde(default = "default_precision_share")]
+    pub precision_share: f64,
     /// Decisions (transitions) per episode.
     pub decisions: usize,
     /// Plant ticks per decision: the action is held this long (the mountain car's action repeat).
@@ -101,6 +108,9 @@ fn default_theta_weight() -> f64 {
 fn default_velocity_weight() -> f64 {
     0.25
 }
+fn default_precision_share() -> f64 {
+    0.5
+}
 fn default_goal_x() -> f64 {
     MAX_POSITION
 }
@@ -120,6 +130,15 @@ impl TaskConfig {
         check_range("goal_x", self.goal_x, MIN_POSITION..=MAX_POSITION)?;
         if let Some(c) = self.cost_width {
             check_range("cost_width", c, 1e-4..=100.0)?;
+        }
+        if let Some(c) = self.precision_cost_width {
+            check_range("precision_cost_width", c, 1e-4..=100.0)?;
+            use std::ops::Bound::Excluded;
+            check_range(
+                "precision_share",
+                self.precision_share,
+                (Excluded(0.0), Excluded(1.0)),
+            )?;
         }
         Ok(())
     }
@@ -177,6 +196,10 @@ impl Task {
                         goal: vec![config.goal_x, 0.0],
                         weights: vec![1.0, 0.0],
                         cost_width: c,
+                        precision: config.precision_cost_width.map(|w| PrecisionTerm {
+                            cost_width: w,
+                            share: config.precision_share,
+                        }),
                     },
                     action_box,
                     state_box: ActionBox {
@@ -221,6 +244,10 @@ impl Task {
                         goal: goal_state,
                         weights,
                         cost_width: c,
+                        precision: config.precision_cost_width.map(|w| PrecisionTerm {
+                            cost_width: w,
+                            share: config.precision_share,
+                        }),
                     },
                     action_box,
                     state_box: ActionBox { lo, hi },
@@ -253,13 +280,7 @@ impl Task {
 
     /// The saturating reward of a learning state.
     pub fn reward_of(&self, state: &[f64]) -> f64 {
-        let r = &self.reward;
-        let mut d2 = 0.0;
-        for i in 0..state.len() {
-            let e = r.weights[i] * (state[i] - r.goal[i]);
-            d2 += e * e;
-        }
-        (-d2 / (2.0 * r.cost_width * r.cost_width)).exp()
+        self.reward.eval(state)
     }
 
     /// Robot: distance of a true observation's position from the goal, metres.

@@ -2,7 +2,7 @@
 //! and `∂Q/∂a` by the chain rule through `m(a)` and `σ²(a)`.
 
 use crate::dynamics::{DynamicsModel, DynamicsWorkspace};
-use crate::expectation::SeSum;
+use crate::reward::Reward;
 use crate::value::ValueFunction;
 
 /// The pieces `Q` is made of, borrowed: dynamics, reward, the value of the next state (absent
@@ -12,7 +12,7 @@ pub struct ActionValue<'a> {
     /// The learned dynamics.
     pub dynamics: &'a DynamicsModel,
     /// The saturating reward on the next state.
-    pub reward: &'a SeSum,
+    pub reward: &'a Reward,
     /// The value function on the next state, if any.
     pub value: Option<&'a ValueFunction>,
     /// Weight of the next state's value: the discount `γ`, or 1 for a finite horizon.
