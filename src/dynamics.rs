@@ -98,7 +98,11 @@ impl ActionMap {
 }
 
 /// State entries subtracted from the action inputs: one per action, each a state index.
-fn check_action_relative_to(rel: &[usize], state_dim: usize, action_dim: usize) -> Result<(), String> {
+fn check_action_relative_to(
+    rel: &[usize],
+    state_dim: usize,
+    action_dim: usize,
+) -> Result<(), String> {
     if rel.len() != action_dim {
         return Err(format!(
             "has {} entries for {action_dim} actions (one state entry per action)",
@@ -215,9 +219,10 @@ impl LinearMean {
                 .iter()
                 .chain([&self.bias])
                 .all(|v| v.is_finite())
-            && self.saturation.as_ref().is_none_or(|s| {
-                s.len() <= dim && s.iter().all(|v| v.is_finite() && *v > 0.0)
-            })
+            && self
+                .saturation
+                .as_ref()
+                .is_none_or(|s| s.len() <= dim && s.iter().all(|v| v.is_finite() && *v > 0.0))
     }
 
     /// [`Self::fit`] with the last `saturating` inputs' terms saturating: least squares with
@@ -243,7 +248,13 @@ impl LinearMean {
         }
         let scale: Vec<f64> = (0..dim)
             .map(|d| {
-                let var = inputs.iter().skip(d).step_by(dim).map(|v| v * v).sum::<f64>() / n as f64;
+                let var = inputs
+                    .iter()
+                    .skip(d)
+                    .step_by(dim)
+                    .map(|v| v * v)
+                    .sum::<f64>()
+                    / n as f64;
                 if var > 0.0 && var.is_finite() {
                     var.sqrt()
                 } else {
@@ -1028,10 +1039,17 @@ mod tests {
         assert!((0.08..0.13).contains(&level), "level {level} (ramp 0.1)");
         // Far past the data the saturating mean stays at the ramp's limit; the linear one does not.
         let far = [0.0, 3.0];
-        assert!((saturating.eval(&far) - 0.1).abs() < 0.03, "{}", saturating.eval(&far));
+        assert!(
+            (saturating.eval(&far) - 0.1).abs() < 0.03,
+            "{}",
+            saturating.eval(&far)
+        );
         assert!(linear.eval(&far) > 0.2, "{}", linear.eval(&far));
         // On linear data the fit stays linear: the level goes to the top of its range.
-        let lin_targets: Vec<f64> = inputs.chunks_exact(2).map(|x| 0.3 * x[0] - 0.2 * x[1]).collect();
+        let lin_targets: Vec<f64> = inputs
+            .chunks_exact(2)
+            .map(|x| 0.3 * x[0] - 0.2 * x[1])
+            .collect();
         let m = LinearMean::fit_saturating(&inputs, 2, 1, &lin_targets, 1e-8, false);
         let err = inputs
             .chunks_exact(2)
@@ -1064,8 +1082,16 @@ mod tests {
         }
         // The saturating terms are bounded by their levels.
         assert!(m.eval(&[0.0, 100.0, 0.0]) - 0.01 >= -0.05 - 1e-12);
-        assert!(!LinearMean { saturation: Some(vec![0.0, 1.0]), ..m.clone() }.is_valid(3));
-        assert!(!LinearMean { saturation: Some(vec![1.0; 4]), ..m.clone() }.is_valid(3));
+        assert!(!LinearMean {
+            saturation: Some(vec![0.0, 1.0]),
+            ..m.clone()
+        }
+        .is_valid(3));
+        assert!(!LinearMean {
+            saturation: Some(vec![1.0; 4]),
+            ..m.clone()
+        }
+        .is_valid(3));
         assert!(m.is_valid(3));
     }
 

@@ -8,10 +8,10 @@
 
 use crate::dynamics::{DimensionModel, DynamicsModel, LinearMean};
 use crate::expectation::SeSum;
-use crate::reward::Reward;
 use crate::gp::{Gp, GpHyperparameters};
 use crate::plan::Plan;
 use crate::policy::{ActionBox, ActionValue};
+use crate::reward::Reward;
 use crate::value::{ValueBasis, ValueFunction, ValuePrior};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

@@ -11,8 +11,8 @@
 //! last decision's `Q`.
 
 use crate::dynamics::DynamicsModel;
-use crate::reward::Reward;
 use crate::policy::ActionValue;
+use crate::reward::Reward;
 use crate::value::ValueFunction;
 
 /// A discounted value function or the value functions of an episode's decisions.

@@ -79,7 +79,9 @@ impl Reward {
         d_mean: &mut [f64],
         d_var: &mut [f64],
     ) -> f64 {
-        self.combine(d_mean, d_var, |t, dm, dv| t.expect_scalar(mean, var, dm, dv))
+        self.combine(d_mean, d_var, |t, dm, dv| {
+            t.expect_scalar(mean, var, dm, dv)
+        })
     }
 
     /// Sums `w_k · expect_k` and its gradients over the terms (no allocation).
@@ -94,11 +96,17 @@ impl Reward {
         let mut total = w0 * expect(first, d_mean, d_var);
         if self.terms.len() == 1 {
             if *w0 != 1.0 {
-                d_mean.iter_mut().chain(d_var.iter_mut()).for_each(|g| *g *= w0);
+                d_mean
+                    .iter_mut()
+                    .chain(d_var.iter_mut())
+                    .for_each(|g| *g *= w0);
             }
             return total;
         }
-        d_mean.iter_mut().chain(d_var.iter_mut()).for_each(|g| *g *= w0);
+        d_mean
+            .iter_mut()
+            .chain(d_var.iter_mut())
+            .for_each(|g| *g *= w0);
         let n = d_mean.len();
         let (mut dm, mut dv) = ([0.0; MAX_REWARD_STATE], [0.0; MAX_REWARD_STATE]);
         for (w, term) in &self.terms[1..] {
@@ -120,8 +128,14 @@ mod tests {
         let goal = [1.0, 0.0, 0.0];
         let weights = [1.0, 1.0, 0.5];
         Reward::new(vec![
-            (0.6, SeSum::saturating_reward(&goal, &weights, 0.25).unwrap()),
-            (0.4, SeSum::saturating_reward(&goal, &weights, 0.05).unwrap()),
+            (
+                0.6,
+                SeSum::saturating_reward(&goal, &weights, 0.25).unwrap(),
+            ),
+            (
+                0.4,
+                SeSum::saturating_reward(&goal, &weights, 0.05).unwrap(),
+            ),
         ])
         .unwrap()
     }
@@ -132,7 +146,11 @@ mod tests {
         let s = [0.97, 0.01, 0.1];
         let d2 = 0.03f64.powi(2) + 0.01f64.powi(2) + (0.5f64 * 0.1).powi(2);
         let want = 0.6 * (-d2 / (2.0 * 0.0625)).exp() + 0.4 * (-d2 / (2.0 * 0.0025)).exp();
-        assert!((r.eval(&s) - want).abs() < 1e-14, "{} vs {want}", r.eval(&s));
+        assert!(
+            (r.eval(&s) - want).abs() < 1e-14,
+            "{} vs {want}",
+            r.eval(&s)
+        );
         assert_eq!(r.eval(&[1.0, 0.0, 0.0]), 1.0);
     }
 
@@ -175,7 +193,8 @@ mod tests {
             let (mut up, mut down) = (var, var);
             up[d] += h * 1e-2;
             down[d] -= h * 1e-2;
-            let fd = (r.expect(&mean, &up, &mut a, &mut b) - r.expect(&mean, &down, &mut a, &mut b))
+            let fd = (r.expect(&mean, &up, &mut a, &mut b)
+                - r.expect(&mean, &down, &mut a, &mut b))
                 / (2.0 * h * 1e-2);
             assert!(
                 (fd - dv[d]).abs() < 1e-4 * dv[d].abs().max(1.0),

@@ -8,10 +8,10 @@
 //!   stage's search warm-started from the stage after it.
 
 use crate::dynamics::DynamicsModel;
-use crate::reward::Reward;
 use crate::gp::GpError;
 use crate::policy::search::{SearchError, MAX_WARM_STARTS};
 use crate::policy::{ActionBox, ActionSearch, ActionValue, SearchConfig};
+use crate::reward::Reward;
 use crate::value::{ValueBasis, ValueFunction};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

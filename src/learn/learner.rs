@@ -6,12 +6,12 @@ use super::task::Task;
 use crate::config::{check_range, ensure, ValidationError};
 use crate::data::transitions::{Transitions, TransitionsError};
 use crate::dynamics::{DynamicsFitConfig, DynamicsModel};
-use crate::reward::Reward;
 use crate::gp::{GpError, GpHyperparameters};
 use crate::halton::halton;
 use crate::model::{LearnedModel, Policy};
 use crate::plan::Plan;
 use crate::policy::{ActionSearch, SearchConfig};
+use crate::reward::Reward;
 use crate::support::SupportSet;
 use crate::value::{ValueBasis, ValueFunction, ValuePrior};
 use crate::vi::{backward_induction, value_iteration, Objective, ViConfig, ViError};
@@ -176,7 +176,10 @@ impl LearnerConfig {
         ensure(
             !self.dynamics.saturating_mean || self.dynamics.linear_mean,
             "dynamics.saturating_mean",
-            || "needs dynamics.linear_mean = true (it saturates the linear mean's action terms)".into(),
+            || {
+                "needs dynamics.linear_mean = true (it saturates the linear mean's action terms)"
+                    .into()
+            },
         )?;
         if let Some(rel) = &self.dynamics.action_relative_to {
             if let Some(d) = rel.iter().find(|d| **d >= state_dim) {
