@@ -11,8 +11,8 @@
 //! last decision's `Q`.
 
 use crate::dynamics::DynamicsModel;
-use crate::expectation::SeSum;
 use crate::policy::ActionValue;
+use crate::reward::Reward;
 use crate::value::ValueFunction;
 
 /// A discounted value function or the value functions of an episode's decisions.
@@ -66,7 +66,7 @@ impl Plan {
     pub fn action_value<'a>(
         &'a self,
         dynamics: &'a DynamicsModel,
-        reward: &'a SeSum,
+        reward: &'a Reward,
         step: usize,
     ) -> ActionValue<'a> {
         match self {
