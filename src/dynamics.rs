@@ -220,51 +220,101 @@ pub struct DynamicsModel {
     /// Row-major map of the action into the GP input, if any.
     action_map: Option<Vec<f64>>,
     dims: Vec<DimensionModel>,
-    /// Each dimension's GP laid out for the vectorised predictions.
-    query: Vec<QueryGp>,
+    /// The GPs laid out for the vectorised predictions, [`kernels::LANES`] per group.
+    query: Vec<QueryGroup>,
 }
 
-/// A GP's prediction data in the `kernels` layout: training inputs by column, `α` padded,
-/// and its Cholesky factor `L` by column and by row, so the two triangular solves of a
-/// prediction sweep whole blocks (the same substitutions as the scalar code, vectorised).
+/// Up to [`kernels::LANES`] of the model's GPs laid out for the vectorised predictions, one GP
+/// per lane (the GPs of a model share their training inputs): training inputs by column, and
+/// per training point `α`, the Cholesky factor `L` packed by row and `1 / L_ii` as lane blocks,
+/// so each step of the two triangular solves advances every GP of the group at once (the same
+/// substitutions as the scalar code).
 #[derive(Debug, Clone)]
-struct QueryGp {
+struct QueryGroup {
+    /// First state dimension of the group.
+    first: usize,
+    /// GPs in the group.
+    count: usize,
     n: usize,
     columns: Vec<f64>,
-    alpha: Vec<f64>,
-    inv_len2: Vec<f64>,
-    signal_var: f64,
-    factor_cols: Vec<f64>,
-    factor_rows: Vec<f64>,
-    inv_diag: Vec<f64>,
+    alpha: Vec<kernels::Lanes>,
+    inv_len2: Vec<kernels::Lanes>,
+    signal_var: kernels::Lanes,
+    factor: Vec<kernels::Lanes>,
+    inv_diag: Vec<kernels::Lanes>,
 }
 
-impl QueryGp {
-    fn new(gp: &Gp) -> Self {
-        let n = gp.len();
-        let np = kernels::padded_len(n);
-        let mut alpha = gp.alpha().as_slice().to_vec();
-        alpha.resize(np, 0.0);
-        let (mut factor_cols, mut factor_rows) = (vec![0.0; n * np], vec![0.0; n * np]);
-        let mut inv_diag = vec![0.0; np];
+impl QueryGroup {
+    /// The group of `gps` (at most `LANES`, all with the same training inputs), the first of
+    /// them the model's dimension `first`. Unused lanes hold a unit factor and a zero kernel.
+    fn new(first: usize, gps: &[&Gp]) -> Self {
+        use kernels::{packed_row, Lanes};
+        debug_assert!(!gps.is_empty() && gps.len() <= kernels::LANES);
+        let n = gps[0].len();
+        let dim = gps[0].input_dim();
+        let mut alpha = vec![Lanes::default(); n];
+        let mut inv_len2 = vec![Lanes::default(); dim];
+        let mut signal_var = Lanes::default();
+        let mut factor = vec![Lanes::default(); packed_row(n)];
+        let mut inv_diag = vec![Lanes::splat(1.0); n];
         for i in 0..n {
-            let row = gp.factor_row(i);
-            for (j, l) in row.iter().enumerate() {
-                factor_rows[i * np + j] = *l;
-                factor_cols[j * np + i] = *l;
+            factor[packed_row(i) + i] = Lanes::splat(1.0);
+        }
+        for (g, gp) in gps.iter().enumerate() {
+            for (a, v) in alpha.iter_mut().zip(gp.alpha().iter()) {
+                a.0[g] = *v;
             }
-            inv_diag[i] = 1.0 / row[i];
+            for (w, v) in inv_len2.iter_mut().zip(gp.kernel().inv_len2()) {
+                w.0[g] = *v;
+            }
+            signal_var.0[g] = gp.kernel().signal_var();
+            for i in 0..n {
+                let row = gp.factor_row(i);
+                for (j, l) in row.iter().enumerate() {
+                    factor[packed_row(i) + j].0[g] = *l;
+                }
+                inv_diag[i].0[g] = 1.0 / row[i];
+            }
         }
         Self {
+            first,
+            count: gps.len(),
             n,
-            columns: kernels::to_columns(gp.inputs(), gp.input_dim()),
+            columns: kernels::to_columns(gps[0].inputs(), dim),
             alpha,
-            inv_len2: gp.kernel().inv_len2().to_vec(),
-            signal_var: gp.kernel().signal_var(),
-            factor_cols,
-            factor_rows,
+            inv_len2,
+            signal_var,
+            factor,
             inv_diag,
         }
+    }
+
+    /// Means `k·α` and latent variances `σf² − |L⁻¹k|²` (not clamped) of the group's GPs,
+    /// leaving `k` and `v = L⁻¹k` in the workspace.
+    #[inline]
+    fn mean_and_variance(&self, ws: &mut DynamicsWorkspace) -> (kernels::Lanes, kernels::Lanes) {
+        let mu = kernels::lanes_kernel_vectors(
+            &self.columns,
+            self.n,
+            &ws.x,
+            &self.inv_len2,
+            &self.signal_var,
+            &self.alpha,
+            &mut ws.k,
+        );
+        let sq = kernels::lanes_lower_solve(
+            &self.factor,
+            &self.inv_diag,
+            self.n,
+            &ws.k,
+            &mut ws.acc,
+            &mut ws.v,
+        );
+        let mut var = self.signal_var;
+        for (v, s) in var.0.iter_mut().zip(sq.0) {
+            *v -= s;
+        }
+        (mu, var)
     }
 }
 
@@ -273,10 +323,10 @@ impl QueryGp {
 pub struct DynamicsWorkspace {
     x: Vec<f64>,
     gp: GpWorkspace,
-    k: Vec<f64>,
-    v: Vec<f64>,
-    w: Vec<f64>,
-    acc: Vec<f64>,
+    k: Vec<kernels::Lanes>,
+    v: Vec<kernels::Lanes>,
+    w: Vec<kernels::Lanes>,
+    acc: Vec<kernels::Lanes>,
 }
 
 impl DynamicsModel {
@@ -389,7 +439,21 @@ impl DynamicsModel {
                 }
             }
         }
-        let query = dims.iter().map(|m| QueryGp::new(&m.gp)).collect();
+        // Consecutive GPs with the same training inputs (all of a fitted model's) share a group.
+        let gps: Vec<&Gp> = dims.iter().map(|m| &m.gp).collect();
+        let mut query = Vec::new();
+        let mut first = 0;
+        while first < gps.len() {
+            let mut end = first + 1;
+            while end < gps.len()
+                && end - first < kernels::LANES
+                && gps[end].inputs() == gps[first].inputs()
+            {
+                end += 1;
+            }
+            query.push(QueryGroup::new(first, &gps[first..end]));
+            first = end;
+        }
         Ok(Self {
             state_dim,
             action_dim,
@@ -449,14 +513,15 @@ impl DynamicsModel {
 
     /// Buffers sized for this model.
     pub fn workspace(&self) -> DynamicsWorkspace {
-        let np = kernels::padded_len(self.len());
+        let n = self.len();
+        let block = kernels::Lanes::default();
         DynamicsWorkspace {
             x: vec![0.0; self.state_inputs.len() + self.action_dim],
-            gp: GpWorkspace::new(self.len(), self.action_dim),
-            k: vec![0.0; np],
-            v: vec![0.0; np],
-            w: vec![0.0; np],
-            acc: vec![0.0; np],
+            gp: GpWorkspace::new(n, self.action_dim),
+            k: vec![block; n],
+            v: vec![block; n],
+            w: vec![block; n],
+            acc: vec![block; n],
         }
     }
 
@@ -482,11 +547,14 @@ impl DynamicsModel {
         var: &mut [f64],
     ) {
         self.fill_input(s, a, &mut ws.x);
-        for (j, (m, g)) in self.dims.iter().zip(&self.query).enumerate() {
+        for g in &self.query {
             let (mu, raw_var) = g.mean_and_variance(ws);
-            let prior = m.mean.as_ref().map_or(0.0, |l| l.eval(&ws.x));
-            mean[j] = s[j] + prior + mu;
-            var[j] = raw_var.max(0.0);
+            for lane in 0..g.count {
+                let j = g.first + lane;
+                let prior = self.dims[j].mean.as_ref().map_or(0.0, |l| l.eval(&ws.x));
+                mean[j] = s[j] + prior + mu.0[lane];
+                var[j] = raw_var.0[lane].max(0.0);
+            }
         }
         if let Some(pose) = self.planar_pose {
             rotate_to_world(pose, s, mean, var);
@@ -510,47 +578,54 @@ impl DynamicsModel {
         let da = self.action_dim;
         let first = self.state_inputs.len();
         self.fill_input(s, a, &mut ws.x);
-        for (j, (m, g)) in self.dims.iter().zip(&self.query).enumerate() {
+        for g in &self.query {
             let (mu, raw_var) = g.mean_and_variance(ws);
             // w = K_y⁻¹ k = L⁻ᵀ v.
-            kernels::lower_transposed_solve(
-                &g.factor_rows,
+            kernels::lanes_lower_transposed_solve(
+                &g.factor,
                 &g.inv_diag,
                 g.n,
                 &ws.v,
                 &mut ws.acc,
                 &mut ws.w,
             );
-            let dm = &mut d_mean[j * da..(j + 1) * da];
-            let dv = &mut d_var[j * da..(j + 1) * da];
             let np = kernels::padded_len(g.n);
             for c in 0..da {
                 let d = first + c;
                 let col = &g.columns[d * np..(d + 1) * np];
                 // ∂k_i/∂x_d = −k_i (x_d − X_id) / ℓ_d².
-                let (sa, sw) = kernels::gradient_sums(col, g.n, ws.x[d], &ws.k, &g.alpha, &ws.w);
-                dm[c] = -g.inv_len2[d] * sa;
-                dv[c] = if raw_var > 0.0 {
-                    2.0 * g.inv_len2[d] * sw
-                } else {
-                    0.0
-                };
-            }
-            let prior = match &m.mean {
-                Some(l) => {
-                    for (gr, w) in dm.iter_mut().zip(&l.weights[first..]) {
-                        *gr += w;
-                    }
-                    l.eval(&ws.x)
+                let (sa, sw) =
+                    kernels::lanes_gradient_sums(col, g.n, ws.x[d], &ws.k, &g.alpha, &ws.w);
+                for lane in 0..g.count {
+                    let j = g.first + lane;
+                    let w = g.inv_len2[d].0[lane];
+                    d_mean[j * da + c] = -w * sa.0[lane];
+                    d_var[j * da + c] = if raw_var.0[lane] > 0.0 {
+                        2.0 * w * sw.0[lane]
+                    } else {
+                        0.0
+                    };
                 }
-                None => 0.0,
-            };
-            mean[j] = s[j] + prior + mu;
-            var[j] = raw_var.max(0.0);
-            if let Some(map) = &self.action_map {
-                // ∂/∂a_c = Σ_r M_rc ∂/∂(Ma)_r.
-                pull_back(map, dm);
-                pull_back(map, dv);
+            }
+            for lane in 0..g.count {
+                let j = g.first + lane;
+                let dm = &mut d_mean[j * da..(j + 1) * da];
+                let prior = match &self.dims[j].mean {
+                    Some(l) => {
+                        for (gr, w) in dm.iter_mut().zip(&l.weights[first..]) {
+                            *gr += w;
+                        }
+                        l.eval(&ws.x)
+                    }
+                    None => 0.0,
+                };
+                mean[j] = s[j] + prior + mu.0[lane];
+                var[j] = raw_var.0[lane].max(0.0);
+                if let Some(map) = &self.action_map {
+                    // ∂/∂a_c = Σ_r M_rc ∂/∂(Ma)_r.
+                    pull_back(map, &mut d_mean[j * da..(j + 1) * da]);
+                    pull_back(map, &mut d_var[j * da..(j + 1) * da]);
+                }
             }
         }
         if let Some(pose) = self.planar_pose {
@@ -627,32 +702,6 @@ impl DynamicsModel {
             rotate_to_world(pose, s, mean, var);
             rotate_gradients(pose, s, da, d_mean, d_var);
         }
-    }
-}
-
-impl QueryGp {
-    /// Mean `k·α` and latent variance `σf² − |L⁻¹k|²` (not clamped), leaving `k` and
-    /// `v = L⁻¹k` in the workspace.
-    #[inline]
-    fn mean_and_variance(&self, ws: &mut DynamicsWorkspace) -> (f64, f64) {
-        let mu = kernels::gp_kernel_vector(
-            &self.columns,
-            self.n,
-            &ws.x,
-            &self.inv_len2,
-            self.signal_var,
-            &self.alpha,
-            &mut ws.k,
-        );
-        let sq = kernels::lower_solve(
-            &self.factor_cols,
-            &self.inv_diag,
-            self.n,
-            &ws.k,
-            &mut ws.acc,
-            &mut ws.v,
-        );
-        (mu, self.signal_var - sq)
     }
 }
 
@@ -809,72 +858,111 @@ mod tests {
         DynamicsModel::fit(&data, &config).unwrap()
     }
 
-    #[test]
-    fn the_vectorised_predictions_match_the_scalar_code() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        for (model, what) in [
-            (planar_model(32, 1), "planar, 32"),
-            (planar_model(13, 2), "planar, 13"),
-            (
-                crate::synthetic::robot_model(30, 10, 1).dynamics,
-                "synthetic",
-            ),
-        ] {
-            let (ds, da) = (model.state_dim(), model.action_dim());
-            let signal: f64 = model
+    /// Compares the vectorised predictions with the scalar code at 100 random inputs (actions
+    /// scaled by `scale`), each quantity on its own rounding scale.
+    fn check_against_scalar(model: &DynamicsModel, what: &str, scale: f64, seed: u64) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let (ds, da) = (model.state_dim(), model.action_dim());
+        let signal: f64 = model
+            .dims()
+            .iter()
+            .map(|m| m.gp.kernel().signal_var())
+            .fold(0.0, f64::max);
+        let mut ws = model.workspace();
+        let mut want = [
+            vec![0.0; ds],
+            vec![0.0; ds],
+            vec![0.0; ds * da],
+            vec![0.0; ds * da],
+        ];
+        let mut got = want.clone();
+        for t in 0..100 {
+            let s: Vec<f64> = (0..ds).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let a: Vec<f64> = (0..da)
+                .map(|_| scale * rng.random_range(-1.2..1.2))
+                .collect();
+            let [m, v, dm, dv] = &mut want;
+            model.predict_with_action_gradient_scalar(&s, &a, &mut ws, m, v, dm, dv);
+            let [gm, gv, gdm, gdv] = &mut got;
+            model.predict_with_action_gradient(&s, &a, &mut ws, gm, gv, gdm, gdv);
+            let w = format!("{what} {t}");
+            // The mean is a dot product k·α: compared on the scale of Σ|k_i α_i|, its own
+            // rounding scale (the synthetic model's α has large entries of both signs).
+            let mut x: Vec<f64> = Vec::new();
+            x.extend(model.state_inputs().iter().map(|d| s[*d]));
+            x.extend_from_slice(&a);
+            let mean_scale = model
                 .dims()
                 .iter()
-                .map(|m| m.gp.kernel().signal_var())
-                .fold(0.0, f64::max);
-            let mut ws = model.workspace();
-            let mut want = [
-                vec![0.0; ds],
-                vec![0.0; ds],
-                vec![0.0; ds * da],
-                vec![0.0; ds * da],
-            ];
-            let mut got = want.clone();
-            for t in 0..100 {
-                let scale = if what == "synthetic" { 3000.0 } else { 1.0 };
-                let s: Vec<f64> = (0..ds).map(|_| rng.random_range(-1.0..1.0)).collect();
-                let a: Vec<f64> = (0..da)
-                    .map(|_| scale * rng.random_range(-1.2..1.2))
-                    .collect();
-                let [m, v, dm, dv] = &mut want;
-                model.predict_with_action_gradient_scalar(&s, &a, &mut ws, m, v, dm, dv);
-                let [gm, gv, gdm, gdv] = &mut got;
-                model.predict_with_action_gradient(&s, &a, &mut ws, gm, gv, gdm, gdv);
-                let w = format!("{what} {t}");
-                // The mean is a dot product k·α: compared on the scale of Σ|k_i α_i|, its own
-                // rounding scale (the synthetic model's α has large entries of both signs).
-                let mut x: Vec<f64> = Vec::new();
-                x.extend(model.state_inputs().iter().map(|d| s[*d]));
-                x.extend_from_slice(&a);
-                let mean_scale = model
-                    .dims()
-                    .iter()
-                    .map(|d| {
-                        let dim = d.gp.input_dim();
-                        d.gp.inputs()
-                            .chunks_exact(dim)
-                            .zip(d.gp.alpha().iter())
-                            .map(|(row, al)| (d.gp.kernel().eval(&x, row) * al).abs())
-                            .sum::<f64>()
-                    })
-                    .fold(1.0, f64::max);
-                close(&format!("{w} mean"), gm, m, mean_scale);
-                // The variance is a difference σf² − kᵀK⁻¹k: compared on σf²'s scale.
-                close(&format!("{w} var"), gv, v, signal);
-                let big = |x: &[f64]| x.iter().fold(1e-300f64, |a, b| a.max(b.abs()));
-                close(&format!("{w} dmean"), gdm, dm, big(dm));
-                close(&format!("{w} dvar"), gdv, dv, big(dv).max(signal / scale));
-                let (pm, pv) = (m.clone(), v.clone());
-                model.predict(&s, &a, &mut ws, gm, gv);
-                model.predict_scalar(&s, &a, &mut ws, m, v);
-                close(&format!("{w} mean (no gradient)"), gm, m, mean_scale);
-                close(&format!("{w} var (no gradient)"), gv, v, signal);
-                assert_eq!((&pm, &pv), (&*m, &*v), "{w}: the scalar paths agree");
-            }
+                .map(|d| {
+                    let dim = d.gp.input_dim();
+                    d.gp.inputs()
+                        .chunks_exact(dim)
+                        .zip(d.gp.alpha().iter())
+                        .map(|(row, al)| (d.gp.kernel().eval(&x, row) * al).abs())
+                        .sum::<f64>()
+                })
+                .fold(1.0, f64::max);
+            close(&format!("{w} mean"), gm, m, mean_scale);
+            // The variance is a difference σf² − kᵀK⁻¹k: compared on σf²'s scale.
+            close(&format!("{w} var"), gv, v, signal);
+            let big = |x: &[f64]| x.iter().fold(1e-300f64, |a, b| a.max(b.abs()));
+            close(&format!("{w} dmean"), gdm, dm, big(dm));
+            close(&format!("{w} dvar"), gdv, dv, big(dv).max(signal / scale));
+            let (pm, pv) = (m.clone(), v.clone());
+            model.predict(&s, &a, &mut ws, gm, gv);
+            model.predict_scalar(&s, &a, &mut ws, m, v);
+            close(&format!("{w} mean (no gradient)"), gm, m, mean_scale);
+            close(&format!("{w} var (no gradient)"), gv, v, signal);
+            assert_eq!((&pm, &pv), (&*m, &*v), "{w}: the scalar paths agree");
         }
+    }
+
+    #[test]
+    fn the_vectorised_predictions_match_the_scalar_code() {
+        check_against_scalar(&planar_model(32, 1), "planar, 32", 1.0, 3);
+        check_against_scalar(&planar_model(13, 2), "planar, 13", 1.0, 4);
+        let synthetic = crate::synthetic::robot_model(30, 10, 1).dynamics;
+        check_against_scalar(&synthetic, "synthetic", 3000.0, 5);
+    }
+
+    /// More state dimensions than lanes (two groups), and GPs with training inputs of their
+    /// own (each in a group by itself), one of them nearly noise-free (ill-conditioned).
+    #[test]
+    fn groups_of_gps_match_the_scalar_code() {
+        use crate::gp::GpHyperparameters;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let (ds, da, n) = (11, 2, 17);
+        let shared: Vec<f64> = (0..n * (ds + da))
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let dims = (0..ds)
+            .map(|j| {
+                let inputs = if j == 3 || j == 9 {
+                    (0..n * (ds + da))
+                        .map(|_| rng.random_range(-1.0..1.0))
+                        .collect()
+                } else {
+                    shared.clone()
+                };
+                let targets: Vec<f64> = inputs
+                    .chunks_exact(ds + da)
+                    .map(|x: &[f64]| (x[j] * (j as f64 + 1.0)).sin() + 0.5 * x[ds + j % da])
+                    .collect();
+                let hyper = GpHyperparameters {
+                    lengthscales: (0..ds + da)
+                        .map(|d| 0.6 + 0.1 * ((d + j) % 5) as f64)
+                        .collect(),
+                    signal_std: 0.5 + 0.1 * j as f64,
+                    noise_std: if j == 5 { 1e-5 } else { 0.05 },
+                };
+                let gp = Gp::new(&inputs, ds + da, &targets, hyper).unwrap();
+                DimensionModel { mean: None, gp }
+            })
+            .collect();
+        let model = DynamicsModel::from_parts(ds, da, (0..ds).collect(), None, dims).unwrap();
+        let groups: Vec<(usize, usize)> = model.query.iter().map(|g| (g.first, g.count)).collect();
+        assert_eq!(groups, [(0, 3), (3, 1), (4, 5), (9, 1), (10, 1)]);
+        check_against_scalar(&model, "groups", 1.0, 6);
     }
 }

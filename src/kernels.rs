@@ -1,6 +1,7 @@
 //! Vectorised kernels of the policy's query path: a polynomial `exp`, the two passes of a sum
 //! of squared-exponential bumps under a Gaussian, the GP kernel vector with its input
-//! gradient, a lower-triangular matrix-vector product and the nearest-point scan.
+//! gradient for groups of GPs (one GP per lane), their two triangular solves and the
+//! nearest-point scan.
 //!
 //! Data are laid out by column (structure of arrays): column `j` of `k` holds coordinate `j` of
 //! every point, padded with zeros to a multiple of [`LANES`]. The loops run over blocks of
@@ -343,203 +344,246 @@ fn sum_lanes(x: Block) -> f64 {
     (a[0] + a[2]) + (a[1] + a[3])
 }
 
-/// The GP kernel vector and what its gradients need, for `n` training inputs in column
-/// layout `cols` (`x.len()` columns of `padded_len(n)`).
-///
-/// Writes `k_i = σf² exp(−½ Σ_d (x_d − X_id)² / ℓ_d²)` into `kv` (zero past `n`) and returns
-/// `Σ_i k_i α_i` (`alpha` padded with zeros).
-pub fn gp_kernel_vector(
+/// One value per GP of a group of up to [`LANES`] GPs that share their training inputs (one GP
+/// per lane), aligned to a cache line.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[repr(C, align(64))]
+pub struct Lanes(pub [f64; LANES]);
+
+impl Lanes {
+    /// Every lane `v`.
+    pub const fn splat(v: f64) -> Self {
+        Self([v; LANES])
+    }
+}
+
+/// Offset of row `i` in a packed lower-triangular matrix (`i (i + 1) / 2`).
+#[inline(always)]
+pub fn packed_row(i: usize) -> usize {
+    i * (i + 1) / 2
+}
+
+/// The kernel vectors of a group of GPs with the same `n` training inputs (column layout
+/// `cols`, `x.len()` columns of `padded_len(n)`): writes
+/// `k_i = σf² exp(−½ Σ_d (x_d − X_id)² / ℓ_d²)` lane by lane into `kv[i]` and returns
+/// `Σ_i k_i α_i` per lane (`inv_len2[d]`, `signal_var`, `alpha[i]` hold one value per GP).
+pub fn lanes_kernel_vectors(
     cols: &[f64],
     n: usize,
     x: &[f64],
-    inv_len2: &[f64],
-    signal_var: f64,
-    alpha: &[f64],
-    kv: &mut [f64],
-) -> f64 {
+    inv_len2: &[Lanes],
+    signal_var: &Lanes,
+    alpha: &[Lanes],
+    kv: &mut [Lanes],
+) -> Lanes {
     let np = padded_len(n);
     assert!(
         cols.len() >= x.len() * np
-            && alpha.len() >= np
-            && kv.len() >= np
-            && inv_len2.len() >= x.len(),
-        "gp_kernel_vector: buffers shorter than the padded length"
+            && inv_len2.len() >= x.len()
+            && alpha.len() >= n
+            && kv.len() >= n,
+        "lanes_kernel_vectors: buffers shorter than the training set"
     );
     #[cfg(target_arch = "x86_64")]
     if has_avx512() {
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
-        return unsafe { avx512::gp_kernel_vector(cols, n, x, inv_len2, signal_var, alpha, kv) };
+        return unsafe {
+            avx512::lanes_kernel_vectors(cols, n, x, inv_len2, signal_var, alpha, kv)
+        };
     }
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
-        return unsafe { avx2::gp_kernel_vector(cols, n, x, inv_len2, signal_var, alpha, kv) };
+        return unsafe { avx2::lanes_kernel_vectors(cols, n, x, inv_len2, signal_var, alpha, kv) };
     }
     dispatch(
         #[inline(always)]
         || {
-            let np = padded_len(n);
             let mut mean = [0.0; LANES];
-            for at in (0..np).step_by(LANES) {
+            for i in 0..n {
                 let mut r = [0.0; LANES];
                 for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
-                    let c = load(&cols[j * np..], at);
+                    let d = xj - cols[j * np + i];
+                    let dd = d * d;
                     for l in 0..LANES {
-                        let d = xj - c[l];
-                        r[l] = (d * d).mul_add(*w, r[l]);
+                        r[l] = dd.mul_add(w.0[l], r[l]);
                     }
                 }
-                for x in r.iter_mut() {
-                    *x *= -0.5;
+                for v in r.iter_mut() {
+                    *v *= -0.5;
                 }
-                let mut e = exp_block(r);
-                let a = load(alpha, at);
+                let e = exp_block(r);
+                let mut k = [0.0; LANES];
                 for l in 0..LANES {
-                    e[l] = if at + l < n { signal_var * e[l] } else { 0.0 };
-                    mean[l] = e[l].mul_add(a[l], mean[l]);
+                    k[l] = signal_var.0[l] * e[l];
+                    mean[l] = k[l].mul_add(alpha[i].0[l], mean[l]);
                 }
-                kv[at..at + LANES].copy_from_slice(&e);
+                kv[i] = Lanes(k);
             }
-            sum_lanes(mean)
+            Lanes(mean)
         },
     )
 }
 
-/// `out = L⁻¹ b` by forward substitution, column by column: `out_i = (b_i − acc_i) / L_ii`,
-/// then `acc += L[:, i] · out_i` over the blocks below row `i` (vectorised; the sums run in
-/// the same order as row-wise substitution). `cols` holds `L` by column (`n` columns of
-/// `padded_len(n)`, zero above the diagonal), `inv_diag` the `1 / L_ii`; `acc` is scratch.
-/// Returns `|out|²`.
-pub fn lower_solve(
-    cols: &[f64],
-    inv_diag: &[f64],
+/// `out = L⁻¹ b` lane by lane, by forward substitution: `out_i = (b_i − acc_i) / L_ii`, then
+/// `acc_j += L_ji out_i` for `j > i` (the sums run in the same order as row-wise substitution).
+/// `factor` holds the lower-triangular `L` packed by row ([`packed_row`]), `inv_diag` the
+/// `1 / L_ii`; `acc` is scratch. Returns `|out|²` per lane.
+pub fn lanes_lower_solve(
+    factor: &[Lanes],
+    inv_diag: &[Lanes],
     n: usize,
-    b: &[f64],
-    acc: &mut [f64],
-    out: &mut [f64],
-) -> f64 {
-    let np = padded_len(n);
+    b: &[Lanes],
+    acc: &mut [Lanes],
+    out: &mut [Lanes],
+) -> Lanes {
     assert!(
-        cols.len() >= n * np
+        factor.len() >= packed_row(n)
             && inv_diag.len() >= n
             && b.len() >= n
-            && acc.len() >= np
-            && out.len() >= np,
-        "lower_solve: buffers shorter than the padded length"
+            && acc.len() >= n
+            && out.len() >= n,
+        "lanes_lower_solve: buffers shorter than the training set"
     );
     #[cfg(target_arch = "x86_64")]
     if has_avx512() {
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
-        return unsafe { avx512::sweep(cols, inv_diag, n, b, acc, out, true) };
+        return unsafe { avx512::lanes_lower_solve(factor, inv_diag, n, b, acc, out) };
     }
     dispatch(
         #[inline(always)]
-        || sweep_body(cols, inv_diag, n, b, acc, out, true),
+        || lanes_lower_solve_body(factor, inv_diag, n, b, acc, out),
     )
 }
 
-/// `out = L⁻ᵀ v` by back substitution, row by row of `L`: `out_i = (v_i − acc_i) / L_ii`, then
-/// `acc += L[i, :] · out_i` over the blocks left of column `i`. `rows` holds `L` by row (`n`
-/// rows of `padded_len(n)`, zero right of the diagonal); otherwise as [`lower_solve`].
-pub fn lower_transposed_solve(
-    rows: &[f64],
-    inv_diag: &[f64],
+#[inline(always)]
+fn lanes_lower_solve_body(
+    factor: &[Lanes],
+    inv_diag: &[Lanes],
     n: usize,
-    v: &[f64],
-    acc: &mut [f64],
-    out: &mut [f64],
+    b: &[Lanes],
+    acc: &mut [Lanes],
+    out: &mut [Lanes],
+) -> Lanes {
+    acc[..n].iter_mut().for_each(|a| *a = Lanes::default());
+    let mut sq = [0.0; LANES];
+    for i in 0..n {
+        let mut x = [0.0; LANES];
+        for l in 0..LANES {
+            x[l] = (b[i].0[l] - acc[i].0[l]) * inv_diag[i].0[l];
+            sq[l] = x[l].mul_add(x[l], sq[l]);
+        }
+        out[i] = Lanes(x);
+        for j in i + 1..n {
+            let lji = &factor[packed_row(j) + i].0;
+            let a = &mut acc[j].0;
+            for l in 0..LANES {
+                a[l] = lji[l].mul_add(x[l], a[l]);
+            }
+        }
+    }
+    Lanes(sq)
+}
+
+/// `out = L⁻ᵀ v` lane by lane, by back substitution: `out_i = (v_i − acc_i) / L_ii` for
+/// `i = n−1..0`, then `acc_j += L_ij out_i` for `j < i`; otherwise as [`lanes_lower_solve`].
+pub fn lanes_lower_transposed_solve(
+    factor: &[Lanes],
+    inv_diag: &[Lanes],
+    n: usize,
+    v: &[Lanes],
+    acc: &mut [Lanes],
+    out: &mut [Lanes],
 ) {
-    let np = padded_len(n);
     assert!(
-        rows.len() >= n * np
+        factor.len() >= packed_row(n)
             && inv_diag.len() >= n
             && v.len() >= n
-            && acc.len() >= np
-            && out.len() >= np,
-        "lower_transposed_solve: buffers shorter than the padded length"
+            && acc.len() >= n
+            && out.len() >= n,
+        "lanes_lower_transposed_solve: buffers shorter than the training set"
     );
     #[cfg(target_arch = "x86_64")]
     if has_avx512() {
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
-        unsafe { avx512::sweep(rows, inv_diag, n, v, acc, out, false) };
+        unsafe { avx512::lanes_lower_transposed_solve(factor, inv_diag, n, v, acc, out) };
         return;
     }
     dispatch(
         #[inline(always)]
-        || sweep_body(rows, inv_diag, n, v, acc, out, false),
-    );
+        || lanes_lower_transposed_solve_body(factor, inv_diag, n, v, acc, out),
+    )
 }
 
-/// The two substitutions: `forward` sweeps `i = 0..n` updating the blocks from `i`'s on,
-/// otherwise `i = n−1..0` updating the blocks up to `i`'s.
 #[inline(always)]
-fn sweep_body(
-    mat: &[f64],
-    inv_diag: &[f64],
+fn lanes_lower_transposed_solve_body(
+    factor: &[Lanes],
+    inv_diag: &[Lanes],
     n: usize,
-    b: &[f64],
-    acc: &mut [f64],
-    out: &mut [f64],
-    forward: bool,
-) -> f64 {
-    let np = padded_len(n);
-    acc[..np].iter_mut().for_each(|a| *a = 0.0);
-    out[..np].iter_mut().for_each(|a| *a = 0.0);
-    for step in 0..n {
-        let i = if forward { step } else { n - 1 - step };
-        let x = (b[i] - acc[i]) * inv_diag[i];
-        out[i] = x;
-        let blocks = if forward {
-            i / LANES * LANES..np
-        } else {
-            0..(i / LANES + 1) * LANES
-        };
-        let line = &mat[i * np..(i + 1) * np];
-        for at in blocks.step_by(LANES) {
-            let l = load(line, at);
-            let mut a = load(acc, at);
-            for k in 0..LANES {
-                a[k] = l[k].mul_add(x, a[k]);
-            }
-            acc[at..at + LANES].copy_from_slice(&a);
-        }
-    }
-    let mut sq = [0.0; LANES];
-    for at in (0..np).step_by(LANES) {
-        let o = load(out, at);
+    v: &[Lanes],
+    acc: &mut [Lanes],
+    out: &mut [Lanes],
+) {
+    acc[..n].iter_mut().for_each(|a| *a = Lanes::default());
+    for i in (0..n).rev() {
+        let mut x = [0.0; LANES];
         for l in 0..LANES {
-            sq[l] = o[l].mul_add(o[l], sq[l]);
+            x[l] = (v[i].0[l] - acc[i].0[l]) * inv_diag[i].0[l];
+        }
+        out[i] = Lanes(x);
+        let row = &factor[packed_row(i)..packed_row(i) + i];
+        for (a, lij) in acc[..i].iter_mut().zip(row) {
+            for l in 0..LANES {
+                a.0[l] = lij.0[l].mul_add(x[l], a.0[l]);
+            }
         }
     }
-    sum_lanes(sq)
 }
 
-/// `(Σ_i k_i α_i (x − X_i), Σ_i k_i w_i (x − X_i))` over one input column `col` of `n`
-/// training inputs (padded slices): the sums behind a GP's input gradients.
-pub fn gradient_sums(
+/// `(Σ_i k_i α_i (x − X_i), Σ_i k_i w_i (x − X_i))` lane by lane over one input column `col`
+/// of `n` training inputs: the sums behind a group of GPs' input gradients.
+pub fn lanes_gradient_sums(
     col: &[f64],
     n: usize,
     x: f64,
-    k: &[f64],
-    alpha: &[f64],
-    w: &[f64],
-) -> (f64, f64) {
+    k: &[Lanes],
+    alpha: &[Lanes],
+    w: &[Lanes],
+) -> (Lanes, Lanes) {
+    assert!(
+        col.len() >= n && k.len() >= n && alpha.len() >= n && w.len() >= n,
+        "lanes_gradient_sums: buffers shorter than the training set"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
+        return unsafe { avx512::lanes_gradient_sums(col, n, x, k, alpha, w) };
+    }
     dispatch(
         #[inline(always)]
-        || {
-            let np = padded_len(n);
-            let (mut sa, mut sw) = ([0.0; LANES], [0.0; LANES]);
-            for at in (0..np).step_by(LANES) {
-                let (c, kb, ab, wb) = (load(col, at), load(k, at), load(alpha, at), load(w, at));
-                for l in 0..LANES {
-                    let kd = kb[l] * (x - c[l]);
-                    sa[l] = kd.mul_add(ab[l], sa[l]);
-                    sw[l] = kd.mul_add(wb[l], sw[l]);
-                }
-            }
-            (sum_lanes(sa), sum_lanes(sw))
-        },
+        || lanes_gradient_sums_body(col, n, x, k, alpha, w),
     )
+}
+
+#[inline(always)]
+fn lanes_gradient_sums_body(
+    col: &[f64],
+    n: usize,
+    x: f64,
+    k: &[Lanes],
+    alpha: &[Lanes],
+    w: &[Lanes],
+) -> (Lanes, Lanes) {
+    let (mut sa, mut sw) = ([0.0; LANES], [0.0; LANES]);
+    for i in 0..n {
+        let d = x - col[i];
+        for l in 0..LANES {
+            let kd = k[i].0[l] * d;
+            sa[l] = kd.mul_add(alpha[i].0[l], sa[l]);
+            sw[l] = kd.mul_add(w[i].0[l], sw[l]);
+        }
+    }
+    (Lanes(sa), Lanes(sw))
 }
 
 /// Index of the point nearest to `s` in the metric `Σ_j ((s_j − c_ij) · ℓ_j⁻¹)²`, for `n ≥ 1`
@@ -599,7 +643,7 @@ pub fn nearest(cols: &[f64], n: usize, s: &[f64], inv_lengthscales: &[f64]) -> u
 /// a time.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{padded_len, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
+    use super::{padded_len, Lanes, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
     use std::arch::x86_64::*;
 
     /// [`super::exp_block`] on four lanes.
@@ -702,40 +746,42 @@ mod avx2 {
         [hsum(tb), hsum(tv), hsum(tq)]
     }
 
-    /// [`super::gp_kernel_vector`]. Safety: AVX2 and FMA present; `cols` holds `x.len()`
-    /// columns of `padded_len(n)`, `alpha` and `kv` at least `padded_len(n)` values.
+    /// [`super::lanes_kernel_vectors`], one block as two halves of four lanes. Safety: AVX2
+    /// and FMA present; `cols` holds `x.len()` columns of `padded_len(n)`, `inv_len2` `x.len()`
+    /// blocks, `alpha` and `kv` at least `n`.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn gp_kernel_vector(
+    pub(super) unsafe fn lanes_kernel_vectors(
         cols: &[f64],
         n: usize,
         x: &[f64],
-        inv_len2: &[f64],
-        signal_var: f64,
-        alpha: &[f64],
-        kv: &mut [f64],
-    ) -> f64 {
+        inv_len2: &[Lanes],
+        signal_var: &Lanes,
+        alpha: &[Lanes],
+        kv: &mut [Lanes],
+    ) -> Lanes {
         let np = padded_len(n);
         let half = _mm256_set1_pd(-0.5);
-        let sv = _mm256_set1_pd(signal_var);
-        let mut mean = _mm256_setzero_pd();
-        for at in (0..np).step_by(4) {
-            let mut r = _mm256_setzero_pd();
-            for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
-                // SAFETY: at + 4 <= np and column j has np values.
-                let c = unsafe { _mm256_loadu_pd(cols.as_ptr().add(j * np + at)) };
-                let d = _mm256_sub_pd(_mm256_set1_pd(*xj), c);
-                r = _mm256_fmadd_pd(_mm256_mul_pd(d, d), _mm256_set1_pd(*w), r);
+        let mut out = Lanes::default();
+        for h in 0..2 {
+            let o = 4 * h;
+            // SAFETY: every block holds eight values, o + 4 <= 8.
+            let sv = unsafe { _mm256_loadu_pd(signal_var.0.as_ptr().add(o)) };
+            let mut mean = _mm256_setzero_pd();
+            for i in 0..n {
+                let mut r = _mm256_setzero_pd();
+                for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+                    let d = xj - cols[j * np + i];
+                    let w = unsafe { _mm256_loadu_pd(w.0.as_ptr().add(o)) };
+                    r = _mm256_fmadd_pd(_mm256_set1_pd(d * d), w, r);
+                }
+                let e = _mm256_mul_pd(sv, exp4(_mm256_mul_pd(r, half)));
+                let a = unsafe { _mm256_loadu_pd(alpha[i].0.as_ptr().add(o)) };
+                mean = _mm256_fmadd_pd(e, a, mean);
+                unsafe { _mm256_storeu_pd(kv[i].0.as_mut_ptr().add(o), e) };
             }
-            let mut e = _mm256_mul_pd(sv, exp4(_mm256_mul_pd(r, half)));
-            if at + 4 > n {
-                e = _mm256_and_pd(e, live(at, n));
-            }
-            // SAFETY: alpha and kv hold np values.
-            let a = unsafe { _mm256_loadu_pd(alpha.as_ptr().add(at)) };
-            mean = _mm256_fmadd_pd(e, a, mean);
-            unsafe { _mm256_storeu_pd(kv.as_mut_ptr().add(at), e) };
+            unsafe { _mm256_storeu_pd(out.0.as_mut_ptr().add(o), mean) };
         }
-        hsum(mean)
+        out
     }
 }
 
@@ -743,7 +789,7 @@ mod avx2 {
 /// register): the same algorithms as the portable code.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{padded_len, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
+    use super::{padded_len, Lanes, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
     use std::arch::x86_64::*;
 
     /// [`super::exp_block`] on eight lanes.
@@ -879,50 +925,128 @@ mod avx512 {
         }
     }
 
-    /// [`super::sweep_body`]. Safety: AVX-512F and FMA present; `mat` holds `n` lines of
-    /// `padded_len(n)`, `inv_diag` and `b` at least `n` values, `acc` and `out` `padded_len(n)`.
-    #[allow(clippy::too_many_arguments)]
+    /// [`super::lanes_lower_solve`]. Safety: AVX-512F and FMA present; `factor` holds
+    /// `packed_row(n)` blocks, `inv_diag`, `b`, `acc` and `out` at least `n`.
     #[target_feature(enable = "avx512f,fma")]
-    pub(super) unsafe fn sweep(
-        mat: &[f64],
-        inv_diag: &[f64],
+    pub(super) unsafe fn lanes_lower_solve(
+        factor: &[Lanes],
+        inv_diag: &[Lanes],
         n: usize,
-        b: &[f64],
-        acc: &mut [f64],
-        out: &mut [f64],
-        forward: bool,
-    ) -> f64 {
-        let np = padded_len(n);
-        acc[..np].iter_mut().for_each(|a| *a = 0.0);
-        out[..np].iter_mut().for_each(|a| *a = 0.0);
-        for step in 0..n {
-            let i = if forward { step } else { n - 1 - step };
-            let x = (b[i] - acc[i]) * inv_diag[i];
-            out[i] = x;
-            let xs = _mm512_set1_pd(x);
-            let (start, end) = if forward {
-                (i / LANES * LANES, np)
-            } else {
-                (0, (i / LANES + 1) * LANES)
+        b: &[Lanes],
+        acc: &mut [Lanes],
+        out: &mut [Lanes],
+    ) -> Lanes {
+        let (f, a, o) = (factor.as_ptr(), acc.as_mut_ptr(), out.as_mut_ptr());
+        let mut sq = _mm512_setzero_pd();
+        for i in 0..n {
+            // SAFETY: i < n and every block is 64-byte aligned.
+            let x = unsafe {
+                let s = if i == 0 {
+                    _mm512_load_pd(b[i].0.as_ptr())
+                } else {
+                    _mm512_sub_pd(
+                        _mm512_load_pd(b[i].0.as_ptr()),
+                        _mm512_load_pd((*a.add(i)).0.as_ptr()),
+                    )
+                };
+                _mm512_mul_pd(s, _mm512_load_pd(inv_diag[i].0.as_ptr()))
             };
-            let mut at = start;
-            while at < end {
-                // SAFETY: line i and acc hold np values, at + 8 <= np.
+            sq = _mm512_fmadd_pd(x, x, sq);
+            // SAFETY: i < n <= out.len().
+            unsafe { _mm512_store_pd((*o.add(i)).0.as_mut_ptr(), x) };
+            for j in i + 1..n {
+                // SAFETY: packed_row(j) + i < packed_row(n) and j < n; the first update of
+                // acc[j] (at i = 0) writes instead of adding.
                 unsafe {
-                    let l = _mm512_loadu_pd(mat.as_ptr().add(i * np + at));
-                    let a = _mm512_loadu_pd(acc.as_ptr().add(at));
-                    _mm512_storeu_pd(acc.as_mut_ptr().add(at), _mm512_fmadd_pd(l, xs, a));
+                    let l = _mm512_load_pd((*f.add(super::packed_row(j) + i)).0.as_ptr());
+                    let p = (*a.add(j)).0.as_mut_ptr();
+                    let v = if i == 0 {
+                        _mm512_mul_pd(l, x)
+                    } else {
+                        _mm512_fmadd_pd(l, x, _mm512_load_pd(p))
+                    };
+                    _mm512_store_pd(p, v);
                 }
-                at += LANES;
             }
         }
-        let mut sq = _mm512_setzero_pd();
-        for at in (0..np).step_by(LANES) {
-            // SAFETY: out holds np values.
-            let o = unsafe { _mm512_loadu_pd(out.as_ptr().add(at)) };
-            sq = _mm512_fmadd_pd(o, o, sq);
+        let mut r = Lanes::default();
+        // SAFETY: r is a 64-byte aligned block.
+        unsafe { _mm512_store_pd(r.0.as_mut_ptr(), sq) };
+        r
+    }
+
+    /// [`super::lanes_lower_transposed_solve`]. Safety: as [`lanes_lower_solve`] with `v` for `b`.
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn lanes_lower_transposed_solve(
+        factor: &[Lanes],
+        inv_diag: &[Lanes],
+        n: usize,
+        v: &[Lanes],
+        acc: &mut [Lanes],
+        out: &mut [Lanes],
+    ) {
+        let (f, a, o) = (factor.as_ptr(), acc.as_mut_ptr(), out.as_mut_ptr());
+        for i in (0..n).rev() {
+            // SAFETY: i < n and every block is 64-byte aligned.
+            let x = unsafe {
+                let s = if i == n - 1 {
+                    _mm512_load_pd(v[i].0.as_ptr())
+                } else {
+                    _mm512_sub_pd(
+                        _mm512_load_pd(v[i].0.as_ptr()),
+                        _mm512_load_pd((*a.add(i)).0.as_ptr()),
+                    )
+                };
+                _mm512_mul_pd(s, _mm512_load_pd(inv_diag[i].0.as_ptr()))
+            };
+            // SAFETY: i < n <= out.len().
+            unsafe { _mm512_store_pd((*o.add(i)).0.as_mut_ptr(), x) };
+            let row = super::packed_row(i);
+            for j in 0..i {
+                // SAFETY: row + j < packed_row(n) and j < n; the first update of acc[j] (at
+                // i = n − 1) writes instead of adding.
+                unsafe {
+                    let l = _mm512_load_pd((*f.add(row + j)).0.as_ptr());
+                    let p = (*a.add(j)).0.as_mut_ptr();
+                    let u = if i == n - 1 {
+                        _mm512_mul_pd(l, x)
+                    } else {
+                        _mm512_fmadd_pd(l, x, _mm512_load_pd(p))
+                    };
+                    _mm512_store_pd(p, u);
+                }
+            }
         }
-        _mm512_reduce_add_pd(sq)
+    }
+
+    /// [`super::lanes_gradient_sums`]. Safety: AVX-512F and FMA present; `col`, `k`, `alpha`
+    /// and `w` hold at least `n` values.
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn lanes_gradient_sums(
+        col: &[f64],
+        n: usize,
+        x: f64,
+        k: &[Lanes],
+        alpha: &[Lanes],
+        w: &[Lanes],
+    ) -> (Lanes, Lanes) {
+        let (mut sa, mut sw) = (_mm512_setzero_pd(), _mm512_setzero_pd());
+        for i in 0..n {
+            let d = _mm512_set1_pd(x - col[i]);
+            // SAFETY: i < n and every block is 64-byte aligned.
+            unsafe {
+                let kd = _mm512_mul_pd(_mm512_load_pd(k[i].0.as_ptr()), d);
+                sa = _mm512_fmadd_pd(kd, _mm512_load_pd(alpha[i].0.as_ptr()), sa);
+                sw = _mm512_fmadd_pd(kd, _mm512_load_pd(w[i].0.as_ptr()), sw);
+            }
+        }
+        let (mut a, mut b) = (Lanes::default(), Lanes::default());
+        // SAFETY: both are 64-byte aligned blocks.
+        unsafe {
+            _mm512_store_pd(a.0.as_mut_ptr(), sa);
+            _mm512_store_pd(b.0.as_mut_ptr(), sw);
+        }
+        (a, b)
     }
 
     /// [`super::nearest`] (the same operations per distance, no FMA, so the same answer).
@@ -966,38 +1090,39 @@ mod avx512 {
         }
     }
 
-    /// [`super::gp_kernel_vector`]. Safety: AVX-512F and FMA present; `cols` holds `x.len()`
-    /// columns of `padded_len(n)`, `alpha` and `kv` at least `padded_len(n)` values.
+    /// [`super::lanes_kernel_vectors`]. Safety: AVX-512F and FMA present; `cols` holds
+    /// `x.len()` columns of `padded_len(n)`, `inv_len2` `x.len()` blocks, `alpha` and `kv` at
+    /// least `n`.
     #[target_feature(enable = "avx512f,fma")]
-    pub(super) unsafe fn gp_kernel_vector(
+    pub(super) unsafe fn lanes_kernel_vectors(
         cols: &[f64],
         n: usize,
         x: &[f64],
-        inv_len2: &[f64],
-        signal_var: f64,
-        alpha: &[f64],
-        kv: &mut [f64],
-    ) -> f64 {
+        inv_len2: &[Lanes],
+        signal_var: &Lanes,
+        alpha: &[Lanes],
+        kv: &mut [Lanes],
+    ) -> Lanes {
         let np = padded_len(n);
         let half = _mm512_set1_pd(-0.5);
-        let sv = _mm512_set1_pd(signal_var);
+        // SAFETY (all loads and stores): blocks are 64-byte aligned; i < n.
+        let sv = unsafe { _mm512_load_pd(signal_var.0.as_ptr()) };
         let mut mean = _mm512_setzero_pd();
-        for at in (0..np).step_by(LANES) {
+        for i in 0..n {
             let mut r = _mm512_setzero_pd();
             for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
-                // SAFETY: at + 8 <= np and column j has np values.
-                let c = unsafe { _mm512_loadu_pd(cols.as_ptr().add(j * np + at)) };
-                let d = _mm512_sub_pd(_mm512_set1_pd(*xj), c);
-                r = _mm512_fmadd_pd(_mm512_mul_pd(d, d), _mm512_set1_pd(*w), r);
+                let d = xj - cols[j * np + i];
+                let w = unsafe { _mm512_load_pd(w.0.as_ptr()) };
+                r = _mm512_fmadd_pd(_mm512_set1_pd(d * d), w, r);
             }
-            let e =
-                _mm512_maskz_mov_pd(live(at, n), _mm512_mul_pd(sv, exp8(_mm512_mul_pd(r, half))));
-            // SAFETY: alpha and kv hold np values.
-            let a = unsafe { _mm512_loadu_pd(alpha.as_ptr().add(at)) };
+            let e = _mm512_mul_pd(sv, exp8(_mm512_mul_pd(r, half)));
+            let a = unsafe { _mm512_load_pd(alpha[i].0.as_ptr()) };
             mean = _mm512_fmadd_pd(e, a, mean);
-            unsafe { _mm512_storeu_pd(kv.as_mut_ptr().add(at), e) };
+            unsafe { _mm512_store_pd(kv[i].0.as_mut_ptr(), e) };
         }
-        _mm512_reduce_add_pd(mean)
+        let mut out = Lanes::default();
+        unsafe { _mm512_store_pd(out.0.as_mut_ptr(), mean) };
+        out
     }
 }
 
@@ -1056,21 +1181,31 @@ mod tests {
         let v: Vec<f64> = (0..n).map(|_| rng.random_range(0.0..3.0)).collect();
         let m: Vec<f64> = (0..k).map(|_| rng.random_range(-0.5..0.5)).collect();
         let p: Vec<f64> = (0..k).map(|_| rng.random_range(0.5..4.0)).collect();
-        // A lower-triangular factor by column and by row, diagonal away from zero.
-        let (mut tri, mut tri_rows) = (vec![0.0; n * np], vec![0.0; n * np]);
-        let mut inv_diag = vec![0.0; np];
-        for c in 0..n {
-            for i in c..n {
-                let x = if i == c {
-                    2.0 + rng.random_range(0.0..1.0)
-                } else {
-                    0.3 * rng.random_range(-1.0..1.0)
-                };
-                tri[c * np + i] = x;
-                tri_rows[i * np + c] = x;
+        // Eight lower-triangular factors (one per lane), packed by row, diagonal away from zero.
+        let mut tri = vec![Lanes::default(); packed_row(n)];
+        let mut inv_diag = vec![Lanes::default(); n];
+        for i in 0..n {
+            for j in 0..=i {
+                for l in 0..LANES {
+                    tri[packed_row(i) + j].0[l] = if i == j {
+                        2.0 + rng.random_range(0.0..1.0)
+                    } else {
+                        0.3 * rng.random_range(-1.0..1.0)
+                    };
+                }
             }
-            inv_diag[c] = 1.0 / tri[c * np + c];
+            for l in 0..LANES {
+                inv_diag[i].0[l] = 1.0 / tri[packed_row(i) + i].0[l];
+            }
         }
+        let lanes = |len: usize, rng: &mut rand_chacha::ChaCha8Rng, lo: f64, hi: f64| {
+            (0..len)
+                .map(|_| Lanes(std::array::from_fn(|_| rng.random_range(lo..hi))))
+                .collect::<Vec<_>>()
+        };
+        let inv_len2 = lanes(k, &mut rng, 0.5, 4.0);
+        let alpha = lanes(n, &mut rng, -1.0, 1.0);
+        let sv = Lanes(std::array::from_fn(|l| 0.5 + l as f64 * 0.1));
         let run = || {
             let mut q = vec![0.0; np];
             let totals = se_kernel_pass(&cols, n, &m, &p, &b, &v, &mut q);
@@ -1086,16 +1221,24 @@ mod tests {
                 &mut f,
                 &mut g,
             );
-            let mut kv = vec![0.0; np];
-            let mean = gp_kernel_vector(&cols, n, &m, &p, 1.3, &b, &mut kv);
-            let (mut lo, mut up, mut acc) = (vec![0.0; np], vec![0.0; np], vec![0.0; np]);
-            let sq = lower_solve(&tri, &inv_diag, n, &kv, &mut acc, &mut lo);
-            lower_transposed_solve(&tri_rows, &inv_diag, n, &lo, &mut acc, &mut up);
-            let (sa, sw) = gradient_sums(&cols[2 * np..], n, 0.3, &kv, &b, &lo);
+            let mut kv = vec![Lanes::default(); n];
+            let mean = lanes_kernel_vectors(&cols, n, &m, &inv_len2, &sv, &alpha, &mut kv);
+            let (mut lo, mut up) = (vec![Lanes::default(); n], vec![Lanes::default(); n]);
+            let mut acc = vec![Lanes::default(); n];
+            let sq = lanes_lower_solve(&tri, &inv_diag, n, &kv, &mut acc, &mut lo);
+            lanes_lower_transposed_solve(&tri, &inv_diag, n, &lo, &mut acc, &mut up);
+            let (sa, sw) = lanes_gradient_sums(&cols[2 * np..], n, 0.3, &kv, &alpha, &lo);
             let near = nearest(&cols, n, &m, &p);
             let mut all = totals.to_vec();
-            all.extend(f.iter().chain(&g).chain(&kv).chain(&lo).chain(&up));
-            all.extend([mean, sq, sa, sw]);
+            all.extend(f.iter().chain(&g));
+            for x in kv
+                .iter()
+                .chain(&lo)
+                .chain(&up)
+                .chain([&mean, &sq, &sa, &sw])
+            {
+                all.extend(x.0);
+            }
             (all, near)
         };
         let mut results = Vec::new();
@@ -1143,44 +1286,44 @@ mod tests {
     }
 
     #[test]
-    fn triangular_solves_invert_the_factor() {
+    fn triangular_solves_invert_the_factor_in_every_lane() {
         let n = 19;
-        let np = padded_len(n);
-        let l = |i: usize, j: usize| -> f64 {
+        let l = |i: usize, j: usize, lane: usize| -> f64 {
             if j > i {
                 0.0
             } else if i == j {
-                2.0 + i as f64 * 0.1
+                2.0 + i as f64 * 0.1 + lane as f64 * 0.05
             } else {
-                ((i * 7 + j * 3) % 5) as f64 * 0.1 - 0.2
+                ((i * 7 + j * 3 + lane) % 5) as f64 * 0.1 - 0.2
             }
         };
-        let (mut cols, mut rows) = (vec![0.0; n * np], vec![0.0; n * np]);
-        let mut inv_diag = vec![0.0; np];
+        let mut packed = vec![Lanes::default(); packed_row(n)];
+        let mut inv_diag = vec![Lanes::default(); n];
         for i in 0..n {
             for j in 0..=i {
-                rows[i * np + j] = l(i, j);
-                cols[j * np + i] = l(i, j);
+                packed[packed_row(i) + j] = Lanes(std::array::from_fn(|g| l(i, j, g)));
             }
-            inv_diag[i] = 1.0 / l(i, i);
+            inv_diag[i] = Lanes(std::array::from_fn(|g| 1.0 / l(i, i, g)));
         }
-        let mut b = vec![0.0; np];
-        for (i, x) in b.iter_mut().enumerate().take(n) {
-            *x = (i as f64 * 0.7).cos();
+        let b: Vec<Lanes> = (0..n)
+            .map(|i| Lanes(std::array::from_fn(|g| (i as f64 * 0.7 + g as f64).cos())))
+            .collect();
+        let (mut v, mut w, mut acc) = (
+            vec![Lanes::default(); n],
+            vec![Lanes::default(); n],
+            vec![Lanes::default(); n],
+        );
+        let sq = lanes_lower_solve(&packed, &inv_diag, n, &b, &mut acc, &mut v);
+        lanes_lower_transposed_solve(&packed, &inv_diag, n, &v, &mut acc, &mut w);
+        for g in 0..LANES {
+            for i in 0..n {
+                let lv: f64 = (0..n).map(|j| l(i, j, g) * v[j].0[g]).sum();
+                assert!((lv - b[i].0[g]).abs() < 1e-13, "lane {g} row {i}: {lv}");
+                let ltw: f64 = (0..n).map(|j| l(j, i, g) * w[j].0[g]).sum();
+                assert!((ltw - v[i].0[g]).abs() < 1e-13, "lane {g} row {i}: {ltw}");
+            }
+            let want: f64 = v.iter().map(|x| x.0[g] * x.0[g]).sum();
+            assert!((sq.0[g] - want).abs() < 1e-13);
         }
-        let (mut v, mut acc) = (vec![0.0; np], vec![0.0; np]);
-        let sq = lower_solve(&cols, &inv_diag, n, &b, &mut acc, &mut v);
-        for i in 0..n {
-            let lv: f64 = (0..n).map(|j| l(i, j) * v[j]).sum();
-            assert!((lv - b[i]).abs() < 1e-13, "row {i}: {lv} vs {}", b[i]);
-        }
-        assert!((sq - v.iter().map(|x| x * x).sum::<f64>()).abs() < 1e-13);
-        let mut w = vec![0.0; np];
-        lower_transposed_solve(&rows, &inv_diag, n, &v, &mut acc, &mut w);
-        for i in 0..n {
-            let ltw: f64 = (0..n).map(|j| l(j, i) * w[j]).sum();
-            assert!((ltw - v[i]).abs() < 1e-13, "row {i}: {ltw} vs {}", v[i]);
-        }
-        assert!(w[n..].iter().chain(&v[n..]).all(|x| *x == 0.0));
     }
 }
