@@ -89,8 +89,38 @@ fn robot_states_and_actions(seed: u64) -> (Vec<[f64; 6]>, Vec<[f64; 3]>) {
     (states, actions)
 }
 
+/// What happens between two queries of a query-latency row.
+#[derive(Clone, Copy)]
+enum Between {
+    Nothing,
+    Evict,
+    Sleep,
+    SleepWarm,
+    EvictWarm,
+}
+
 fn learned_model_part(samples: usize) {
-    let (model, policy_config) = learned_robot_model();
+    let (model, mut policy_config) = learned_robot_model();
+    // `--gain-tolerance X`, `--query-initial-step X`: override the config's query search.
+    let args: Vec<String> = std::env::args().collect();
+    let arg = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
+            .map(|v| v.parse::<f64>().unwrap_or_else(|e| panic!("{name}: {e}")))
+    };
+    if let Some(x) = arg("--gain-tolerance") {
+        policy_config.search.gain_tolerance = x;
+    }
+    if let Some(x) = arg("--query-initial-step") {
+        policy_config.search.initial_step = x;
+    }
+    println!(
+        "query search: gain tolerance {}, initial step {}, gradient tolerance {}",
+        policy_config.search.gain_tolerance,
+        policy_config.search.initial_step,
+        policy_config.search.gradient_tolerance
+    );
     let policy = model
         .policy
         .as_ref()
@@ -152,11 +182,53 @@ fn learned_model_part(samples: usize) {
 
     // The query as the policy server answers it: episodes of 8 decisions along the run.
     let decisions = stages.len();
-    for (name, multi_start, budget) in [
-        ("config", policy_config.multi_start, policy_config.budget_us),
-        ("config, no budget", policy_config.multi_start, None),
-        ("multi-start, no budget", true, None),
+    // Between the queries of the "cold" rows, 16 MiB are written (the core's caches are
+    // evicted, as other processes do in the 0.5 s between the stack's queries); the "paced" row
+    // sleeps 2 ms between queries (the core idles, as the policy server's does).
+    let mut evict = vec![0u8; 16 << 20];
+    for (name, multi_start, budget, between) in [
+        (
+            "config",
+            policy_config.multi_start,
+            policy_config.budget_us,
+            Between::Nothing,
+        ),
+        (
+            "config, cold caches",
+            policy_config.multi_start,
+            policy_config.budget_us,
+            Between::Evict,
+        ),
+        (
+            "config, paced 2 ms",
+            policy_config.multi_start,
+            policy_config.budget_us,
+            Between::Sleep,
+        ),
+        (
+            "config, paced 2 ms, warmed",
+            policy_config.multi_start,
+            policy_config.budget_us,
+            Between::SleepWarm,
+        ),
+        (
+            "config, cold caches, warmed",
+            policy_config.multi_start,
+            policy_config.budget_us,
+            Between::EvictWarm,
+        ),
+        (
+            "config, no budget",
+            policy_config.multi_start,
+            None,
+            Between::Nothing,
+        ),
+        ("multi-start, no budget", true, None, Between::Nothing),
     ] {
+        let samples = match between {
+            Between::Nothing => samples,
+            _ => samples / 4,
+        };
         let config = pvi::controller::ControllerConfig {
             multi_start,
             budget_us: budget,
@@ -171,9 +243,24 @@ fn learned_model_part(samples: usize) {
         controller
             .set_model(model.clone())
             .unwrap_or_else(|e| panic!("{e}"));
+        // The reference: a thorough multi-start search from the answer (gradient tolerance
+        // 1e-9); the shortfall is how much Q the query left, in units of 1e-9.
+        let mut reference = pvi::policy::ActionSearch::new(
+            &model.dynamics,
+            policy.action_box.clone(),
+            pvi::policy::SearchConfig {
+                gradient_tolerance: 1e-9,
+                max_iterations: 100,
+                ..policy_config.search.clone()
+            },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mut best = [0.0; 3];
+        let mut shortfall = histogram();
         let (mut h, mut evals) = (histogram(), histogram());
         let mut out_of_time = 0;
         let mut action = [0.0; 3];
+        let mut last_state = [0.0; 6];
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for i in 0..samples {
             let step = i % decisions;
@@ -189,11 +276,44 @@ fn learned_model_part(samples: usize) {
                 rng.random_range(-0.02..0.02),
                 rng.random_range(-0.05..0.05),
             ];
+            match between {
+                Between::Nothing => {}
+                Between::Evict => {
+                    for (j, b) in evict.iter_mut().enumerate().step_by(64) {
+                        *b = b.wrapping_add(j as u8);
+                    }
+                    black_box(&evict);
+                }
+                Between::Sleep => std::thread::sleep(std::time::Duration::from_millis(2)),
+                Between::SleepWarm | Between::EvictWarm => {
+                    if matches!(between, Between::SleepWarm) {
+                        std::thread::sleep(std::time::Duration::from_millis(2));
+                    } else {
+                        for (j, b) in evict.iter_mut().enumerate().step_by(64) {
+                            *b = b.wrapping_add(j as u8);
+                        }
+                        black_box(&evict);
+                    }
+                    // As the policy server does when a query is due: warm up on the last
+                    // state, then poll for 100 µs.
+                    controller.warm_up(&last_state, step);
+                    let t = Instant::now();
+                    while t.elapsed() < std::time::Duration::from_micros(100) {
+                        std::hint::spin_loop();
+                    }
+                }
+            }
             let t = Instant::now();
             let d = controller.act(&s, step, &mut action);
+            last_state = s;
             h.record(t.elapsed().as_nanos() as u64).ok();
             evals.record(d.evaluations as u64).ok();
             out_of_time += usize::from(d.out_of_time);
+            let q = policy.action_value(&model.dynamics, step);
+            let r = reference.search(&q, &s, &[&action], &mut best);
+            shortfall
+                .record(((r.value - d.value).max(0.0) * 1e9) as u64 + 1)
+                .ok();
         }
         report(&format!("learned: query (Controller::act), {name}"), &h);
         println!(
@@ -202,6 +322,14 @@ fn learned_model_part(samples: usize) {
             evals.value_at_quantile(0.5),
             evals.value_at_quantile(0.9),
             evals.max()
+        );
+        println!(
+            "{:<44} p50={:.1e} p90={:.1e} p99={:.1e} max={:.1e}",
+            "  Q shortfall vs a thorough search",
+            (shortfall.value_at_quantile(0.5) - 1) as f64 * 1e-9,
+            (shortfall.value_at_quantile(0.9) - 1) as f64 * 1e-9,
+            (shortfall.value_at_quantile(0.99) - 1) as f64 * 1e-9,
+            (shortfall.max() - 1) as f64 * 1e-9
         );
     }
 }

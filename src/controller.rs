@@ -25,10 +25,18 @@ pub struct ControllerConfig {
     /// Compute budget of one query, µs, from the moment the state arrives: the search stops
     /// when it runs out and answers with the best action found (no limit when absent).
     pub budget_us: Option<f64>,
+    /// The policy server's warm-up, µs before a query is due (from the interval between the
+    /// plant's decisions): it evaluates `Q` once on the last state, so the query finds the
+    /// model in the cache, then polls for the query (busy) for up to twice this long before it
+    /// blocks again. None: it blocks until the query comes.
+    pub warm_up_us: Option<f64>,
 }
 
 /// Largest [`ControllerConfig::budget_us`], µs (one second).
 pub const MAX_BUDGET_US: f64 = 1e6;
+
+/// Largest [`ControllerConfig::warm_up_us`], µs (10 ms).
+pub const MAX_WARM_UP_US: f64 = 1e4;
 
 impl Default for ControllerConfig {
     fn default() -> Self {
@@ -39,6 +47,7 @@ impl Default for ControllerConfig {
             },
             multi_start: false,
             budget_us: None,
+            warm_up_us: None,
         }
     }
 }
@@ -145,6 +154,31 @@ impl Controller {
         self.has_last = false;
     }
 
+    /// Prepares for a query at decision `step` expected soon: looks up the nearest support
+    /// point of `state` (the last state seen, say) and evaluates `Q` and its gradient there at
+    /// the last action, so the query finds the model's data in the cache. Changes nothing
+    /// that [`Self::act`] answers; does nothing without a model. Allocation-free.
+    pub fn warm_up(&mut self, state: &[f64], step: usize) {
+        let Some(Loaded { model, search }) = self.loaded.as_mut() else {
+            return;
+        };
+        let Some(policy) = model.policy.as_ref() else {
+            return;
+        };
+        if state.len() != self.state_dim || state.iter().any(|v| !v.is_finite()) {
+            return;
+        }
+        let q = policy.action_value(&model.dynamics, step);
+        let warm = policy.plan.warm_start(step);
+        let stored = warm.action(warm.nearest_support(state));
+        let a = if self.has_last {
+            &self.last_action
+        } else {
+            stored
+        };
+        std::hint::black_box(search.touch(&q, state, a));
+    }
+
     /// Writes the action for `state` at decision `step` of the episode (from 0) into `out`
     /// (length = action dimension). A finite-horizon plan uses the step's own value function;
     /// a discounted plan ignores it.
@@ -193,18 +227,10 @@ impl Controller {
             let count = if self.has_last { 2 } else { 1 };
             search.search_within(&q, state, &warm[..count], out, deadline)
         } else {
-            // Climb from whichever warm start scores higher.
-            let mut start = stored;
-            let mut extra = 0;
-            if self.has_last {
-                extra = 2;
-                if search.value(&q, state, &self.last_action) > search.value(&q, state, stored) {
-                    start = &self.last_action;
-                }
-            }
-            let mut outcome = search.refine_within(&q, state, start, out, deadline);
-            outcome.evaluations += extra;
-            outcome
+            // Climb from whichever warm start scores higher (evaluated once, with its gradient).
+            let warm: [&[f64]; 2] = [stored, &self.last_action];
+            let count = if self.has_last { 2 } else { 1 };
+            search.refine_best_within(&q, state, &warm[..count], out, deadline)
         };
         if outcome.fell_back_to_safe || out.iter().any(|v| !v.is_finite()) {
             self.action_box.safe_action(out);

@@ -22,6 +22,9 @@ pub struct LbfgsOptions {
     pub initial_step: f64,
     /// Maximum number of halvings in one line search.
     pub max_backtracks: usize,
+    /// Converged when, with curvature information, the quasi-Newton step's predicted decrease
+    /// `−½ gᵀd` is at most `gain_tolerance · max(1, |f|)` (0: never).
+    pub gain_tolerance: f64,
 }
 
 impl Default for LbfgsOptions {
@@ -32,6 +35,7 @@ impl Default for LbfgsOptions {
             value_tolerance: 1e-10,
             initial_step: 1.0,
             max_backtracks: 30,
+            gain_tolerance: 0.0,
         }
     }
 }
@@ -51,6 +55,8 @@ pub enum StopReason {
     NonFiniteStart,
     /// The caller's stop condition (a compute budget) fired before another evaluation.
     Stopped,
+    /// The predicted decrease of the next step is below the gain tolerance.
+    GainTolerance,
 }
 
 /// Result of one minimisation: the objective at the returned point and how it ended.
@@ -138,7 +144,7 @@ impl BoundedLbfgs {
         lo: &[f64],
         hi: &[f64],
         options: &LbfgsOptions,
-        mut should_stop: S,
+        should_stop: S,
         mut f: F,
     ) -> LbfgsReport
     where
@@ -152,8 +158,62 @@ impl BoundedLbfgs {
         for i in 0..n {
             x[i] = x[i].clamp(lo[i], hi[i]);
         }
-        let mut value = f(x, &mut self.grad);
-        let mut evaluations = 1;
+        let value = f(x, &mut self.grad);
+        self.iterate(x, value, 1, lo, hi, options, should_stop, f)
+    }
+
+    /// [`Self::minimize_until`] from a point `x` (inside the box) already evaluated: `value`
+    /// and `grad` are `f` and its gradient there, not evaluated again. `pair`, the step
+    /// `x − x'` and gradient change `∇f(x) − ∇f(x')` from another evaluated point `x'`, seeds
+    /// the curvature memory when its curvature is positive (the first step is then a
+    /// quasi-Newton step instead of a capped steepest-descent one). The report counts the
+    /// evaluations made here.
+    #[allow(clippy::too_many_arguments)]
+    pub fn minimize_from<S, F>(
+        &mut self,
+        x: &mut [f64],
+        value: f64,
+        grad: &[f64],
+        pair: Option<(&[f64], &[f64])>,
+        lo: &[f64],
+        hi: &[f64],
+        options: &LbfgsOptions,
+        should_stop: S,
+        f: F,
+    ) -> LbfgsReport
+    where
+        S: FnMut() -> bool,
+        F: FnMut(&[f64], &mut [f64]) -> f64,
+    {
+        let n = self.dim;
+        debug_assert!(x.len() == n && grad.len() == n && lo.len() == n && hi.len() == n);
+        self.stored = 0;
+        self.head = 0;
+        self.grad.copy_from_slice(grad);
+        if let Some((s, y)) = pair {
+            self.remember(s, y);
+        }
+        self.iterate(x, value, 0, lo, hi, options, should_stop, f)
+    }
+
+    /// The iterations from `x`, where `f` is `value` and its gradient is in `self.grad`.
+    #[allow(clippy::too_many_arguments)]
+    fn iterate<S, F>(
+        &mut self,
+        x: &mut [f64],
+        mut value: f64,
+        mut evaluations: usize,
+        lo: &[f64],
+        hi: &[f64],
+        options: &LbfgsOptions,
+        mut should_stop: S,
+        mut f: F,
+    ) -> LbfgsReport
+    where
+        S: FnMut() -> bool,
+        F: FnMut(&[f64], &mut [f64]) -> f64,
+    {
+        let n = self.dim;
         if !value.is_finite() || self.grad.iter().any(|g| !g.is_finite()) {
             return LbfgsReport {
                 value,
@@ -178,6 +238,11 @@ impl BoundedLbfgs {
                 for i in 0..n {
                     self.direction[i] = -self.projected[i];
                 }
+            } else if self.stored > 0
+                && -0.5 * slope <= options.gain_tolerance * value.abs().max(1.0)
+            {
+                stop = StopReason::GainTolerance;
+                break;
             }
             // Without curvature information, cap the first step's size.
             let mut step = if self.stored == 0 {
@@ -326,18 +391,29 @@ impl BoundedLbfgs {
     fn remember_pair(&mut self, x: &[f64]) {
         let n = self.dim;
         let slot = self.head;
-        let mut sy = 0.0;
-        let mut ss = 0.0;
-        let mut yy = 0.0;
         for i in 0..n {
-            let s = self.x_trial[i] - x[i];
-            let y = self.grad_trial[i] - self.grad[i];
-            self.s_hist[slot * n + i] = s;
-            self.y_hist[slot * n + i] = y;
-            sy += s * y;
-            ss += s * s;
-            yy += y * y;
+            self.s_hist[slot * n + i] = self.x_trial[i] - x[i];
+            self.y_hist[slot * n + i] = self.grad_trial[i] - self.grad[i];
         }
+        self.accept_slot();
+    }
+
+    /// Stores the correction pair `(s, y)` when its curvature is positive.
+    fn remember(&mut self, s: &[f64], y: &[f64]) {
+        let n = self.dim;
+        let slot = self.head;
+        self.s_hist[slot * n..(slot + 1) * n].copy_from_slice(s);
+        self.y_hist[slot * n..(slot + 1) * n].copy_from_slice(y);
+        self.accept_slot();
+    }
+
+    /// Keeps the pair written at `head` when its curvature `sᵀy` is positive.
+    fn accept_slot(&mut self) {
+        let n = self.dim;
+        let slot = self.head;
+        let s = &self.s_hist[slot * n..(slot + 1) * n];
+        let y = &self.y_hist[slot * n..(slot + 1) * n];
+        let (sy, ss, yy) = (dot(s, y), dot(s, s), dot(y, y));
         if sy > 1e-12 * (ss * yy).sqrt() && sy > 0.0 {
             self.rho[slot] = 1.0 / sy;
             self.head = (self.head + 1) % self.memory;

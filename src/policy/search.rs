@@ -87,6 +87,9 @@ pub struct SearchConfig {
     /// Largest first step (normalised action units, the box is [−1, 1]); small for warm starts
     /// near the optimum, larger to leave a poor start quickly.
     pub initial_step: f64,
+    /// Also stop when the next quasi-Newton step is predicted to raise `Q` by at most this
+    /// times `max(1, |Q|)` (0: only the gradient tolerance and the iteration cap stop).
+    pub gain_tolerance: f64,
 }
 
 impl Default for SearchConfig {
@@ -98,6 +101,7 @@ impl Default for SearchConfig {
             halton_starts: 8,
             refine_best: 2,
             initial_step: 0.5,
+            gain_tolerance: 0.0,
         }
     }
 }
@@ -137,6 +141,10 @@ pub struct ActionSearch {
     a: Vec<f64>,
     grad: Vec<f64>,
     best_u: Vec<f64>,
+    /// Gradient of `Q` (normalised coordinates, negated) at each evaluated warm start, row-major.
+    start_grads: Vec<f64>,
+    /// Scratch for the curvature pair between two warm starts.
+    pair: Vec<f64>,
     /// Spread starts in normalised coordinates, row-major.
     spread_starts: Vec<f64>,
     /// Screening scratch: (value, start index) of every candidate.
@@ -195,6 +203,7 @@ impl ActionSearch {
                 value_tolerance: 1e-12,
                 initial_step: config.initial_step,
                 max_backtracks: 20,
+                gain_tolerance: config.gain_tolerance,
             },
             config,
             centre,
@@ -207,6 +216,8 @@ impl ActionSearch {
             a: vec![0.0; da],
             grad: vec![0.0; da],
             best_u: vec![0.0; da],
+            start_grads: vec![0.0; MAX_WARM_STARTS * da],
+            pair: vec![0.0; 2 * da],
             spread_starts,
             screened: Vec::with_capacity(candidate_count),
             candidates: vec![0.0; candidate_count * da],
@@ -222,6 +233,12 @@ impl ActionSearch {
     /// `Q(s, a)` through this search's workspace.
     pub fn value(&mut self, q: &ActionValue, s: &[f64], a: &[f64]) -> f64 {
         q.eval(s, a, &mut self.workspace)
+    }
+
+    /// `Q(s, a)` and its gradient through this search's workspace, discarded: brings what an
+    /// evaluation reads into the cache (nothing the next search returns depends on it).
+    pub fn touch(&mut self, q: &ActionValue, s: &[f64], a: &[f64]) -> f64 {
+        q.eval_with_gradient(s, a, &mut self.workspace, &mut self.grad)
     }
 
     /// Climbs `Q(s, ·)` from `start` and writes the action reached into `out`.
@@ -251,6 +268,114 @@ impl ActionSearch {
         }
         let (value, evaluations, out_of_time) = self.climb(q, s, deadline);
         self.finish(q, s, value, evaluations, out_of_time, out)
+    }
+
+    /// Evaluates `Q` and its gradient at each of `starts` (at most [`MAX_WARM_STARTS`], clamped
+    /// into the box), climbs from the best of them without evaluating it again, and writes the
+    /// action reached into `out`. With two or more starts the step and gradient change between
+    /// the best and the runner-up seed the climb's curvature (when positive), so its first step
+    /// is a quasi-Newton one. Stops at the deadline as [`Self::refine_within`] (the starts are
+    /// evaluated whatever the deadline).
+    pub fn refine_best_within(
+        &mut self,
+        q: &ActionValue,
+        s: &[f64],
+        starts: &[&[f64]],
+        out: &mut [f64],
+        deadline: Option<Instant>,
+    ) -> SearchOutcome {
+        let da = self.u.len();
+        let count = starts.len().clamp(1, MAX_WARM_STARTS);
+        let (mut best, mut second) = (
+            (f64::NEG_INFINITY, usize::MAX),
+            (f64::NEG_INFINITY, usize::MAX),
+        );
+        for (w, start) in starts.iter().take(count).enumerate() {
+            for i in 0..da {
+                let u = ((start[i] - self.centre[i]) / self.half[i]).clamp(-1.0, 1.0);
+                self.candidates[w * da + i] = u;
+                self.a[i] = self.centre[i] + self.half[i] * u;
+            }
+            let v = q.eval_with_gradient(s, &self.a, &mut self.workspace, &mut self.grad);
+            let g = &mut self.start_grads[w * da..(w + 1) * da];
+            for i in 0..da {
+                g[i] = -self.grad[i] * self.half[i];
+            }
+            let finite = v.is_finite() && g.iter().all(|x| x.is_finite());
+            let v = if finite { v } else { f64::NEG_INFINITY };
+            if v > best.0 || best.1 == usize::MAX {
+                second = best;
+                best = (v, w);
+            } else if v > second.0 || second.1 == usize::MAX {
+                second = (v, w);
+            }
+        }
+        let (b, evaluations) = (best.1, count);
+        if best.0 == f64::NEG_INFINITY {
+            self.u
+                .copy_from_slice(&self.candidates[b * da..(b + 1) * da]);
+            return self.finish(q, s, best.0, evaluations, false, out);
+        }
+        let has_pair = second.1 != usize::MAX && second.0 > f64::NEG_INFINITY;
+        if has_pair {
+            let r = second.1;
+            for i in 0..da {
+                self.pair[i] = self.candidates[b * da + i] - self.candidates[r * da + i];
+                self.pair[da + i] = self.start_grads[b * da + i] - self.start_grads[r * da + i];
+            }
+        }
+        self.u
+            .copy_from_slice(&self.candidates[b * da..(b + 1) * da]);
+        let Self {
+            lbfgs,
+            options,
+            workspace,
+            u,
+            u_lo,
+            u_hi,
+            a,
+            grad,
+            centre,
+            half,
+            start_grads,
+            pair,
+            ..
+        } = self;
+        let (ps, py) = pair.split_at(da);
+        let report = lbfgs.minimize_from(
+            u,
+            -best.0,
+            &start_grads[b * da..(b + 1) * da],
+            has_pair.then_some((ps, py)),
+            u_lo,
+            u_hi,
+            options,
+            || expired(deadline),
+            |u, g| {
+                for i in 0..u.len() {
+                    a[i] = centre[i] + half[i] * u[i];
+                }
+                let v = q.eval_with_gradient(s, a, workspace, grad);
+                for i in 0..u.len() {
+                    g[i] = -grad[i] * half[i];
+                }
+                -v
+            },
+        );
+        let value = if report.value.is_finite() {
+            -report.value
+        } else {
+            f64::NEG_INFINITY
+        };
+        let out_of_time = report.stop == StopReason::Stopped;
+        self.finish(
+            q,
+            s,
+            value,
+            evaluations + report.evaluations,
+            out_of_time,
+            out,
+        )
     }
 
     /// Screens the warm starts (at most [`MAX_WARM_STARTS`]) and the spread starts by `Q`,

@@ -51,6 +51,7 @@ fn check_search(key: &str, s: &SearchConfig) -> Result<(), ValidationError> {
     check_range(&k("gradient_tolerance"), s.gradient_tolerance, 0.0..=1e3)?;
     check_range(&k("halton_starts"), s.halton_starts, 0..=10_000)?;
     check_range(&k("refine_best"), s.refine_best, 0..=10_000)?;
+    check_range(&k("gain_tolerance"), s.gain_tolerance, 0.0..=1.0)?;
     check_range(
         &k("initial_step"),
         s.initial_step,
@@ -253,6 +254,13 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
             "policy.budget_us",
             budget,
             (Excluded(0.0), Included(crate::controller::MAX_BUDGET_US)),
+        )?;
+    }
+    if let Some(lead) = c.policy.warm_up_us {
+        check_range(
+            "policy.warm_up_us",
+            lead,
+            (Excluded(0.0), Included(crate::controller::MAX_WARM_UP_US)),
         )?;
     }
 

@@ -3,7 +3,7 @@
 //! queries, and records the compute time of every query in an HDR histogram.
 
 use super::StackError;
-use crate::controller::{ActionSource, Controller};
+use crate::controller::{ActionSource, Controller, MAX_WARM_UP_US};
 use crate::ipc::{
     cleanup_stale_nodes, ActionQuery, ActionReply, IpcNode, PeerEvent, PeerWatch, PolicyServerPort,
     ReplyStatus,
@@ -23,6 +23,60 @@ const PLANT_CHECK_EVERY: Duration = Duration::from_millis(200);
 
 /// How long a server that lost its plant waits for another process cleaning up the dead node.
 const CLEANUP_WAIT: Duration = Duration::from_millis(500);
+
+/// When the plant's next query is due, from the arrival times of consecutive decisions, and
+/// the last state (for the warm-up before it).
+#[derive(Debug)]
+struct QueryClock {
+    /// Arrival, episode and step of the last query.
+    last: Option<(Instant, u32, u32)>,
+    /// Interval between the last two consecutive decisions of an episode.
+    period: Option<Duration>,
+    /// Decisions per episode: no decision follows the last one before the learner's step.
+    decisions: u32,
+    state: Vec<f64>,
+    /// The warm-up for the next query has been done.
+    warmed: bool,
+}
+
+impl QueryClock {
+    fn new(decisions: u32, state_dim: usize) -> Self {
+        Self {
+            last: None,
+            period: None,
+            decisions,
+            state: vec![0.0; state_dim],
+            warmed: true,
+        }
+    }
+
+    /// A query arrived at `at`.
+    fn saw(&mut self, at: Instant, query: &ActionQuery) {
+        if let Some((t, episode, step)) = self.last {
+            if episode == query.episode && Some(query.step) == step.checked_add(1) {
+                self.period = Some(at.saturating_duration_since(t));
+            }
+        }
+        self.last = Some((at, query.episode, query.step));
+        let state = query.state();
+        self.warmed = state.len() != self.state.len();
+        if !self.warmed {
+            self.state.copy_from_slice(state);
+        }
+    }
+
+    /// When to warm up for the next decision (`lead` before it is due) and its step, if it
+    /// belongs to the same episode and not done yet.
+    fn warm_up_at(&self, lead: Duration) -> Option<(Instant, usize)> {
+        let (t, _, step) = self.last?;
+        let next = step.checked_add(1)?;
+        if self.warmed || next >= self.decisions {
+            return None;
+        }
+        let due = t + self.period?;
+        Some((due.checked_sub(lead).unwrap_or(due), next as usize))
+    }
+}
 
 /// Follows the plant on the query board and tells when the server must renew its boards.
 #[derive(Debug)]
@@ -134,8 +188,45 @@ pub struct PolicyReport {
     /// found by then.
     #[serde(default)]
     pub out_of_time: u64,
+    /// Warm-ups before a due query (`policy.warm_up_us`), and how many of them the query
+    /// followed while the server polled.
+    #[serde(default)]
+    pub warm_ups: u64,
+    /// Queries received while polling after a warm-up.
+    #[serde(default)]
+    pub polled_queries: u64,
+    /// Evaluations of `Q` per query answered by the policy (not exploring): median and maximum.
+    #[serde(default)]
+    pub evaluations_p50: u64,
+    /// See [`Self::evaluations_p50`].
+    #[serde(default)]
+    pub evaluations_max: u64,
     /// Compute time of every query, ns.
     pub compute: LatencySummary,
+}
+
+/// Counts of small integers (evaluations per query), without allocating per record.
+#[derive(Debug)]
+struct Counts([u64; 64]);
+
+impl Counts {
+    fn record(&mut self, v: usize) {
+        self.0[v.min(63)] += 1;
+    }
+
+    /// (median, maximum), 0 when empty.
+    fn p50_max(&self) -> (u64, u64) {
+        let total: u64 = self.0.iter().sum();
+        let (mut seen, mut p50) = (0, None);
+        for (v, c) in self.0.iter().enumerate() {
+            seen += c;
+            if p50.is_none() && total > 0 && 2 * seen >= total {
+                p50 = Some(v as u64);
+            }
+        }
+        let max = self.0.iter().rposition(|c| *c > 0).unwrap_or(0) as u64;
+        (p50.unwrap_or(0), max)
+    }
 }
 
 /// Serves queries until `stop` is set; writes `policy-compute.hgrm`, `policy-compute.hlog`
@@ -177,8 +268,13 @@ pub fn run_policy_server(
         models_refused: 0,
         plant_losses: 0,
         out_of_time: 0,
+        warm_ups: 0,
+        polled_queries: 0,
+        evaluations_p50: 0,
+        evaluations_max: 0,
         compute: LatencySummary::default(),
     };
+    let mut evaluations = Counts([0; 64]);
     let mut version = 0u64;
     // A restarted server picks up the latest model from disk until the learner publishes.
     let on_disk = run_dir.file(RunFile::Model);
@@ -227,11 +323,48 @@ pub fn run_policy_server(
         );
         Ok(())
     };
+    let warm_up = config
+        .policy
+        .warm_up_us
+        .map(|us| Duration::from_secs_f64(us.clamp(0.0, MAX_WARM_UP_US) * 1e-6));
+    let mut clock = QueryClock::new(
+        u32::try_from(task.decisions).unwrap_or(u32::MAX),
+        task.state_dim(),
+    );
+    if let Some(lead) = warm_up {
+        println!("policy: warming up {lead:?} before each due decision");
+    }
     while !stop.load(Ordering::Relaxed) {
         install(&mut controller, &mut version, &mut report)?;
-        let query = match port.wait_query(Some(Instant::now() + IDLE_WAIT)) {
+        let now = Instant::now();
+        let due =
+            warm_up.and_then(|lead| clock.warm_up_at(lead).map(|(at, step)| (at, step, lead)));
+        let wait_end = match due {
+            Some((at, _, _)) if at < now + IDLE_WAIT => at.max(now),
+            _ => now + IDLE_WAIT,
+        };
+        let mut received = port.wait_query(Some(wait_end));
+        if let (Ok(None), Some((at, step, lead))) = (&received, due) {
+            if Instant::now() >= at {
+                // A query is due: bring the model into the cache, then poll for the query
+                // instead of sleeping through the wake-up.
+                clock.warmed = true;
+                report.warm_ups += 1;
+                controller.warm_up(&clock.state, step);
+                let end = Instant::now() + 2 * lead;
+                received = loop {
+                    match port.try_receive_query() {
+                        Ok(None) if Instant::now() < end => std::hint::spin_loop(),
+                        other => break other,
+                    }
+                };
+                report.polled_queries += u64::from(matches!(received, Ok(Some(_))));
+            }
+        }
+        let query = match received {
             Ok(Some(query)) => {
                 plant.saw_query(&query);
+                clock.saw(Instant::now(), &query);
                 query
             }
             Ok(None) => {
@@ -288,7 +421,7 @@ pub fn run_policy_server(
         match decision.source {
             ActionSource::Exploration => report.exploring += 1,
             ActionSource::Safe => report.safe_fallbacks += 1,
-            ActionSource::Policy => {}
+            ActionSource::Policy => evaluations.record(decision.evaluations),
         }
         if last_report.elapsed() >= report_every {
             if recorder.interval_summary().count > 0 {
@@ -300,6 +433,7 @@ pub fn run_policy_server(
     }
     report.skipped_queries = port.skipped_queries();
     report.compute = recorder.summary();
+    (report.evaluations_p50, report.evaluations_max) = evaluations.p50_max();
     println!("policy: compute over the run: {}", report.compute);
     run_dir.write_histogram(
         &mut recorder,
@@ -308,4 +442,36 @@ pub fn run_policy_server(
     )?;
     run_dir.write_json(RunFile::PolicySummary, &report)?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_clock_warms_up_before_the_next_decision_of_an_episode() {
+        let lead = Duration::from_micros(300);
+        let mut clock = QueryClock::new(3, 2);
+        let q = |episode, step| {
+            ActionQuery::new(0, &[0.5, -0.5])
+                .unwrap()
+                .with_position(episode, step)
+        };
+        let t0 = Instant::now();
+        clock.saw(t0, &q(0, 0));
+        assert_eq!(clock.warm_up_at(lead), None, "no period yet");
+        let period = Duration::from_millis(500);
+        clock.saw(t0 + period, &q(0, 1));
+        assert_eq!(clock.warm_up_at(lead), Some((t0 + 2 * period - lead, 2)));
+        assert_eq!(clock.state, [0.5, -0.5]);
+        clock.warmed = true;
+        assert_eq!(clock.warm_up_at(lead), None, "done once");
+        // The episode's last decision: the next query comes after the learner's step.
+        clock.saw(t0 + 2 * period, &q(0, 2));
+        assert_eq!(clock.warm_up_at(lead), None);
+        // A probe or a new episode does not set the period.
+        clock.saw(t0 + 3 * period, &q(1, 0));
+        clock.saw(t0 + 4 * period, &q(1, crate::stack::PROBE_STEP));
+        assert_eq!(clock.warm_up_at(lead), None);
+    }
 }
