@@ -18,7 +18,7 @@
 //! - `echo` ([`bare_compute`], the default): the state is sent back as the action;
 //! - `busy:N` (`--compute-ns N`): busy-waits N ns, then echoes;
 //! - `policy` (`--policy`): the real policy computation, as the policy server does it
-//!   ([`policy_compute`]): a [`Controller`] holding `pvi::synthetic::robot_model(30, 250, 1)`
+//!   ([`policy_compute`], `pvi latency`'s [`Responder`]): a `Controller` holding `pvi::synthetic::robot_model(30, 250, 1)`
 //!   answers with `Controller::act` (reset at step 0 of each trajectory) and `ActionReply::new`;
 //!   `--multi-start` uses `ControllerConfig::multi_start = true` (screens the warm and spread
 //!   starts, as the robot task configuration does).
@@ -56,7 +56,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ServiceName;
-use pvi::controller::{ActionSource, Controller, ControllerConfig, Decision};
+use pvi::controller::ControllerConfig;
 use pvi::ipc::services::{open_wake_listener, open_wake_notifier};
 use pvi::ipc::wait::{wait_until, DEFAULT_SPIN_NS};
 use pvi::ipc::Svc;
@@ -64,6 +64,7 @@ use pvi::ipc::{
     ActionQuery, ActionReply, Iceoryx2Error, IpcConfig, IpcError, IpcNode, PayloadError,
     PolicyClientPort, PolicyServerPort, ReplyStatus, WaitStrategy, MAX_ACTION_DIM,
 };
+use pvi::stack::latency_probe::{reply_or_safe, Responder};
 use pvi::synthetic::WHEEL_RPM_LIMIT;
 
 type BoxError = Box<dyn std::error::Error>;
@@ -155,16 +156,7 @@ fn trajectory_query(i: u64) -> Result<ActionQuery, PayloadError> {
 /// The bare server computation: echoes the state (up to the action capacity) as the action.
 fn bare_compute(q: &ActionQuery) -> ActionReply {
     let s = q.state();
-    let a = &s[..s.len().min(MAX_ACTION_DIM)];
-    ActionReply::new(q.seq, a, ReplyStatus::Ok, 1).unwrap_or_else(|_| fallback_reply(q.seq))
-}
-
-/// The reply sent when a computation produced nothing usable.
-fn fallback_reply(seq: u64) -> ActionReply {
-    match ActionReply::new(seq, &[0.0], ReplyStatus::FallbackSafe, 0) {
-        Ok(r) => r,
-        Err(_) => unreachable!("a constant finite action is valid"),
-    }
+    reply_or_safe(q.seq, &s[..s.len().min(MAX_ACTION_DIM)], ReplyStatus::Ok, 1)
 }
 
 /// Busy-waits `ns` nanoseconds, then runs [`bare_compute`] (a stand-in for a policy search).
@@ -178,64 +170,23 @@ fn spinning_compute(ns: u64) -> impl FnMut(&ActionQuery) -> ActionReply {
     }
 }
 
-/// The real policy computation, as `pvi::stack::policy_server` answers a query: a
-/// [`Controller`] with the robot-sized synthetic model (30 transitions, 6 GP inputs, 250
-/// support points; 3-D pose, 3 wheel speeds in ±3000 rpm), reset at step 0 of a trajectory,
-/// then `Controller::act` and `ActionReply::new`.
-struct PolicyWork {
-    controller: Controller,
-    action: Vec<f64>,
-    version: u64,
+/// The real policy computation, as `pvi latency`'s server answers a query
+/// ([`Responder::policy`]: `Controller::act`, reset at step 0 of a trajectory, and the reply)
+/// with the robot-sized synthetic model (30 transitions, 6 GP inputs, 250 support points; 3-D
+/// pose, 3 wheel speeds in ±3000 rpm). Builds the model (a GP fit: done before the server
+/// reports ready).
+fn policy_work(multi_start: bool) -> Result<Responder, BoxError> {
+    let config = ControllerConfig {
+        multi_start,
+        ..Default::default()
+    };
+    Responder::new(pvi::synthetic::robot_model(30, 250, 1), config, 7).map_err(|e| e as BoxError)
 }
 
-impl PolicyWork {
-    /// Builds the model (a GP fit: done before the server reports ready) and the controller.
-    fn new(multi_start: bool) -> Result<Self, BoxError> {
-        let model = pvi::synthetic::robot_model(30, 250, 1);
-        let version = model.version;
-        let action_box = model
-            .policy
-            .as_ref()
-            .ok_or("the synthetic model has no policy")?
-            .action_box
-            .clone();
-        let action = vec![0.0; action_box.dim()];
-        let config = ControllerConfig {
-            multi_start,
-            ..Default::default()
-        };
-        let mut controller = Controller::new(3, action_box, config, 7);
-        controller.set_model(model)?;
-        Ok(Self {
-            controller,
-            action,
-            version,
-        })
-    }
-
-    /// The reply to `q`, and how the controller got it.
-    fn answer(&mut self, q: &ActionQuery) -> (ActionReply, Decision) {
-        if q.step == 0 {
-            self.controller.reset_episode();
-        }
-        let decision = self
-            .controller
-            .act(q.state(), q.step as usize, &mut self.action);
-        let status = match decision.source {
-            ActionSource::Policy => ReplyStatus::Ok,
-            ActionSource::Exploration => ReplyStatus::Exploring,
-            ActionSource::Safe => ReplyStatus::FallbackSafe,
-        };
-        let reply = ActionReply::new(q.seq, &self.action, status, self.version)
-            .unwrap_or_else(|_| fallback_reply(q.seq));
-        (reply, decision)
-    }
-}
-
-/// The server's closure for [`Work::Policy`] (see [`PolicyWork`]).
+/// The server's closure for [`Work::Policy`] (see [`policy_work`]).
 fn policy_compute(multi_start: bool) -> Result<impl FnMut(&ActionQuery) -> ActionReply, BoxError> {
-    let mut work = PolicyWork::new(multi_start)?;
-    Ok(move |q: &ActionQuery| work.answer(q).0)
+    let mut work = policy_work(multi_start)?;
+    Ok(move |q: &ActionQuery| work.policy(q).0)
 }
 
 /// Whether a reply is what `work` must produce: status `Ok`, and for the policy a finite
@@ -1078,12 +1029,12 @@ struct InProcess {
     bad: u64,
 }
 
-/// Times [`PolicyWork::answer`] in this process over the same trajectory as the plant sends
+/// Times [`Responder::policy`] in this process over the same trajectory as the plant sends
 /// (warm-up, then `queries`): `paced` sleeps until each tick like the plant does (the server
 /// core idles between queries, as with a blocking server), otherwise back to back (hot caches,
 /// no idling).
 fn run_in_process(args: &Args, multi_start: bool, paced: bool) -> Result<InProcess, BoxError> {
-    let mut work = PolicyWork::new(multi_start)?;
+    let mut work = policy_work(multi_start)?;
     let mut compute = histogram()?;
     let mut evaluations = Histogram::<u64>::new_with_bounds(1, 1_000_000, 3)?;
     let mut bad = 0;
@@ -1100,7 +1051,7 @@ fn run_in_process(args: &Args, multi_start: bool, paced: bool) -> Result<InProce
         let mut q = trajectory_query(i)?;
         q.seq = i + 1;
         let t0 = Instant::now();
-        let (reply, decision) = work.answer(&q);
+        let (reply, decision) = work.policy(&q);
         let dt = t0.elapsed().as_nanos() as u64;
         std::hint::black_box(&reply);
         if i < args.warmup {

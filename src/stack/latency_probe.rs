@@ -8,7 +8,7 @@
 //! `episode` is answered by the controller as the policy server does. Both kinds cross the same
 //! processes, boards, wake-ups and wait strategy, so their difference is what the policy adds.
 
-use crate::controller::{ActionSource, Controller};
+use crate::controller::{ActionSource, Controller, ControllerConfig, Decision};
 use crate::ipc::{
     cleanup_stale_nodes, ActionQuery, ActionReply, IpcConfig, IpcNode, PolicyClientPort,
     ReplyStatus, WaitStrategy,
@@ -95,6 +95,67 @@ fn probe_states(model: &LearnedModel) -> Result<Vec<Vec<f64>>, BoxError> {
         .collect())
 }
 
+/// The probe server's two answers: the bare echo and the policy's, as the policy server gives
+/// it (also used by `bench/ipc_roundtrip.rs`). Allocation-free per query.
+pub struct Responder {
+    controller: Controller,
+    action: Vec<f64>,
+    version: u64,
+}
+
+impl Responder {
+    /// A responder with `model` (it must have a policy) and the policy settings `config`.
+    pub fn new(model: LearnedModel, config: ControllerConfig, seed: u64) -> Result<Self, BoxError> {
+        let version = model.version;
+        let policy = model.policy.as_ref().ok_or("the model has no policy")?;
+        let action_box = policy.action_box.clone();
+        let state_dim = policy.plan.stages().first().map_or(0, |v| v.state_dim());
+        let action = vec![0.0; action_box.dim()];
+        let mut controller = Controller::new(state_dim, action_box, config, seed);
+        controller.set_model(model)?;
+        Ok(Self {
+            controller,
+            action,
+            version,
+        })
+    }
+
+    /// The echo: the last action sent (the payload of a policy reply), status `Ok`.
+    pub fn echo(&self, q: &ActionQuery) -> ActionReply {
+        self.reply(q.seq, ReplyStatus::Ok)
+    }
+
+    /// The policy's answer, as the policy server gives it (a new episode at step 0, then
+    /// `Controller::act`), and what the controller did.
+    pub fn policy(&mut self, q: &ActionQuery) -> (ActionReply, Decision) {
+        if q.step == 0 {
+            self.controller.reset_episode();
+        }
+        let decision = self
+            .controller
+            .act(q.state(), q.step as usize, &mut self.action);
+        let status = match decision.source {
+            ActionSource::Policy => ReplyStatus::Ok,
+            ActionSource::Exploration => ReplyStatus::Exploring,
+            ActionSource::Safe => ReplyStatus::FallbackSafe,
+        };
+        (self.reply(q.seq, status), decision)
+    }
+
+    fn reply(&self, seq: u64, status: ReplyStatus) -> ActionReply {
+        reply_or_safe(seq, &self.action, status, self.version)
+    }
+}
+
+/// The reply `(seq, action, status, version)`, or the safe fallback (a zero action) if
+/// `action` cannot be sent (not finite, or too long).
+pub fn reply_or_safe(seq: u64, action: &[f64], status: ReplyStatus, version: u64) -> ActionReply {
+    ActionReply::new(seq, action, status, version).unwrap_or_else(|_| {
+        ActionReply::new(seq, &[0.0], ReplyStatus::FallbackSafe, version)
+            .unwrap_or_else(|_| unreachable!("a constant finite action is valid"))
+    })
+}
+
 /// Server side: serves the policy boards under `prefix` until stdin closes (the probe's
 /// child process). Prints `READY` once the boards are announced.
 pub fn serve(
@@ -104,13 +165,7 @@ pub fn serve(
     wait: WaitStrategy,
 ) -> Result<(), BoxError> {
     let ProbeModel { model, .. } = probe_model(config, run_dir)?;
-    let version = model.version;
-    let policy = model.policy.as_ref().ok_or("the model has no policy")?;
-    let action_box = policy.action_box.clone();
-    let state_dim = policy.plan.stages().first().map_or(0, |v| v.state_dim());
-    let mut action = vec![0.0; action_box.dim()];
-    let mut controller = Controller::new(state_dim, action_box, config.policy.clone(), SEED);
-    controller.set_model(model)?;
+    let mut responder = Responder::new(model, config.policy.clone(), SEED)?;
     let node = IpcNode::new(
         &IpcConfig::with_prefix(prefix).with_wait(wait),
         "latency-server",
@@ -128,23 +183,11 @@ pub fn serve(
     println!("READY");
     std::io::stdout().flush()?;
     let mut answer = |q: &ActionQuery| -> ActionReply {
-        let status = if q.episode.is_multiple_of(2) {
-            ReplyStatus::Ok
+        if q.episode.is_multiple_of(2) {
+            responder.echo(q)
         } else {
-            if q.step == 0 {
-                controller.reset_episode();
-            }
-            let decision = controller.act(q.state(), q.step as usize, &mut action);
-            match decision.source {
-                ActionSource::Policy => ReplyStatus::Ok,
-                ActionSource::Exploration => ReplyStatus::Exploring,
-                ActionSource::Safe => ReplyStatus::FallbackSafe,
-            }
-        };
-        ActionReply::new(q.seq, &action, status, version).unwrap_or_else(|_| {
-            ActionReply::new(q.seq, &[0.0], ReplyStatus::FallbackSafe, version)
-                .unwrap_or_else(|_| unreachable!("a constant finite action is valid"))
-        })
+            responder.policy(q).0
+        }
     };
     while !stop.load(Ordering::Relaxed) {
         port.serve(
