@@ -498,6 +498,87 @@ mod tests {
     }
 
     #[test]
+    fn a_start_already_evaluated_is_not_evaluated_again_and_a_seeded_pair_steps_at_once() {
+        // A quadratic with curvature 4 and 1: from a pair on it, the first quasi-Newton step
+        // is a secant step, not a capped steepest descent.
+        let quad = |x: &[f64], g: &mut [f64]| {
+            g[0] = 4.0 * (x[0] - 0.3);
+            g[1] = x[1] + 0.2;
+            2.0 * (x[0] - 0.3).powi(2) + 0.5 * (x[1] + 0.2).powi(2)
+        };
+        let (lo, hi) = ([-1.0, -1.0], [1.0, 1.0]);
+        let options = LbfgsOptions {
+            gradient_tolerance: 1e-10,
+            value_tolerance: 0.0,
+            initial_step: 1e-3,
+            ..Default::default()
+        };
+        let (mut g0, mut g1) = ([0.0; 2], [0.0; 2]);
+        let x0 = [0.9, 0.8];
+        let x1 = [0.8, 0.7];
+        let v0 = quad(&x0, &mut g0);
+        quad(&x1, &mut g1);
+        let pair_s = [x0[0] - x1[0], x0[1] - x1[1]];
+        let pair_y = [g0[0] - g1[0], g0[1] - g1[1]];
+        let calls = std::cell::Cell::new(0usize);
+        let counted = |x: &[f64], g: &mut [f64]| {
+            calls.set(calls.get() + 1);
+            quad(x, g)
+        };
+        let mut opt = BoundedLbfgs::new(2, 4);
+        let mut x = x0;
+        let seeded = opt.minimize_from(
+            &mut x,
+            v0,
+            &g0,
+            Some((&pair_s, &pair_y)),
+            &lo,
+            &hi,
+            &options,
+            || false,
+            counted,
+        );
+        assert_eq!(
+            seeded.evaluations,
+            calls.get(),
+            "only new evaluations count"
+        );
+        assert!(
+            (x[0] - 0.3).abs() < 1e-8 && (x[1] + 0.2).abs() < 1e-8,
+            "{x:?}"
+        );
+        // Without the pair the first step is capped at 1e-3: many more evaluations.
+        let mut x = x0;
+        let plain = opt.minimize(&mut x, &lo, &hi, &options, quad);
+        assert!(
+            seeded.evaluations < plain.evaluations,
+            "{seeded:?} {plain:?}"
+        );
+        // The gain tolerance stops once the next step would gain less than it (× max(1, |f|)).
+        let mut x = x0;
+        let lazy = LbfgsOptions {
+            gain_tolerance: 1e-6,
+            ..options
+        };
+        let report = opt.minimize_from(
+            &mut x,
+            v0,
+            &g0,
+            Some((&pair_s, &pair_y)),
+            &lo,
+            &hi,
+            &lazy,
+            || false,
+            quad,
+        );
+        assert!(report.value <= 1e-5, "{report:?}");
+        assert!(
+            report.evaluations <= seeded.evaluations,
+            "{report:?} {seeded:?}"
+        );
+    }
+
+    #[test]
     fn stops_on_an_active_bound_with_the_kkt_sign() {
         // Minimum of the unconstrained quadratic is at (2, -3); the box cuts it to (1, -1).
         let quad = |x: &[f64], g: &mut [f64]| {

@@ -81,6 +81,8 @@ fn the_controller_does_not_allocate_once_a_model_is_installed() {
                     controller.reset_episode();
                 }
                 let s = [(i % 100) as f64 / 100.0, 0.02, -0.01];
+                // The policy server's warm-up before a due query allocates nothing either.
+                controller.warm_up(&s, i % 100);
                 let d = controller.act(&s, i % 100, &mut action);
                 sources_ok &=
                     d.source == ActionSource::Policy && action.iter().all(|a| a.is_finite());

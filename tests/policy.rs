@@ -514,3 +514,69 @@ fn the_vectorised_q_matches_the_scalar_code_on_a_learned_robot_model() {
         }
     }
 }
+
+/// The query's climb from the better of two evaluated warm starts: no worse than either start
+/// and as good as a plain climb from the better one (to the search's tolerance); with a gain
+/// tolerance, as good to that tolerance, in fewer evaluations somewhere.
+#[test]
+fn refining_the_better_of_two_warm_starts_climbs_as_far_as_a_plain_climb() {
+    let model = robot_model(30, 250, 5);
+    let policy = model.policy.as_ref().unwrap();
+    let q = model.action_value(0).unwrap();
+    let config = SearchConfig {
+        gradient_tolerance: 1e-7,
+        ..SearchConfig::default()
+    };
+    let mut search =
+        ActionSearch::new(&model.dynamics, policy.action_box.clone(), config.clone()).unwrap();
+    let mut lazy = ActionSearch::new(
+        &model.dynamics,
+        policy.action_box.clone(),
+        SearchConfig {
+            gain_tolerance: 1e-6,
+            ..config
+        },
+    )
+    .unwrap();
+    let (mut a, mut b) = ([0.0; 3], [0.0; 3]);
+    let (mut fewer, mut cases) = (0, 0);
+    for (s, first, second) in [
+        (
+            [0.1, 0.0, 0.0],
+            [1500.0, -1500.0, 0.0],
+            [1400.0, -1300.0, 100.0],
+        ),
+        (
+            [0.5, 0.05, -0.05],
+            [-500.0, 800.0, 200.0],
+            [2500.0, 0.0, -2500.0],
+        ),
+        ([0.9, -0.05, 0.02], [0.0, 0.0, 0.0], [300.0, -300.0, 10.0]),
+    ] {
+        let (v1, v2) = (search.value(&q, &s, &first), search.value(&q, &s, &second));
+        let better = if v2 > v1 { second } else { first };
+        let plain = search.refine(&q, &s, &better, &mut a);
+        let both = search.refine_best_within(&q, &s, &[&first, &second], &mut b, None);
+        assert!(both.value >= v1.max(v2), "{s:?}: {both:?} below a start");
+        assert!(
+            (both.value - plain.value).abs() <= 1e-6 * plain.value.abs().max(1.0),
+            "{s:?}: from both starts {both:?}, plain climb {plain:?}"
+        );
+        let quick = lazy.refine_best_within(&q, &s, &[&first, &second], &mut b, None);
+        assert!(quick.value >= v1.max(v2));
+        assert!(
+            both.value - quick.value <= 1e-4 * both.value.abs().max(1.0),
+            "{s:?}: gain tolerance left {} of Q",
+            both.value - quick.value
+        );
+        assert!(b
+            .iter()
+            .all(|x| x.is_finite() && x.abs() <= WHEEL_RPM_LIMIT));
+        fewer += usize::from(quick.evaluations < both.evaluations);
+        cases += 1;
+    }
+    assert!(
+        fewer > 0,
+        "the gain tolerance never saved an evaluation in {cases} cases"
+    );
+}
