@@ -22,6 +22,9 @@ pub struct LbfgsOptions {
     pub initial_step: f64,
     /// Maximum number of halvings in one line search.
     pub max_backtracks: usize,
+    /// Converged when, with curvature information, the quasi-Newton step's predicted decrease
+    /// `−½ gᵀd` is at most `gain_tolerance · max(1, |f|)` (0: never).
+    pub gain_tolerance: f64,
 }
 
 impl Default for LbfgsOptions {
@@ -32,6 +35,7 @@ impl Default for LbfgsOptions {
             value_tolerance: 1e-10,
             initial_step: 1.0,
             max_backtracks: 30,
+            gain_tolerance: 0.0,
         }
     }
 }
@@ -51,6 +55,8 @@ pub enum StopReason {
     NonFiniteStart,
     /// The caller's stop condition (a compute budget) fired before another evaluation.
     Stopped,
+    /// The predicted decrease of the next step is below the gain tolerance.
+    GainTolerance,
 }
 
 /// Result of one minimisation: the objective at the returned point and how it ended.
@@ -138,7 +144,7 @@ impl BoundedLbfgs {
         lo: &[f64],
         hi: &[f64],
         options: &LbfgsOptions,
-        mut should_stop: S,
+        should_stop: S,
         mut f: F,
     ) -> LbfgsReport
     where
@@ -152,8 +158,62 @@ impl BoundedLbfgs {
         for i in 0..n {
             x[i] = x[i].clamp(lo[i], hi[i]);
         }
-        let mut value = f(x, &mut self.grad);
-        let mut evaluations = 1;
+        let value = f(x, &mut self.grad);
+        self.iterate(x, value, 1, lo, hi, options, should_stop, f)
+    }
+
+    /// [`Self::minimize_until`] from a point `x` (inside the box) already evaluated: `value`
+    /// and `grad` are `f` and its gradient there, not evaluated again. `pair`, the step
+    /// `x − x'` and gradient change `∇f(x) − ∇f(x')` from another evaluated point `x'`, seeds
+    /// the curvature memory when its curvature is positive (the first step is then a
+    /// quasi-Newton step instead of a capped steepest-descent one). The report counts the
+    /// evaluations made here.
+    #[allow(clippy::too_many_arguments)]
+    pub fn minimize_from<S, F>(
+        &mut self,
+        x: &mut [f64],
+        value: f64,
+        grad: &[f64],
+        pair: Option<(&[f64], &[f64])>,
+        lo: &[f64],
+        hi: &[f64],
+        options: &LbfgsOptions,
+        should_stop: S,
+        f: F,
+    ) -> LbfgsReport
+    where
+        S: FnMut() -> bool,
+        F: FnMut(&[f64], &mut [f64]) -> f64,
+    {
+        let n = self.dim;
+        debug_assert!(x.len() == n && grad.len() == n && lo.len() == n && hi.len() == n);
+        self.stored = 0;
+        self.head = 0;
+        self.grad.copy_from_slice(grad);
+        if let Some((s, y)) = pair {
+            self.remember(s, y);
+        }
+        self.iterate(x, value, 0, lo, hi, options, should_stop, f)
+    }
+
+    /// The iterations from `x`, where `f` is `value` and its gradient is in `self.grad`.
+    #[allow(clippy::too_many_arguments)]
+    fn iterate<S, F>(
+        &mut self,
+        x: &mut [f64],
+        mut value: f64,
+        mut evaluations: usize,
+        lo: &[f64],
+        hi: &[f64],
+        options: &LbfgsOptions,
+        mut should_stop: S,
+        mut f: F,
+    ) -> LbfgsReport
+    where
+        S: FnMut() -> bool,
+        F: FnMut(&[f64], &mut [f64]) -> f64,
+    {
+        let n = self.dim;
         if !value.is_finite() || self.grad.iter().any(|g| !g.is_finite()) {
             return LbfgsReport {
                 value,
@@ -178,6 +238,11 @@ impl BoundedLbfgs {
                 for i in 0..n {
                     self.direction[i] = -self.projected[i];
                 }
+            } else if self.stored > 0
+                && -0.5 * slope <= options.gain_tolerance * value.abs().max(1.0)
+            {
+                stop = StopReason::GainTolerance;
+                break;
             }
             // Without curvature information, cap the first step's size.
             let mut step = if self.stored == 0 {
@@ -326,18 +391,29 @@ impl BoundedLbfgs {
     fn remember_pair(&mut self, x: &[f64]) {
         let n = self.dim;
         let slot = self.head;
-        let mut sy = 0.0;
-        let mut ss = 0.0;
-        let mut yy = 0.0;
         for i in 0..n {
-            let s = self.x_trial[i] - x[i];
-            let y = self.grad_trial[i] - self.grad[i];
-            self.s_hist[slot * n + i] = s;
-            self.y_hist[slot * n + i] = y;
-            sy += s * y;
-            ss += s * s;
-            yy += y * y;
+            self.s_hist[slot * n + i] = self.x_trial[i] - x[i];
+            self.y_hist[slot * n + i] = self.grad_trial[i] - self.grad[i];
         }
+        self.accept_slot();
+    }
+
+    /// Stores the correction pair `(s, y)` when its curvature is positive.
+    fn remember(&mut self, s: &[f64], y: &[f64]) {
+        let n = self.dim;
+        let slot = self.head;
+        self.s_hist[slot * n..(slot + 1) * n].copy_from_slice(s);
+        self.y_hist[slot * n..(slot + 1) * n].copy_from_slice(y);
+        self.accept_slot();
+    }
+
+    /// Keeps the pair written at `head` when its curvature `sᵀy` is positive.
+    fn accept_slot(&mut self) {
+        let n = self.dim;
+        let slot = self.head;
+        let s = &self.s_hist[slot * n..(slot + 1) * n];
+        let y = &self.y_hist[slot * n..(slot + 1) * n];
+        let (sy, ss, yy) = (dot(s, y), dot(s, s), dot(y, y));
         if sy > 1e-12 * (ss * yy).sqrt() && sy > 0.0 {
             self.rho[slot] = 1.0 / sy;
             self.head = (self.head + 1) % self.memory;
@@ -419,6 +495,87 @@ mod tests {
         let report = opt.minimize_until(&mut x, &lo, &hi, &options, || false, rosenbrock);
         assert_ne!(report.stop, StopReason::Stopped);
         assert!((x[0] - 1.0).abs() < 1e-5, "{x:?}");
+    }
+
+    #[test]
+    fn a_start_already_evaluated_is_not_evaluated_again_and_a_seeded_pair_steps_at_once() {
+        // A quadratic with curvature 4 and 1: from a pair on it, the first quasi-Newton step
+        // is a secant step, not a capped steepest descent.
+        let quad = |x: &[f64], g: &mut [f64]| {
+            g[0] = 4.0 * (x[0] - 0.3);
+            g[1] = x[1] + 0.2;
+            2.0 * (x[0] - 0.3).powi(2) + 0.5 * (x[1] + 0.2).powi(2)
+        };
+        let (lo, hi) = ([-1.0, -1.0], [1.0, 1.0]);
+        let options = LbfgsOptions {
+            gradient_tolerance: 1e-10,
+            value_tolerance: 0.0,
+            initial_step: 1e-3,
+            ..Default::default()
+        };
+        let (mut g0, mut g1) = ([0.0; 2], [0.0; 2]);
+        let x0 = [0.9, 0.8];
+        let x1 = [0.8, 0.7];
+        let v0 = quad(&x0, &mut g0);
+        quad(&x1, &mut g1);
+        let pair_s = [x0[0] - x1[0], x0[1] - x1[1]];
+        let pair_y = [g0[0] - g1[0], g0[1] - g1[1]];
+        let calls = std::cell::Cell::new(0usize);
+        let counted = |x: &[f64], g: &mut [f64]| {
+            calls.set(calls.get() + 1);
+            quad(x, g)
+        };
+        let mut opt = BoundedLbfgs::new(2, 4);
+        let mut x = x0;
+        let seeded = opt.minimize_from(
+            &mut x,
+            v0,
+            &g0,
+            Some((&pair_s, &pair_y)),
+            &lo,
+            &hi,
+            &options,
+            || false,
+            counted,
+        );
+        assert_eq!(
+            seeded.evaluations,
+            calls.get(),
+            "only new evaluations count"
+        );
+        assert!(
+            (x[0] - 0.3).abs() < 1e-8 && (x[1] + 0.2).abs() < 1e-8,
+            "{x:?}"
+        );
+        // Without the pair the first step is capped at 1e-3: many more evaluations.
+        let mut x = x0;
+        let plain = opt.minimize(&mut x, &lo, &hi, &options, quad);
+        assert!(
+            seeded.evaluations < plain.evaluations,
+            "{seeded:?} {plain:?}"
+        );
+        // The gain tolerance stops once the next step would gain less than it (× max(1, |f|)).
+        let mut x = x0;
+        let lazy = LbfgsOptions {
+            gain_tolerance: 1e-6,
+            ..options
+        };
+        let report = opt.minimize_from(
+            &mut x,
+            v0,
+            &g0,
+            Some((&pair_s, &pair_y)),
+            &lo,
+            &hi,
+            &lazy,
+            || false,
+            quad,
+        );
+        assert!(report.value <= 1e-5, "{report:?}");
+        assert!(
+            report.evaluations <= seeded.evaluations,
+            "{report:?} {seeded:?}"
+        );
     }
 
     #[test]
