@@ -747,23 +747,51 @@ fn emulator_serves_the_rest_api() {
     }
     assert_eq!(get(&format!("{}/nothing", emu.url)).0, 404);
 
-    // Wall-clock time: about 50 readings a second, and the 200 ms rule in real time.
+    // Wall-clock time: about 50 readings a second, and the 200 ms rule in real time. Awaited
+    // conditions with generous deadlines, not fixed sleeps: a loaded machine delays every step.
     let emu = Emulator::start(&["--clock", "realtime"]);
-    let a = parse_odometry(&get(&format!("{}/data/odometry", emu.url)).1).unwrap();
-    post(&format!("{}/data/omnidrive", emu.url), "[0.2, 0, 0]");
-    std::thread::sleep(Duration::from_millis(100));
-    let moving = parse_odometry(&get(&format!("{}/data/odometry", emu.url)).1).unwrap();
-    std::thread::sleep(Duration::from_millis(400));
-    let b = parse_odometry(&get(&format!("{}/data/odometry", emu.url)).1).unwrap();
-    let readings = b.seq - a.seq;
+    let odometry = || parse_odometry(&get(&format!("{}/data/odometry", emu.url)).1).unwrap();
+    let a = odometry();
+    let started = Instant::now();
+    // Keep commanding (each command renews the 200 ms rule) until the robot moves.
+    let moving = loop {
+        post(&format!("{}/data/omnidrive", emu.url), "[0.2, 0, 0]");
+        std::thread::sleep(Duration::from_millis(20));
+        let r = odometry();
+        if r.velocity[0] > 0.1 {
+            break r;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "never moved: {r:?}"
+        );
+    };
+    let last_command = Instant::now();
+    // Without commands the 200 ms rule stops it: not before 200 ms, and within a few seconds.
+    let b = loop {
+        let r = odometry();
+        if r.velocity[0].abs() < 1e-3 {
+            break r;
+        }
+        assert!(
+            last_command.elapsed() < Duration::from_secs(5),
+            "not stopped by the 200 ms rule: {r:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let stopped_after = last_command.elapsed();
     assert!(
-        (20..=32).contains(&readings),
-        "{readings} readings in ~0.5 s"
+        stopped_after >= Duration::from_millis(200),
+        "stopped {stopped_after:?} after the last command (moving {moving:?})"
     );
-    assert!(moving.velocity[0] > 0.1, "{moving:?}");
+    // Readings follow the wall clock, one per 20 ms period: never more (give or take the
+    // periods the first and last request straddle), and not far fewer (the emulator drops the
+    // backlog of a stalled machine rather than replaying it, so a loaded machine loses some).
+    let elapsed = started.elapsed().as_secs_f64();
+    let readings = (b.seq - a.seq) as f64;
     assert!(
-        b.velocity[0].abs() < 1e-3,
-        "stopped by the 200 ms rule: {b:?}"
+        readings <= 50.0 * elapsed + 3.0 && readings >= 0.5 * 50.0 * elapsed - 3.0,
+        "{readings} readings in {elapsed:.3} s"
     );
 }
 

@@ -185,7 +185,9 @@ impl LearnerConfig {
             if let Some(d) = rel.iter().find(|d| **d >= state_dim) {
                 return Err(ValidationError::new(
                     "dynamics.action_relative_to",
-                    format!("names state entry {d}; the learning state has {state_dim}"),
+                    format!(
+                        "must name state entries below {state_dim} (the learning state), got {d}"
+                    ),
                 ));
             }
         }

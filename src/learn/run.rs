@@ -124,9 +124,9 @@ impl Validate for RunConfig {
                 "learner.dynamics.action_relative_to",
                 || {
                     format!(
-                        "has {} entries for {} actions (one state entry per action input)",
-                        rel.len(),
-                        task.action_dim()
+                        "must have one state entry per action input ({}), got {}",
+                        task.action_dim(),
+                        rel.len()
                     )
                 },
             )?;
