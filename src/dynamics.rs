@@ -246,22 +246,7 @@ impl LinearMean {
         if saturating == 0 || n < 2 || reach <= 0.0 || !reach.is_finite() {
             return linear;
         }
-        let scale: Vec<f64> = (0..dim)
-            .map(|d| {
-                let var = inputs
-                    .iter()
-                    .skip(d)
-                    .step_by(dim)
-                    .map(|v| v * v)
-                    .sum::<f64>()
-                    / n as f64;
-                if var > 0.0 && var.is_finite() {
-                    var.sqrt()
-                } else {
-                    1.0
-                }
-            })
-            .collect();
+        let scale = column_spreads(inputs, dim, &vec![0.0; dim]);
         let lin = dim - saturating;
         let p = dim + saturating;
         // Parameters: weights on unit-spread inputs, then ln s per saturating input.
@@ -347,22 +332,7 @@ impl LinearMean {
                 }
             })
             .collect();
-        let scale_x: Vec<f64> = (0..dim)
-            .map(|d| {
-                let var = inputs
-                    .iter()
-                    .skip(d)
-                    .step_by(dim)
-                    .map(|v| (v - mean_x[d]).powi(2))
-                    .sum::<f64>()
-                    / n as f64;
-                if var > 0.0 && var.is_finite() {
-                    var.sqrt()
-                } else {
-                    1.0
-                }
-            })
-            .collect();
+        let scale_x = column_spreads(inputs, dim, &mean_x);
         let mean_y = if intercept {
             targets.iter().sum::<f64>() / n as f64
         } else {
@@ -389,6 +359,28 @@ impl LinearMean {
             saturation: None,
         }
     }
+}
+
+/// Root mean square of each input column (row-major, `dim` columns) about `centres`, 1 for a
+/// column without spread: the scale the linear means standardise by.
+fn column_spreads(inputs: &[f64], dim: usize, centres: &[f64]) -> Vec<f64> {
+    let n = (inputs.len() / dim).max(1) as f64;
+    (0..dim)
+        .map(|d| {
+            let var = inputs
+                .iter()
+                .skip(d)
+                .step_by(dim)
+                .map(|v| (v - centres[d]).powi(2))
+                .sum::<f64>()
+                / n;
+            if var > 0.0 && var.is_finite() {
+                var.sqrt()
+            } else {
+                1.0
+            }
+        })
+        .collect()
 }
 
 /// One state dimension's model: optional linear mean plus a GP on the residual.
