@@ -24,9 +24,6 @@ pub enum StackError {
     /// An iceoryx2 service failed.
     #[error(transparent)]
     Ipc(#[from] crate::ipc::IpcError),
-    /// A peer process is missing, died, or sent what could not be used.
-    #[error("{0}")]
-    Peer(String),
     /// A message could not be put on the wire (a state, action or transition the fixed-size
     /// payload cannot hold).
     #[error("{what} not sendable: {source}")]
