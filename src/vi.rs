@@ -50,6 +50,10 @@ pub struct ViConfig {
     pub reward_max: f64,
     /// The multi-start action search used at each support point.
     pub search: SearchConfig,
+    /// Episode objective: the multi-start search runs at the stages this many seconds apart
+    /// (counted from the last decision); the stages between climb only from their warm starts
+    /// (the next stage's optimum and the previous plan's). 0: every stage searches in full.
+    pub full_search_every_s: f64,
 }
 
 impl Default for ViConfig {
@@ -62,6 +66,7 @@ impl Default for ViConfig {
             clip_values: true,
             reward_max: 1.0,
             search: SearchConfig::default(),
+            full_search_every_s: 0.0,
         }
     }
 }
@@ -70,6 +75,16 @@ impl ViConfig {
     /// The discount per decision of `decision_s` seconds: `exp(−decision_s / horizon_s)`.
     pub fn gamma_for(&self, decision_s: f64) -> f64 {
         (-decision_s / self.horizon_s).exp()
+    }
+
+    /// Every how many stages the multi-start search runs, for decisions of `decision_s`
+    /// seconds (1: every stage).
+    pub fn full_search_every(&self, decision_s: f64) -> usize {
+        if self.full_search_every_s > 0.0 && decision_s > 0.0 {
+            ((self.full_search_every_s / decision_s).round() as usize).max(1)
+        } else {
+            1
+        }
     }
 }
 
@@ -176,7 +191,10 @@ pub fn value_iteration(
 /// Backward induction over `decisions` stages on `basis`'s support points: returns
 /// `V_0 … V_{decisions−1}` with each stage's optimal actions. Each stage's multi-start search is
 /// warm-started from the stage after it at the same point and from `warm` (a previous plan's
-/// stage of the same decision, or its nearest, at the nearest support point).
+/// stage of the same decision, or its nearest, at the nearest support point). The multi-start
+/// search runs at the last stage and every `full_search_every` stages before it; the stages
+/// between climb from their warm starts only.
+#[allow(clippy::too_many_arguments)]
 pub fn backward_induction(
     dynamics: &DynamicsModel,
     reward: &Reward,
@@ -185,6 +203,7 @@ pub fn backward_induction(
     action_box: &ActionBox,
     config: &ViConfig,
     decisions: usize,
+    full_search_every: usize,
 ) -> Result<(Vec<ValueFunction>, ViReport), ViError> {
     let ds = dynamics.state_dim();
     let da = dynamics.action_dim();
@@ -219,6 +238,7 @@ pub fn backward_induction(
             gamma: 1.0,
         };
         let upper = config.reward_max * (decisions - t) as f64;
+        let full = next.is_none() || (decisions - 1 - t) % full_search_every.max(1) == 0;
         let previous = warm
             .filter(|w| !w.is_empty())
             .map(|w| &w[t.min(w.len() - 1)]);
@@ -241,7 +261,11 @@ pub fn backward_induction(
                         count += 1;
                     }
                     debug_assert!(count <= MAX_WARM_STARTS);
-                    let outcome = search.search(&q, s, &starts[..count], a);
+                    let outcome = if full {
+                        search.search(&q, s, &starts[..count], a)
+                    } else {
+                        search.refine_best_within(&q, s, &starts[..count], a, None)
+                    };
                     let mut target = if outcome.value.is_finite() {
                         outcome.value
                     } else {

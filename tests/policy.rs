@@ -209,7 +209,8 @@ fn backward_induction_matches_dynamic_programming_and_its_own_backups() {
             .unwrap();
         truth[t][k]
     };
-    for prior in PRIORS {
+    // Every stage searched in full, and every third (the others climb from warm starts).
+    for (prior, full_every) in PRIORS.into_iter().flat_map(|p| [(p, 1), (p, 3)]) {
         let basis = ValueBasis::new(1, 1, support.clone(), integrator_hyper(), prior).unwrap();
         let config = ViConfig::default();
         let (stages, report) = backward_induction(
@@ -220,6 +221,7 @@ fn backward_induction_matches_dynamic_programming_and_its_own_backups() {
             &action_box,
             &config,
             decisions,
+            full_every,
         )
         .unwrap();
         assert_eq!((stages.len(), report.sweeps), (decisions, decisions));
@@ -237,7 +239,7 @@ fn backward_induction_matches_dynamic_programming_and_its_own_backups() {
                     .clamp(0.0, (decisions - t) as f64);
                 assert!(
                     (stage.values()[i] - best).abs() < 1e-4,
-                    "{prior:?} stage {t}: V(s_{i}) = {} vs max_a Q_t = {best}",
+                    "{prior:?} every {full_every} stage {t}: V(s_{i}) = {} vs max_a Q_t = {best}",
                     stage.values()[i]
                 );
                 // Against the exact dynamic programme: the GP value approximates it.
@@ -337,6 +339,7 @@ fn an_episode_plan_round_trips_through_json() {
         &action_box,
         &ViConfig::default(),
         4,
+        1,
     )
     .unwrap();
     let model = LearnedModel {
@@ -579,5 +582,24 @@ fn refining_the_better_of_two_warm_starts_climbs_as_far_as_a_plain_climb() {
     assert!(
         fewer > 0,
         "the gain tolerance never saved an evaluation in {cases} cases"
+    );
+}
+
+#[test]
+fn the_full_search_interval_is_in_seconds() {
+    let mut config = ViConfig::default();
+    assert_eq!(
+        config.full_search_every(0.1),
+        1,
+        "off by default: every stage"
+    );
+    config.full_search_every_s = 0.5;
+    assert_eq!(config.full_search_every(0.5), 1);
+    assert_eq!(config.full_search_every(0.1), 5);
+    assert_eq!(config.full_search_every(0.02), 25);
+    assert_eq!(
+        config.full_search_every(2.0),
+        1,
+        "never less than every stage"
     );
 }

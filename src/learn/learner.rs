@@ -410,6 +410,7 @@ impl Learner {
                     &self.task.action_box,
                     vi,
                     self.task.decisions,
+                    vi.full_search_every(self.task.decision_seconds),
                 )?;
                 Ok(Round {
                     plan: Plan::Episode { stages },
