@@ -238,7 +238,7 @@ pub fn backward_induction(
             gamma: 1.0,
         };
         let upper = config.reward_max * (decisions - t) as f64;
-        let full = next.is_none() || (decisions - 1 - t) % full_search_every.max(1) == 0;
+        let full = next.is_none() || (decisions - 1 - t).is_multiple_of(full_search_every.max(1));
         let previous = warm
             .filter(|w| !w.is_empty())
             .map(|w| &w[t.min(w.len() - 1)]);
