@@ -165,6 +165,11 @@ impl LearnerConfig {
             (Excluded(0.0), Excluded(1e6)),
         )?;
         check_range("vi.tolerance", self.vi.tolerance, 0.0..=1e9)?;
+        check_range(
+            "vi.full_search_every_s",
+            self.vi.full_search_every_s,
+            0.0..=1e6,
+        )?;
         ensure(self.vi.max_sweeps > 0, "vi.max_sweeps", || {
             "must be positive".into()
         })?;
