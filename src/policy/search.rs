@@ -119,6 +119,15 @@ pub struct SearchOutcome {
     pub out_of_time: bool,
 }
 
+/// A start of [`ActionSearch::refine_best_within`] already evaluated: `Q` there, its index
+/// among the starts (its gradient is stored), and whether the curvature pair is set.
+#[derive(Debug, Clone, Copy)]
+struct Evaluated {
+    value: f64,
+    start: usize,
+    pair: bool,
+}
+
 /// Whether `deadline` has passed (a monotonic clock read; never allocates).
 #[inline]
 fn expired(deadline: Option<Instant>) -> bool {
@@ -266,7 +275,7 @@ impl ActionSearch {
         for i in 0..da {
             self.u[i] = (start[i] - self.centre[i]) / self.half[i];
         }
-        let (value, evaluations, out_of_time) = self.climb(q, s, deadline);
+        let (value, evaluations, out_of_time) = self.climb(q, s, deadline, None);
         self.finish(q, s, value, evaluations, out_of_time, out)
     }
 
@@ -326,56 +335,17 @@ impl ActionSearch {
         }
         self.u
             .copy_from_slice(&self.candidates[b * da..(b + 1) * da]);
-        let Self {
-            lbfgs,
-            options,
-            workspace,
-            u,
-            u_lo,
-            u_hi,
-            a,
-            grad,
-            centre,
-            half,
-            start_grads,
-            pair,
-            ..
-        } = self;
-        let (ps, py) = pair.split_at(da);
-        let report = lbfgs.minimize_from(
-            u,
-            -best.0,
-            &start_grads[b * da..(b + 1) * da],
-            has_pair.then_some((ps, py)),
-            u_lo,
-            u_hi,
-            options,
-            || expired(deadline),
-            |u, g| {
-                for i in 0..u.len() {
-                    a[i] = centre[i] + half[i] * u[i];
-                }
-                let v = q.eval_with_gradient(s, a, workspace, grad);
-                for i in 0..u.len() {
-                    g[i] = -grad[i] * half[i];
-                }
-                -v
-            },
-        );
-        let value = if report.value.is_finite() {
-            -report.value
-        } else {
-            f64::NEG_INFINITY
-        };
-        let out_of_time = report.stop == StopReason::Stopped;
-        self.finish(
+        let (value, climbed, out_of_time) = self.climb(
             q,
             s,
-            value,
-            evaluations + report.evaluations,
-            out_of_time,
-            out,
-        )
+            deadline,
+            Some(Evaluated {
+                value: best.0,
+                start: b,
+                pair: has_pair,
+            }),
+        );
+        self.finish(q, s, value, evaluations + climbed, out_of_time, out)
     }
 
     /// Screens the warm starts (at most [`MAX_WARM_STARTS`]) and the spread starts by `Q`,
@@ -442,7 +412,7 @@ impl ActionSearch {
             let c = self.screened[r].1;
             self.u
                 .copy_from_slice(&self.candidates[c * da..(c + 1) * da]);
-            let (value, evals, stopped) = self.climb(q, s, deadline);
+            let (value, evals, stopped) = self.climb(q, s, deadline, None);
             evaluations += evals;
             out_of_time |= stopped;
             if value > best {
@@ -455,13 +425,17 @@ impl ActionSearch {
     }
 
     /// Runs L-BFGS from `self.u` until it converges or `deadline` passes; returns the value
-    /// reached (−∞ if never finite), the effort, and whether the deadline stopped it.
+    /// reached (−∞ if never finite), the effort, and whether the deadline stopped it. With
+    /// `evaluated`, `self.u` is the start `evaluated.start` of `refine_best_within`, whose value
+    /// and gradient (and curvature pair) are not evaluated again.
     fn climb(
         &mut self,
         q: &ActionValue,
         s: &[f64],
         deadline: Option<Instant>,
+        evaluated: Option<Evaluated>,
     ) -> (f64, usize, bool) {
+        let da = self.u.len();
         let Self {
             lbfgs,
             options,
@@ -473,10 +447,13 @@ impl ActionSearch {
             grad,
             centre,
             half,
+            start_grads,
+            pair,
             ..
         } = self;
         let stop = || expired(deadline);
-        let report = lbfgs.minimize_until(u, u_lo, u_hi, options, stop, |u, g| {
+        // −Q and its gradient in the box's unit coordinates.
+        let objective = |u: &[f64], g: &mut [f64]| {
             for i in 0..u.len() {
                 a[i] = centre[i] + half[i] * u[i];
             }
@@ -485,7 +462,24 @@ impl ActionSearch {
                 g[i] = -grad[i] * half[i];
             }
             -v
-        });
+        };
+        let report = match evaluated {
+            None => lbfgs.minimize_until(u, u_lo, u_hi, options, stop, objective),
+            Some(e) => {
+                let (ps, py) = pair.split_at(da);
+                lbfgs.minimize_from(
+                    u,
+                    -e.value,
+                    &start_grads[e.start * da..(e.start + 1) * da],
+                    e.pair.then_some((ps, py)),
+                    u_lo,
+                    u_hi,
+                    options,
+                    stop,
+                    objective,
+                )
+            }
+        };
         let value = if report.value.is_finite() {
             -report.value
         } else {
