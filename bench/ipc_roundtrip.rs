@@ -64,7 +64,7 @@ use pvi::ipc::{
     ActionQuery, ActionReply, Iceoryx2Error, IpcConfig, IpcError, IpcNode, PayloadError,
     PolicyClientPort, PolicyServerPort, ReplyStatus, WaitStrategy, MAX_ACTION_DIM,
 };
-use pvi::stack::latency_probe::{reply_or_safe, Responder};
+use pvi::stack::latency_probe::{reply_or_safe, stop_child, Responder};
 use pvi::synthetic::WHEEL_RPM_LIMIT;
 
 type BoxError = Box<dyn std::error::Error>;
@@ -766,24 +766,6 @@ fn spawn_child(
         return Err(format!("child did not get ready (said {line:?})").into());
     }
     Ok(child)
-}
-
-fn stop_child(mut child: Child) {
-    drop(child.stdin.take());
-    let t0 = Instant::now();
-    loop {
-        match child.try_wait() {
-            Ok(Some(_)) => return,
-            Ok(None) if t0.elapsed() < Duration::from_secs(3) => {
-                std::thread::sleep(Duration::from_millis(10))
-            }
-            _ => {
-                let _ = child.kill();
-                let _ = child.wait();
-                return;
-            }
-        }
-    }
 }
 
 fn histogram() -> Result<Histogram<u64>, BoxError> {

@@ -272,22 +272,27 @@ struct ServerChild(Option<Child>);
 
 impl Drop for ServerChild {
     fn drop(&mut self) {
-        let Some(mut child) = self.0.take() else {
-            return;
-        };
-        drop(child.stdin.take());
-        let t0 = Instant::now();
-        loop {
-            match child.try_wait() {
-                Ok(Some(_)) => return,
-                Ok(None) if t0.elapsed() < Duration::from_secs(3) => {
-                    std::thread::sleep(Duration::from_millis(5))
-                }
-                _ => {
-                    let _ = child.kill();
-                    let _ = child.wait();
-                    return;
-                }
+        if let Some(child) = self.0.take() {
+            stop_child(child);
+        }
+    }
+}
+
+/// Stops a server child started with a piped stdin: closes its stdin (its signal to stop),
+/// waits up to 3 s for it to exit, then kills it.
+pub fn stop_child(mut child: Child) {
+    drop(child.stdin.take());
+    let t0 = Instant::now();
+    loop {
+        match child.try_wait() {
+            Ok(Some(_)) => return,
+            Ok(None) if t0.elapsed() < Duration::from_secs(3) => {
+                std::thread::sleep(Duration::from_millis(5))
+            }
+            _ => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return;
             }
         }
     }
