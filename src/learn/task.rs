@@ -92,6 +92,20 @@ pub struct TaskConfig {
     /// Share of the narrow bump in the reward (the wide one has the rest), in `(0, 1)`.
     #[serde(default = "default_precision_share")]
     pub precision_share: f64,
+    /// Robot with `state = "pose-velocity"`: the body speeds the support points are spread
+    /// over, along the direction of the goal, `[lowest, highest]` (m/s; negative is away from
+    /// the goal). The learner spreads a fixed number of points over the state box: a box no
+    /// wider than the motions the task needs holds them denser where the plan has to be precise.
+    #[serde(default = "default_spread_speed")]
+    pub spread_speed_mps: [f64; 2],
+    /// Robot with `state = "pose-velocity"`: the body speed across the direction of the goal the
+    /// support points are spread over, `±` this (m/s).
+    #[serde(default = "default_spread_lateral_speed")]
+    pub spread_lateral_speed_mps: f64,
+    /// Robot with `state = "pose-velocity"`: the turn rate the support points are spread over,
+    /// `±` this (rad/s).
+    #[serde(default = "default_spread_turn_rate")]
+    pub spread_turn_rate_radps: f64,
     /// Decisions (transitions) per episode.
     pub decisions: usize,
     /// Plant ticks per decision: the action is held this long (the mountain car's action repeat).
@@ -113,6 +127,15 @@ fn default_theta_weight() -> f64 {
 fn default_velocity_weight() -> f64 {
     0.25
 }
+fn default_spread_speed() -> [f64; 2] {
+    [-0.4, 0.8]
+}
+fn default_spread_lateral_speed() -> f64 {
+    0.4
+}
+fn default_spread_turn_rate() -> f64 {
+    0.8
+}
 fn default_precision_share() -> f64 {
     0.5
 }
@@ -133,12 +156,34 @@ impl TaskConfig {
         check_range("theta_weight", self.theta_weight, 0.0..=100.0)?;
         check_range("velocity_weight", self.velocity_weight, 0.0..=100.0)?;
         check_range("goal_x", self.goal_x, MIN_POSITION..=MAX_POSITION)?;
+        let [lo, hi] = self.spread_speed_mps;
+        ensure(
+            lo.is_finite()
+                && hi.is_finite()
+                && lo < hi
+                && (-10.0..=10.0).contains(&lo)
+                && (-10.0..=10.0).contains(&hi),
+            "spread_speed_mps",
+            || {
+                format!("must be [lowest, highest] with -10 <= lowest < highest <= 10 m/s, got [{lo}, {hi}]")
+            },
+        )?;
+        use std::ops::Bound::{Excluded, Included};
+        check_range(
+            "spread_lateral_speed_mps",
+            self.spread_lateral_speed_mps,
+            (Excluded(0.0), Included(10.0)),
+        )?;
+        check_range(
+            "spread_turn_rate_radps",
+            self.spread_turn_rate_radps,
+            (Excluded(0.0), Included(100.0)),
+        )?;
         if let Some(c) = self.cost_width {
             check_range("cost_width", c, 1e-4..=100.0)?;
         }
         if let Some(c) = self.precision_cost_width {
             check_range("precision_cost_width", c, 1e-4..=100.0)?;
-            use std::ops::Bound::Excluded;
             check_range(
                 "precision_share",
                 self.precision_share,
@@ -241,8 +286,22 @@ impl Task {
                     goal_state.extend([0.0; 3]);
                     let w = config.velocity_weight;
                     weights.extend([w, w, 0.0]);
-                    lo.extend([-0.8, -0.8, -1.0]);
-                    hi.extend([0.8, 0.8, 1.0]);
+                    let [slow, fast] = config.spread_speed_mps;
+                    let across = config.spread_lateral_speed_mps;
+                    for along in u {
+                        let (l, h) = if along > 0.0 {
+                            (slow * along, fast * along)
+                        } else if along < 0.0 {
+                            (fast * along, slow * along)
+                        } else {
+                            (-across, across)
+                        };
+                        lo.push(l);
+                        hi.push(h);
+                    }
+                    let turn = config.spread_turn_rate_radps;
+                    lo.push(-turn);
+                    hi.push(turn);
                 }
                 let start = vec![0.0; dims.len()];
                 Task {
@@ -338,5 +397,65 @@ impl Task {
             TaskKind::MountainCar => truth[0] >= GOAL_POSITION,
             TaskKind::Robotino => false,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn robot_config(direction: &str, extra: &str) -> TaskConfig {
+        toml::from_str(&format!(
+            "kind = \"robotino\"\ndirection = \"{direction}\"\ndecisions = 8\ndecision_every = 25\n{extra}"
+        ))
+        .unwrap()
+    }
+
+    fn robot_task(config: &TaskConfig) -> Task {
+        Task::new(config, &[-3000.0; 3], &[3000.0; 3], 0.02)
+    }
+
+    /// The support box's velocities: the along-goal range points toward the goal in every
+    /// direction, the other axis and the turn rate are symmetric.
+    #[test]
+    fn the_spread_box_points_its_speed_range_at_the_goal() {
+        let cases = [
+            ("forward", [(-0.4, 0.8), (-0.4, 0.4)]),
+            ("backward", [(-0.8, 0.4), (-0.4, 0.4)]),
+            ("left", [(-0.4, 0.4), (-0.4, 0.8)]),
+            ("right", [(-0.4, 0.4), (-0.8, 0.4)]),
+        ];
+        for (direction, [vx, vy]) in cases {
+            let config = robot_config(direction, "");
+            config.validate().unwrap();
+            let task = robot_task(&config);
+            let b = &task.state_box;
+            assert_eq!((b.lo[3], b.hi[3]), vx, "{direction} vx");
+            assert_eq!((b.lo[4], b.hi[4]), vy, "{direction} vy");
+            assert_eq!((b.lo[5], b.hi[5]), (-0.8, 0.8), "{direction} omega");
+            let goal = task.goal_xy.unwrap();
+            for d in 0..2 {
+                assert!(b.lo[d] < goal[d].min(0.0) && goal[d].max(0.0) < b.hi[d]);
+            }
+        }
+        let wide = robot_config(
+            "forward",
+            "spread_speed_mps = [-0.8, 0.8]\nspread_lateral_speed_mps = 0.8\nspread_turn_rate_radps = 1.0",
+        );
+        let b = robot_task(&wide).state_box;
+        assert_eq!(&b.lo[3..], &[-0.8, -0.8, -1.0]);
+        assert_eq!(&b.hi[3..], &[0.8, 0.8, 1.0]);
+    }
+
+    #[test]
+    fn a_spread_speed_range_the_wrong_way_round_is_an_error() {
+        let err = robot_config("left", "spread_speed_mps = [0.8, -0.4]")
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("spread_speed_mps") && err.contains("must"),
+            "{err}"
+        );
     }
 }
