@@ -91,6 +91,23 @@ enum Command {
         #[arg(long, requires = "run_dir")]
         resume: bool,
     },
+    /// Record a running stack (its --config and --set, so its service prefix) into
+    /// recording.mcap in --run-dir until stopped (Ctrl-C); `pvi run` starts one itself when
+    /// `[record] enabled`.
+    Record(ProcessArgs),
+    /// Replay a run's recording.mcap against the controller: feed the recorded states and
+    /// models and check that every policy action comes out bit for bit; report the first
+    /// divergence (exit status 1).
+    Replay {
+        /// The run folder (its run.json and recording.mcap).
+        run_dir: PathBuf,
+        /// Another recording of the run (e.g. recording-2.mcap of a resumed run).
+        #[arg(long)]
+        recording: Option<PathBuf>,
+        /// Print the report as one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Learn a task for several seeds and summarise (success rate, errors, episodes to success).
     Experiment {
         /// Run config (TOML).
@@ -180,6 +197,12 @@ fn main() -> ExitCode {
             overrides,
         } => eval(&run_dir, episodes, seed, &overrides),
         Command::Run { args, resume } => run(&args, resume),
+        Command::Record(args) => return record(&args),
+        Command::Replay {
+            run_dir,
+            recording,
+            json,
+        } => replay(&run_dir, recording.as_deref(), json),
         Command::Experiment {
             config,
             seeds,
@@ -546,6 +569,49 @@ fn run(args: &ProcessArgs, resume: bool) -> Result<(), Failure> {
         run_dir.path().display()
     );
     Ok(())
+}
+
+fn record(args: &ProcessArgs) -> std::process::ExitCode {
+    pvi::stack::process::process_main("recorder", args, |setup, stop| {
+        pvi::record::recorder::run_recorder(&setup.config, &setup.run_dir, stop)
+            .map(|_| true)
+            .map_err(Failure::runtime)
+    })
+}
+
+fn replay(run_dir: &Path, recording: Option<&Path>, json: bool) -> Result<(), Failure> {
+    let report = pvi::record::replay::replay(run_dir, recording).map_err(|e| {
+        if e.is_usage() {
+            Failure::usage(e)
+        } else {
+            Failure::runtime(e)
+        }
+    })?;
+    if json {
+        let text = serde_json::to_string(&report).map_err(Failure::runtime)?;
+        println!("{text}");
+    } else {
+        println!(
+            "replayed {}: {} decisions; {} policy actions compared, {} reproduced bit for bit; skipped: {} exploration, {} safe fallback, {} deadline misses, {} without a recorded model{}",
+            report.recording.display(),
+            report.decisions,
+            report.compared,
+            report.reproduced,
+            report.skipped_exploration,
+            report.skipped_safe,
+            report.skipped_missed,
+            report.skipped_no_model,
+            if report.truncated { " (the recording ends early: read up to its last chunk)" } else { "" }
+        );
+    }
+    match &report.first_divergence {
+        None => Ok(()),
+        Some(d) => Err(Failure::runtime(format!(
+            "first divergence: {d} ({} of {} compared actions differ or follow one that did)",
+            report.compared - report.reproduced,
+            report.compared
+        ))),
+    }
 }
 
 /// The config of `pvi latency` and the wait strategy it uses.

@@ -23,6 +23,8 @@
 //! - [`stack_config`]: the `[stack]` table of the run config (IPC, deadlines, peers, restarts),
 //!   below [`learn`] so that the run config can hold it.
 //! - [`stack`]: the plant loop, learner service, policy server and supervisor of the three-process stack.
+//! - [`record_config`]: the `[record]` table (telemetry buffering, the recorder), below [`learn`].
+//! - [`record`]: the recorder (`recording.mcap`) and the deterministic replay of a recording.
 //! - [`exit`]: how the binaries end: the error a command fails with and its exit status.
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
@@ -47,6 +49,8 @@ pub mod optim;
 pub mod plan;
 pub mod plant;
 pub mod policy;
+pub mod record;
+pub mod record_config;
 pub mod reward;
 pub mod run_dir;
 pub mod stack;

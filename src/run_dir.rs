@@ -49,6 +49,8 @@ pub enum RunFile {
     PolicyComputeHlog,
     /// `eval.json`: the episodes `pvi eval` ran with the learned model.
     Evaluation,
+    /// `recording.mcap`: the recorder's MCAP file (telemetry, transitions, models).
+    Recording,
 }
 
 impl RunFile {
@@ -72,6 +74,7 @@ impl RunFile {
             RunFile::PolicyComputeHgrm => "policy-compute.hgrm",
             RunFile::PolicyComputeHlog => "policy-compute.hlog",
             RunFile::Evaluation => "eval.json",
+            RunFile::Recording => "recording.mcap",
         }
     }
 }
@@ -291,17 +294,18 @@ impl RunDir {
     /// records are kept in the new record's [`RunRecord::earlier`], and the resumed run must
     /// have the same resolved config and seed as the run it continues (the processes resume
     /// from files that run wrote; another episode count, say, would leave the learner's log and
-    /// the plant's out of step; the `[stack]` table may differ): otherwise
+    /// the plant's out of step; the `[stack]` and `[record]` tables may differ): otherwise
     /// [`RunDirError::ResumeMismatch`], naming the first key that differs, and nothing is
     /// written.
     pub fn write_record(&self, mut record: RunRecord) -> Result<(), RunDirError> {
         if let Some(mut previous) = self.read_json::<RunRecord>(RunFile::Record)? {
-            // The [stack] table (service prefix, deadlines, restarts) may change: the files
-            // the processes resume from do not depend on it.
+            // The [stack] table (service prefix, deadlines, restarts) and the [record] table
+            // may change: the files the processes resume from do not depend on them.
             let without_stack = |config: &serde_json::Value| {
                 let mut c = config.clone();
                 if let Some(table) = c.as_object_mut() {
                     table.remove("stack");
+                    table.remove("record");
                 }
                 c
             };

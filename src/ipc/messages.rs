@@ -524,6 +524,151 @@ impl EpisodeEvent {
     }
 }
 
+/// Where the action of a [`TelemetryTick`] came from (the wire code of its `source`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum TickSource {
+    /// The learned policy.
+    Policy = 0,
+    /// Exploration (no model yet).
+    Exploration = 1,
+    /// The controller's safe action (its search failed, or the state was invalid).
+    Safe = 2,
+    /// No action arrived by the deadline: the plant applied the safe action.
+    Missed = 3,
+}
+
+impl TickSource {
+    /// The source encoded by `code`, if any.
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            0 => Some(Self::Policy),
+            1 => Some(Self::Exploration),
+            2 => Some(Self::Safe),
+            3 => Some(Self::Missed),
+            _ => None,
+        }
+    }
+
+    /// The name used in recordings: `policy`, `exploration`, `safe` or `missed`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Policy => "policy",
+            Self::Exploration => "exploration",
+            Self::Safe => "safe",
+            Self::Missed => "missed",
+        }
+    }
+}
+
+/// Bit of [`TelemetryTick::flags`]: a decision was made at this tick (a query was sent).
+pub const TICK_DECISION: u32 = 1;
+
+/// One control tick of the plant (plant → recorder, monitors): when, where in the run, the
+/// plant's state after the tick, the action applied and where it came from, and for a decision
+/// tick the state it was decided on and the query's round trip and compute times.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("pvi::ipc::TelemetryTick/v1")]
+pub struct TelemetryTick {
+    /// Wall-clock time at the end of the tick, nanoseconds since the Unix epoch.
+    pub time_ns: u64,
+    /// Version of the model of the action (0: none).
+    pub model_version: u64,
+    /// Decision ticks that were answered: query sent → action received, ns (0 otherwise).
+    pub roundtrip_ns: u64,
+    /// Decision ticks that were answered: the server's compute time, ns (0 otherwise).
+    pub compute_ns: u64,
+    observation: [f64; MAX_STATE_DIM],
+    state: [f64; MAX_STATE_DIM],
+    action: [f64; MAX_ACTION_DIM],
+    /// Episode, from 0.
+    pub episode: u32,
+    /// Decision index within the episode, from 0.
+    pub step: u32,
+    /// Control tick within the episode, from 0.
+    pub tick: u32,
+    observation_dim: u32,
+    state_dim: u32,
+    action_dim: u32,
+    source: u32,
+    /// Bit set of `TICK_*` flags.
+    pub flags: u32,
+}
+
+impl TelemetryTick {
+    /// A validated tick: `observation` is the plant's state after the tick (the simulator's
+    /// true state, a bridge's measurement), `state` the learning state the held action was
+    /// decided on, `action` the action applied.
+    pub fn new(
+        observation: &[f64],
+        state: &[f64],
+        action: &[f64],
+        source: TickSource,
+    ) -> Result<Self, PayloadError> {
+        let mut tick = Self {
+            time_ns: 0,
+            model_version: 0,
+            roundtrip_ns: 0,
+            compute_ns: 0,
+            observation: [0.0; MAX_STATE_DIM],
+            state: [0.0; MAX_STATE_DIM],
+            action: [0.0; MAX_ACTION_DIM],
+            episode: 0,
+            step: 0,
+            tick: 0,
+            observation_dim: 0,
+            state_dim: 0,
+            action_dim: 0,
+            source: source as u32,
+            flags: 0,
+        };
+        (tick.observation, tick.observation_dim) = pack("observation", observation)?;
+        (tick.state, tick.state_dim) = pack("state", state)?;
+        (tick.action, tick.action_dim) = pack("action", action)?;
+        Ok(tick)
+    }
+
+    /// The plant's state after the tick.
+    pub fn observation(&self) -> &[f64] {
+        view(&self.observation, self.observation_dim)
+    }
+
+    /// The learning state the held action was decided on.
+    pub fn state(&self) -> &[f64] {
+        view(&self.state, self.state_dim)
+    }
+
+    /// The action applied during the tick.
+    pub fn action(&self) -> &[f64] {
+        view(&self.action, self.action_dim)
+    }
+
+    /// Where the action came from; `None` if the wire code is unknown.
+    pub fn source(&self) -> Option<TickSource> {
+        TickSource::from_code(self.source)
+    }
+
+    /// Whether a decision was made (a query sent) at this tick.
+    pub fn is_decision(&self) -> bool {
+        self.flags & TICK_DECISION != 0
+    }
+
+    /// Re-checks a tick received from another process.
+    pub fn validate(&self) -> Result<(), PayloadError> {
+        check_stored("observation", &self.observation, self.observation_dim)?;
+        check_stored("state", &self.state, self.state_dim)?;
+        check_stored("action", &self.action, self.action_dim)?;
+        if self.source().is_none() {
+            return Err(PayloadError::UnknownCode {
+                field: "source",
+                code: self.source,
+            });
+        }
+        Ok(())
+    }
+}
+
 /// 64-bit FNV-1a hash, the checksum of a model body.
 pub fn fnv1a64(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -744,6 +889,35 @@ mod tests {
         assert_eq!(e.kind(), Some(EpisodeKind::End));
         assert_eq!(e.transitions, 30);
         assert!(EpisodeEvent::end(4, 30, 1, f64::NAN).is_err());
+    }
+
+    #[test]
+    fn telemetry_ticks_check_their_vectors_and_source() {
+        let t = TelemetryTick::new(&[1.0, 2.0, 3.0], &[1.0, 2.0], &[0.5], TickSource::Missed)
+            .expect("valid");
+        assert_eq!(t.observation(), &[1.0, 2.0, 3.0]);
+        assert_eq!(t.state(), &[1.0, 2.0]);
+        assert_eq!(t.action(), &[0.5]);
+        assert_eq!(t.source(), Some(TickSource::Missed));
+        assert!(t.validate().is_ok());
+        assert!(TelemetryTick::new(&[f64::NAN], &[1.0], &[0.5], TickSource::Policy).is_err());
+        let mut bad = t;
+        bad.source = 9;
+        assert!(matches!(
+            bad.validate(),
+            Err(PayloadError::UnknownCode {
+                field: "source",
+                code: 9
+            })
+        ));
+        for s in [
+            TickSource::Policy,
+            TickSource::Exploration,
+            TickSource::Safe,
+            TickSource::Missed,
+        ] {
+            assert_eq!(TickSource::from_code(s as u32), Some(s));
+        }
     }
 
     #[test]

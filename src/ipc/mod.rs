@@ -4,6 +4,7 @@
 //! - [`messages`]: the `#[repr(C)]` plain-data payloads and their validation.
 //! - [`services`]: service names derived from a prefix, and typed ports for every process
 //!   (policy server and client, transition stream, model distribution).
+//! - [`telemetry`]: the plant's per-tick telemetry (a lock-free queue and a publisher thread).
 //! - [`config`]: the `[stack.ipc]` settings shared by the processes of one stack.
 //! - [`variant`]: the iceoryx2 service variant every port is built on.
 //! - [`wait`]: how a receiver waits for data (busy spin, spin then block, block).
@@ -49,6 +50,7 @@ pub mod error;
 pub mod messages;
 pub mod peers;
 pub mod services;
+pub mod telemetry;
 pub mod variant;
 pub mod wait;
 
@@ -57,14 +59,15 @@ pub use config::IpcConfig;
 pub use error::{Iceoryx2Error, IpcError};
 pub use messages::{
     ActionQuery, ActionReply, EpisodeEvent, EpisodeKind, ModelHeader, PayloadError, ReplyStatus,
-    ServerAnnouncement, TransitionMsg, MAX_ACTION_DIM, MAX_STATE_DIM, TRANSITION_FALLBACK,
-    TRANSITION_TERMINAL,
+    ServerAnnouncement, TelemetryTick, TickSource, TransitionMsg, MAX_ACTION_DIM, MAX_STATE_DIM,
+    TRANSITION_FALLBACK, TRANSITION_TERMINAL,
 };
 pub use peers::{PeerEvent, PeerId, PeerWatch, Peers};
 pub use services::{
     IpcNode, ModelPublisher, ModelSample, ModelSubscriber, PolicyClientPort, PolicyServerPort,
     ServiceNames, TransitionPublisher, TransitionSubscriber,
 };
+pub use telemetry::{TelemetryPublisher, TelemetrySubscriber};
 pub use variant::Svc;
 pub use wait::WaitStrategy;
 

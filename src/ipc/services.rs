@@ -8,6 +8,7 @@
 //! | `learner/transitions` | publish-subscribe, queue | [`TransitionMsg`] | plant → learner |
 //! | `learner/episodes` | publish-subscribe, queue | [`EpisodeEvent`] | plant → learner |
 //! | `learner/model` | publish-subscribe, history 1 | [`ModelHeader`] + `[u8]` | learner → policy |
+//! | `plant/telemetry` | publish-subscribe, queue (safe overflow) | [`super::messages::TelemetryTick`] | plant → recorder |
 //! | `…/wake` | event | – | wakes a blocked receiver of the service above |
 //!
 //! Queries and replies use blackboards because they are the only iceoryx2 0.10 pattern whose
@@ -104,6 +105,9 @@ pub struct ServiceNames {
     pub model: String,
     /// Wake-up of model subscribers (`<prefix>/learner/model/wake`).
     pub model_wake: String,
+    /// The plant's control ticks, plant → recorder (`<prefix>/plant/telemetry`; see
+    /// [`super::telemetry`]).
+    pub telemetry: String,
 }
 
 impl ServiceNames {
@@ -143,6 +147,7 @@ impl ServiceNames {
             learner_wake: n("learner/wake"),
             model: n("learner/model"),
             model_wake: n("learner/model/wake"),
+            telemetry: n("plant/telemetry"),
         };
         for name in names.all() {
             service_name(name)?;
@@ -151,7 +156,7 @@ impl ServiceNames {
     }
 
     /// All service names, in a fixed order.
-    pub fn all(&self) -> [&str; 11] {
+    pub fn all(&self) -> [&str; 12] {
         [
             &self.policy_announce,
             &self.policy_query_wake,
@@ -164,6 +169,7 @@ impl ServiceNames {
             &self.learner_wake,
             &self.model,
             &self.model_wake,
+            &self.telemetry,
         ]
     }
 
@@ -188,14 +194,17 @@ pub(crate) fn service_name(name: &str) -> Result<ServiceName, IpcError> {
     })
 }
 
-fn open_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
+pub(crate) fn open_err(
+    service: &str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> IpcError {
     IpcError::OpenService {
         service: service.to_string(),
         source: Iceoryx2Error::new(e),
     }
 }
 
-fn port_err(
+pub(crate) fn port_err(
     service: &str,
     port: &'static str,
     e: impl std::error::Error + Send + Sync + 'static,
@@ -214,14 +223,20 @@ fn loan_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) ->
     }
 }
 
-fn send_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
+pub(crate) fn send_err(
+    service: &str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> IpcError {
     IpcError::Send {
         service: service.to_string(),
         source: Iceoryx2Error::new(e),
     }
 }
 
-fn recv_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) -> IpcError {
+pub(crate) fn recv_err(
+    service: &str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> IpcError {
     IpcError::Receive {
         service: service.to_string(),
         source: Iceoryx2Error::new(e),
@@ -235,7 +250,7 @@ fn notify_err(service: &str, e: impl std::error::Error + Send + Sync + 'static) 
     }
 }
 
-fn create_node(node_name: &str) -> Result<Node<Svc>, IpcError> {
+pub(crate) fn create_node(node_name: &str) -> Result<Node<Svc>, IpcError> {
     let name = NodeName::new(node_name).map_err(|e| IpcError::InvalidName {
         name: node_name.to_string(),
         source: Iceoryx2Error::new(e),
@@ -269,6 +284,7 @@ macro_rules! open_pubsub {
             .map_err(|e| open_err(name, e))?
     }};
 }
+pub(crate) use open_pubsub;
 
 /// Sending half of a wake-up event service.
 struct Wake {

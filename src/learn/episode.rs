@@ -53,6 +53,45 @@ pub trait DecisionSource {
     fn model_version(&self) -> u64;
     /// A control tick has ended (for periodic reports); nothing by default.
     fn tick_done(&mut self) {}
+    /// The round trip and compute time of the last decision's query, if it went to a server
+    /// that answered; `None` by default (an in-process controller).
+    fn last_query(&self) -> Option<QueryTimes> {
+        None
+    }
+}
+
+/// How long a decision's query took ([`DecisionSource::last_query`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct QueryTimes {
+    /// Query sent → action received, ns.
+    pub roundtrip_ns: u64,
+    /// The server's compute time, as its reply reported it, ns.
+    pub compute_ns: u64,
+}
+
+/// One control tick as the runner hands it on ([`TransitionSink::tick`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Tick<'a> {
+    /// The episode, from 0.
+    pub episode: u32,
+    /// The decision whose action is held, from 0.
+    pub step: u32,
+    /// The tick within the episode, from 0.
+    pub tick: u32,
+    /// Whether the decision was made at this tick.
+    pub decided: bool,
+    /// Where the held action came from.
+    pub origin: Origin,
+    /// The plant's state after the tick (the simulator's true state, a bridge's measurement).
+    pub observation: &'a [f64],
+    /// The learning state the held action was decided on.
+    pub state: &'a [f64],
+    /// The action applied.
+    pub action: &'a [f64],
+    /// [`DecisionSource::model_version`] of the decision.
+    pub model_version: u64,
+    /// [`DecisionSource::last_query`] at a decision tick; `None` at the others.
+    pub query: Option<QueryTimes>,
 }
 
 /// One transition as the runner hands it on.
@@ -80,6 +119,12 @@ pub trait TransitionSink<E> {
     fn begin_episode(&mut self, episode: u32) -> Result<(), E>;
     /// A decision interval ended.
     fn transition(&mut self, step: &Step<'_>) -> Result<(), E>;
+    /// A control tick ended (after the plant advanced, before its pacing wait): telemetry.
+    /// Called at every tick, so it must not allocate; nothing by default.
+    fn tick(&mut self, tick: &Tick<'_>) -> Result<(), E> {
+        let _ = tick;
+        Ok(())
+    }
 }
 
 /// How the runtime schedules the ticks.
@@ -240,6 +285,7 @@ where
     let start = Instant::now();
     let every = task.decision_every;
     let mut step = 0u32;
+    let mut origin = Origin::Policy;
     for tick in 0..task.decisions * every {
         if stop.load(Ordering::Relaxed) {
             plant.apply(&safe)?;
@@ -255,8 +301,10 @@ where
                 }
             };
         }
-        if tick % every == 0 {
-            match source.decide(episode, step, &state, &mut action)? {
+        let decided = tick % every == 0;
+        if decided {
+            origin = source.decide(episode, step, &state, &mut action)?;
+            match origin {
                 Origin::Safe => outcome.safe_fallbacks += 1,
                 Origin::Missed => outcome.deadline_misses += 1,
                 Origin::Policy | Origin::Exploration => {}
@@ -266,6 +314,18 @@ where
         or_cut!(plant.tick());
         or_cut!(plant.ground_truth(&mut truth));
         outcome.reached_goal |= task.at_goal(&truth);
+        sink.tick(&Tick {
+            episode,
+            step,
+            tick: tick as u32,
+            decided,
+            origin,
+            observation: &truth,
+            state: &state,
+            action: &action,
+            model_version: source.model_version(),
+            query: if decided { source.last_query() } else { None },
+        })?;
         if tick % every == every - 1 {
             or_cut!(plant.observe(&mut observation));
             task.state_of(&observation, &mut next);

@@ -92,6 +92,9 @@ pub struct RunConfig {
     /// The three-process stack (ignored by the in-process commands).
     #[serde(default)]
     pub stack: crate::stack_config::StackConfig,
+    /// The plant's telemetry and the recorder (`[record]`; ignored by the in-process commands).
+    #[serde(default)]
+    pub record: crate::record_config::RecordConfig,
 }
 
 impl Validate for RunConfig {
@@ -105,6 +108,7 @@ impl Validate for RunConfig {
             self.episodes.success_error_m,
             0.0..=10.0,
         )?;
+        self.record.validate().map_err(|e| e.within("record"))?;
         self.plant
             .robotino
             .validate()

@@ -7,11 +7,13 @@
 use super::{read_json, write_json, PeerPolicy, StackError};
 use crate::data::log::TransitionLog;
 use crate::ipc::{
-    cleanup_stale_nodes, EpisodeEvent, IpcNode, PolicyClientPort, TransitionMsg,
-    TransitionPublisher,
+    cleanup_stale_nodes, EpisodeEvent, IpcNode, PolicyClientPort, ReplyStatus, TelemetryPublisher,
+    TelemetryTick, TickSource, TransitionMsg, TransitionPublisher,
 };
 use crate::latency::{LatencyRecorder, LatencySummary};
-use crate::learn::episode::{self, DecisionSource, EpisodeEnd, Origin, Pacing, Step};
+use crate::learn::episode::{
+    self, DecisionSource, EpisodeEnd, Origin, Pacing, QueryTimes, Step, Tick,
+};
 use crate::learn::episode::{announce_cut, await_robot, TransitionSink};
 use crate::learn::{EpisodeRecord, RunConfig};
 use crate::plant::Plant;
@@ -61,6 +63,12 @@ pub struct PlantReport {
     /// Times this plant started on an existing log (restarts).
     #[serde(default)]
     pub resumed: usize,
+    /// Control ticks published as telemetry (`<prefix>/plant/telemetry`) by this incarnation.
+    #[serde(default)]
+    pub telemetry_ticks: u64,
+    /// Ticks the telemetry queue had no room for (its publisher thread starved), dropped.
+    #[serde(default)]
+    pub telemetry_dropped: u64,
 }
 
 /// The non-empty buckets of `h` as (value, count) pairs.
@@ -89,6 +97,8 @@ fn settle(report: &mut PlantReport, policy: &PolicyDecisions<'_>, sink: &Publish
     report.roundtrip_histogram = buckets(policy.roundtrip.histogram());
     report.compute_histogram = buckets(policy.compute.histogram());
     report.transitions_published = sink.published;
+    report.telemetry_ticks = sink.ticks;
+    report.telemetry_dropped = sink.telemetry.dropped();
 }
 
 /// The policy server over IPC as the plant's source of decisions: a query per decision,
@@ -104,6 +114,8 @@ struct PolicyDecisions<'a> {
     compute: LatencyRecorder,
     queries: u64,
     answered: u64,
+    /// Round trip and compute time of the last decision, if answered.
+    last_query: Option<QueryTimes>,
     peer_timeout_s: f64,
     stop: &'a AtomicBool,
     report_every: Duration,
@@ -145,14 +157,25 @@ impl DecisionSource for PolicyDecisions<'_> {
         let sent = Instant::now();
         self.queries += 1;
         self.client.send(query)?;
+        self.last_query = None;
         match self.client.wait_reply(sent + self.deadline)? {
             Some(reply) if reply.action().len() == action.len() => {
-                self.roundtrip.record(sent.elapsed().as_nanos() as u64);
+                let roundtrip_ns = sent.elapsed().as_nanos() as u64;
+                self.roundtrip.record(roundtrip_ns);
                 self.compute.record(reply.compute_ns);
+                self.last_query = Some(QueryTimes {
+                    roundtrip_ns,
+                    compute_ns: reply.compute_ns,
+                });
                 self.answered += 1;
                 action.copy_from_slice(reply.action());
                 self.model_version = reply.model_version;
-                Ok(Origin::Policy)
+                // `validate` refused unknown status codes.
+                Ok(match reply.status() {
+                    Some(ReplyStatus::Exploring) => Origin::Exploration,
+                    Some(ReplyStatus::FallbackSafe) => Origin::Safe,
+                    Some(ReplyStatus::Ok) | None => Origin::Policy,
+                })
             }
             _ => {
                 action.copy_from_slice(&self.safe);
@@ -167,6 +190,10 @@ impl DecisionSource for PolicyDecisions<'_> {
         self.model_version
     }
 
+    fn last_query(&self) -> Option<QueryTimes> {
+        self.last_query
+    }
+
     fn tick_done(&mut self) {
         if self.last_report.elapsed() >= self.report_every {
             println!("plant: round trip {}", self.roundtrip.interval_summary());
@@ -176,10 +203,14 @@ impl DecisionSource for PolicyDecisions<'_> {
     }
 }
 
-/// The plant's sink: each transition into its log, then onto the transition service.
+/// The plant's sink: each transition into its log, then onto the transition service; each
+/// tick onto the telemetry service.
 struct Published<'a> {
     log: TransitionLog,
     publisher: &'a TransitionPublisher,
+    telemetry: &'a TelemetryPublisher,
+    /// Ticks queued for telemetry by this incarnation.
+    ticks: u64,
     /// Transitions published over the run.
     published: usize,
     /// Length of a decision interval, s.
@@ -213,6 +244,34 @@ impl TransitionSink<StackError> for Published<'_> {
             .append(s.episode, s.step, s.state, s.action, s.next_state)?;
         self.publisher.send_transition(&msg)?;
         self.published += 1;
+        Ok(())
+    }
+
+    /// Queues the tick for the telemetry thread: no allocation, no lock, no wait.
+    fn tick(&mut self, t: &Tick<'_>) -> Result<(), StackError> {
+        let source = match t.origin {
+            Origin::Policy => TickSource::Policy,
+            Origin::Exploration => TickSource::Exploration,
+            Origin::Safe => TickSource::Safe,
+            Origin::Missed => TickSource::Missed,
+        };
+        // A non-finite observation is not telemetry; the transition check reports it.
+        let Ok(mut tick) = TelemetryTick::new(t.observation, t.state, t.action, source) else {
+            return Ok(());
+        };
+        tick.time_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        tick.model_version = t.model_version;
+        (tick.episode, tick.step, tick.tick) = (t.episode, t.step, t.tick);
+        if t.decided {
+            tick.flags |= crate::ipc::messages::TICK_DECISION;
+        }
+        if let Some(q) = t.query {
+            (tick.roundtrip_ns, tick.compute_ns) = (q.roundtrip_ns, q.compute_ns);
+        }
+        self.telemetry.publish(&tick);
+        self.ticks += 1;
         Ok(())
     }
 }
@@ -332,6 +391,8 @@ pub fn run_plant(
     let node = IpcNode::new(ipc, "plant")?;
     let client = connect_policy(&node, config, stop)?;
     let transitions = node.transition_publisher()?;
+    let mut telemetry =
+        TelemetryPublisher::new(ipc, "plant-telemetry", config.record.buffer_ticks)?;
     let models = node.model_subscriber()?;
     let task = config.task();
     let (ds, da) = (task.state_dim(), task.action_dim());
@@ -353,6 +414,7 @@ pub fn run_plant(
         compute: LatencyRecorder::new(),
         queries: 0,
         answered: 0,
+        last_query: None,
         peer_timeout_s: config.stack.peer_timeout_s,
         stop,
         report_every: Duration::from_secs_f64(config.stack.report_every_s),
@@ -372,6 +434,8 @@ pub fn run_plant(
         completed: false,
         transitions_published: 0,
         resumed: 0,
+        telemetry_ticks: 0,
+        telemetry_dropped: 0,
     };
     let log_path = run_dir.join(RunFile::PlantLog.name());
     let (first_episode, published) = if log_path.exists() {
@@ -382,6 +446,8 @@ pub fn run_plant(
     let mut sink = Published {
         log: TransitionLog::create_or_append(&log_path, ds, da)?,
         publisher: &transitions,
+        telemetry: &telemetry,
+        ticks: 0,
         published,
         decision_seconds: period.as_secs_f64() * task.decision_every as f64,
     };
@@ -453,6 +519,9 @@ pub fn run_plant(
     }
     report.completed = !stopped;
     settle(&mut report, &policy, &sink);
+    drop(sink);
+    // The last ticks go out before the reports are written (and the process ends).
+    telemetry.finish()?;
     println!("plant: round trip over the run: {}", report.roundtrip);
     let hgrm = run_dir.join(RunFile::PlantRoundtripHgrm.name());
     policy

@@ -1,6 +1,12 @@
 //! `pvi run`: starts the policy server, the learner and the plant as child processes with a
-//! service prefix of their own, forwards their output line by line with a prefix, stops them
-//! all when the plant finishes (or on Ctrl-C, or when one dies), and writes `summary.json`.
+//! service prefix of their own (and the recorder, `pvi record`, when `[record] enabled`),
+//! forwards their output line by line with a prefix, stops them all when the plant finishes (or
+//! on Ctrl-C, or when one dies), and writes `summary.json`.
+//!
+//! The recorder is not critical: the run needs none of its output. When it dies it is not
+//! restarted (the file it leaves is readable up to its last flush, and a second file would
+//! split the record); the run goes on and `summary.json` says what happened
+//! ([`RunSummary::recorder_failure`]).
 
 use super::learner_service::LearnerReport;
 use super::plant_loop::PlantReport;
@@ -59,6 +65,9 @@ pub struct RunSummary {
     /// Transitions in the learner's data set at the end.
     #[serde(default)]
     pub transitions_in_learner: usize,
+    /// The recorder died before the run ended (how it ended); the run went on without it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recorder_failure: Option<String>,
 }
 
 /// Restarts per child.
@@ -94,6 +103,10 @@ fn describe(status: std::process::ExitStatus) -> String {
 
 struct Supervised {
     name: &'static str,
+    /// Whether the run depends on the child (all but the recorder).
+    critical: bool,
+    /// A non-critical child that ended (it is not restarted).
+    ended: bool,
     child: Child,
     forwarders: Vec<std::thread::JoinHandle<()>>,
     /// The last line the child wrote to standard error (its error message when it failed).
@@ -157,6 +170,8 @@ fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervis
     println!("pvi run: started {name} pid {}", child.id());
     Ok(Supervised {
         name,
+        critical: true,
+        ended: false,
         child,
         forwarders,
         last_error,
@@ -204,7 +219,7 @@ fn write_pids(run_dir: &RunDir, children: &[Supervised]) -> Result<(), StackErro
         .map(|c| {
             (
                 c.name,
-                if c.restart_at.is_some() {
+                if c.restart_at.is_some() || c.ended {
                     0
                 } else {
                     c.child.id()
@@ -299,6 +314,15 @@ pub fn run_stack(
     for (name, program) in &programs {
         children.push(spawn(name, program, &args)?);
     }
+    if config.record.enabled {
+        let record_args: Vec<String> = std::iter::once("record".to_string())
+            .chain(args.iter().cloned())
+            .collect();
+        let mut recorder = spawn("recorder", &sibling("pvi")?, &record_args)?;
+        recorder.critical = false;
+        children.push(recorder);
+    }
+    let mut recorder_failure = None;
     note_pids(run_dir, &children);
     let mut restarts = Restarts::default();
     // The first failure of any child, even one that was restarted: what the run reports when
@@ -314,6 +338,9 @@ pub fn run_stack(
         let mut plant_done = false;
         let mut respawned = false;
         for c in children.iter_mut() {
+            if c.ended {
+                continue;
+            }
             if let Some(at) = c.restart_at {
                 if Instant::now() >= at {
                     let program = &programs
@@ -339,6 +366,15 @@ pub fn run_stack(
                 continue;
             }
             let what = c.failure(status);
+            if !c.critical {
+                eprintln!(
+                    "pvi run: {what}; the run goes on without it (not restarted; what it wrote is readable up to its last flush)"
+                );
+                c.ended = true;
+                recorder_failure = Some(what);
+                respawned = true; // pids.json: it is gone
+                continue;
+            }
             first_failure.get_or_insert_with(|| what.clone());
             if c.started.elapsed() >= reset_after {
                 c.in_a_row = 0;
@@ -377,8 +413,9 @@ pub fn run_stack(
         // Let the learner take in the last episode before it is stopped.
         wait_for_learner(run_dir, Duration::from_secs(10));
     }
-    // The plant first (it stops the robot), then the others.
-    for name in ["plant", "learner", "policy"] {
+    // The plant first (it stops the robot), then the others; the recorder last, so that it
+    // takes in the last transitions and models.
+    for name in ["plant", "learner", "policy", "recorder"] {
         if let Some(c) = children.iter_mut().find(|c| c.name == name) {
             stop_child(c, Duration::from_secs(10));
         }
@@ -392,6 +429,7 @@ pub fn run_stack(
         Err(e) => (RunSummary::default(), Some(e.to_string())),
     };
     summary.restarts = restarts;
+    summary.recorder_failure = recorder_failure;
     let failure = match (failure, unreadable) {
         (Some(f), _) => Some(f),
         (None, Some(u)) => Some(format!("a report could not be read: {u}")),
@@ -484,6 +522,7 @@ pub fn summarise(run_dir: &RunDir) -> Result<RunSummary, StackError> {
         compute,
         transitions_published: plant.as_ref().map_or(0, |p| p.transitions_published),
         transitions_in_learner: learner_in,
+        recorder_failure: None,
         restarts: Restarts::default(),
         cut_episodes: plant
             .as_ref()
