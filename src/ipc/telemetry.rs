@@ -250,7 +250,7 @@ mod tests {
     use std::time::Instant;
 
     #[test]
-    fn ticks_reach_a_subscriber_in_order_and_none_are_sent_to_nobody() {
+    fn ticks_reach_a_subscriber_in_order_even_after_the_publisher_left_and_none_go_to_nobody() {
         let prefix = format!("pvi-telemetry-test/{}", std::process::id());
         let config = IpcConfig::with_prefix(prefix);
         let mut publisher = TelemetryPublisher::new(&config, "telemetry-pub", 64).unwrap();
@@ -270,6 +270,9 @@ mod tests {
         for n in 1..=10 {
             assert!(publisher.publish(&tick(n)));
         }
+        // The plant stops (its publisher and node go) before the subscriber looked: the ticks
+        // sent are still delivered.
+        publisher.finish().unwrap();
         let mut got = Vec::new();
         let until = Instant::now() + Duration::from_secs(5);
         while got.len() < 10 && Instant::now() < until {
@@ -279,6 +282,5 @@ mod tests {
         let ticks: Vec<u32> = got.iter().map(|t| t.tick).collect();
         assert_eq!(ticks, (1..=10).collect::<Vec<_>>());
         assert_eq!(publisher.dropped(), 0);
-        publisher.finish().unwrap();
     }
 }

@@ -45,7 +45,11 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
     let stream =
         mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
             .map_err(|e| RecordError::mcap(path, e))?;
-    let mut recording = Recording::default();
+    let mut recording = Recording {
+        // A clean stop writes the summary and the footer.
+        truncated: mcap::read::footer(&bytes).is_err(),
+        ..Recording::default()
+    };
     for message in stream {
         let message = match message {
             Ok(m) => m,
