@@ -92,6 +92,8 @@ pub struct Tick<'a> {
     pub model_version: u64,
     /// [`DecisionSource::last_query`] at a decision tick; `None` at the others.
     pub query: Option<QueryTimes>,
+    /// How late the tick started after its due time on the pacing schedule, ns (0 unpaced).
+    pub late_ns: u64,
 }
 
 /// One transition as the runner hands it on.
@@ -292,6 +294,10 @@ where
             outcome.end = EpisodeEnd::Stopped;
             break;
         }
+        let late_ns = pacing.period.map_or(0, |period| {
+            let due = start + period * tick as u32;
+            Instant::now().saturating_duration_since(due).as_nanos() as u64
+        });
         // A robot that does not answer ends the tick loop: the episode is cut where it got.
         macro_rules! or_cut {
             ($call:expr) => {
@@ -325,6 +331,7 @@ where
             action: &action,
             model_version: source.model_version(),
             query: if decided { source.last_query() } else { None },
+            late_ns,
         })?;
         if tick % every == every - 1 {
             or_cut!(plant.observe(&mut observation));

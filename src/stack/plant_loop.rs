@@ -69,6 +69,10 @@ pub struct PlantReport {
     /// Ticks the telemetry queue had no room for (its publisher thread starved), dropped.
     #[serde(default)]
     pub telemetry_dropped: u64,
+    /// How late the control ticks of this incarnation started after their due time on the
+    /// absolute schedule (the tick jitter), ns.
+    #[serde(default)]
+    pub tick_lateness: LatencySummary,
 }
 
 /// The non-empty buckets of `h` as (value, count) pairs.
@@ -99,6 +103,7 @@ fn settle(report: &mut PlantReport, policy: &PolicyDecisions<'_>, sink: &Publish
     report.transitions_published = sink.published;
     report.telemetry_ticks = sink.ticks;
     report.telemetry_dropped = sink.telemetry.dropped();
+    report.tick_lateness = sink.lateness.summary();
 }
 
 /// The policy server over IPC as the plant's source of decisions: a query per decision,
@@ -211,6 +216,8 @@ struct Published<'a> {
     telemetry: &'a TelemetryPublisher,
     /// Ticks queued for telemetry by this incarnation.
     ticks: u64,
+    /// How late each tick started (the tick jitter).
+    lateness: LatencyRecorder,
     /// Transitions published over the run.
     published: usize,
     /// Length of a decision interval, s.
@@ -249,6 +256,7 @@ impl TransitionSink<StackError> for Published<'_> {
 
     /// Queues the tick for the telemetry thread: no allocation, no lock, no wait.
     fn tick(&mut self, t: &Tick<'_>) -> Result<(), StackError> {
+        self.lateness.record(t.late_ns);
         let source = match t.origin {
             Origin::Policy => TickSource::Policy,
             Origin::Exploration => TickSource::Exploration,
@@ -436,6 +444,7 @@ pub fn run_plant(
         resumed: 0,
         telemetry_ticks: 0,
         telemetry_dropped: 0,
+        tick_lateness: LatencySummary::default(),
     };
     let log_path = run_dir.join(RunFile::PlantLog.name());
     let (first_episode, published) = if log_path.exists() {
@@ -448,6 +457,7 @@ pub fn run_plant(
         publisher: &transitions,
         telemetry: &telemetry,
         ticks: 0,
+        lateness: LatencyRecorder::new(),
         published,
         decision_seconds: period.as_secs_f64() * task.decision_every as f64,
     };
@@ -523,6 +533,10 @@ pub fn run_plant(
     // The last ticks go out before the reports are written (and the process ends).
     telemetry.finish()?;
     println!("plant: round trip over the run: {}", report.roundtrip);
+    println!(
+        "plant: tick lateness over the run: {}",
+        report.tick_lateness
+    );
     let hgrm = run_dir.join(RunFile::PlantRoundtripHgrm.name());
     policy
         .roundtrip
