@@ -4,18 +4,10 @@
 
 use serde_json::Value;
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
-fn config() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml")
-}
-
-fn pvi(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pvi"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+#[path = "common/cli.rs"]
+mod cli;
+use cli::{config, pvi};
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("pvi-cli-latency-{}-{name}", std::process::id()));

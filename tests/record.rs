@@ -7,11 +7,14 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
 
+#[path = "common/cli.rs"]
+mod cli;
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
+use cli::{config, pvi};
 
 /// Decisions per episode and ticks per decision of config/robotino.toml.
 const DECISIONS: u64 = 8;
@@ -23,17 +26,6 @@ fn scratch(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(dir.parent().unwrap()).unwrap();
     dir
-}
-
-fn config() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml")
-}
-
-fn pvi(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pvi"))
-        .args(args)
-        .output()
-        .unwrap()
 }
 
 fn text(o: &Output) -> String {
