@@ -283,4 +283,31 @@ mod tests {
         assert_eq!(ticks, (1..=10).collect::<Vec<_>>());
         assert_eq!(publisher.dropped(), 0);
     }
+
+    #[test]
+    fn a_subscriber_that_falls_behind_loses_its_oldest_ticks_and_holds_nothing_up() {
+        let prefix = format!("pvi-telemetry-slow/{}", std::process::id());
+        let config = IpcConfig::with_prefix(prefix);
+        let mut publisher = TelemetryPublisher::new(&config, "slow-pub", 16).unwrap();
+        let node = IpcNode::new(&config, "slow-sub").unwrap();
+        let sub = TelemetrySubscriber::new(&node, 16).unwrap();
+        // 200 ticks, 8 at a time, while the subscriber reads none of them.
+        for n in 0..200u32 {
+            let mut t = TelemetryTick::new(&[1.0], &[0.0], &[1.0], TickSource::Policy).unwrap();
+            t.tick = n;
+            assert!(publisher.publish(&t));
+            if n % 8 == 7 {
+                let until = Instant::now() + Duration::from_secs(5);
+                while !publisher.queue.is_empty() && Instant::now() < until {
+                    std::thread::sleep(DRAIN_EVERY);
+                }
+            }
+        }
+        publisher.finish().unwrap();
+        assert_eq!(publisher.dropped(), 0);
+        let mut got = Vec::new();
+        sub.drain(&mut got).unwrap();
+        let ticks: Vec<u32> = got.iter().map(|t| t.tick).collect();
+        assert_eq!(ticks, (184..200).collect::<Vec<_>>());
+    }
 }
