@@ -133,6 +133,13 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
     },
+    /// Draw a run folder's figures (PNG and SVG) and an index.html that shows them into its
+    /// report/ folder: error and return per episode, the paths driven, the actions, the latency
+    /// curves; for an experiment folder, the same across seeds, and each seed's own report.
+    Report {
+        /// A run folder of `pvi learn` or `pvi run`, or an experiment folder of `pvi experiment`.
+        run_dir: PathBuf,
+    },
     /// Measure the policy query round trip over iceoryx2 against a bare echo over the same
     /// transport, alternating in one run, and print both percentile tables (µs), their
     /// difference and the policy's compute time.
@@ -212,6 +219,7 @@ fn main() -> ExitCode {
             quiet,
             overrides,
         } => experiment(&config, first_seed, seeds, json, jobs, quiet, &overrides),
+        Command::Report { run_dir } => report(&run_dir),
         Command::Latency {
             probe,
             queries,
@@ -611,6 +619,26 @@ fn replay(run_dir: &Path, recording: Option<&Path>, json: bool) -> Result<(), Fa
             report.compared - report.reproduced,
             report.compared
         ))),
+    }
+}
+
+/// `pvi report`: the figures and the page, and where they are.
+fn report(dir: &Path) -> Result<(), Failure> {
+    let report = pvi::report::write_report(dir).map_err(report_failure)?;
+    println!(
+        "report: {} ({} figure files)",
+        report.index.display(),
+        report.files.len()
+    );
+    Ok(())
+}
+
+/// A report error as the command's failure: a folder that is not a run's is a usage error.
+fn report_failure(e: pvi::report::ReportError) -> Failure {
+    if e.is_usage() {
+        Failure::usage(e)
+    } else {
+        Failure::runtime(e)
     }
 }
 

@@ -25,6 +25,8 @@
 //! - [`stack`]: the plant loop, learner service, policy server and supervisor of the three-process stack.
 //! - [`record_config`]: the `[record]` table (telemetry buffering, the recorder), below [`learn`].
 //! - [`record`]: the recorder (`recording.mcap`) and the deterministic replay of a recording.
+//! - [`report`]: `pvi report`'s figures (PNG, SVG) and `index.html` of a run or experiment
+//!   folder.
 //! - [`exit`]: how the binaries end: the error a command fails with and its exit status.
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
@@ -51,6 +53,7 @@ pub mod plant;
 pub mod policy;
 pub mod record;
 pub mod record_config;
+pub mod report;
 pub mod reward;
 pub mod run_dir;
 pub mod stack;

@@ -51,6 +51,21 @@ pub enum RunFile {
     Evaluation,
     /// `recording.mcap`: the recorder's MCAP file (telemetry, transitions, models).
     Recording,
+    /// `experiment.json`: `pvi experiment`'s summary over its seeds (the JSON `--json` prints).
+    ExperimentSummary,
+    /// `report`: the folder `pvi report` writes its figures and `index.html` into.
+    ReportFolder,
+    /// `report/index.html`: the page that shows the report's figures.
+    ReportIndex,
+    /// `report/learning`: error and return per episode (`.png` and `.svg`).
+    LearningFigure,
+    /// `report/paths`: the paths driven in each episode, or the car's position over time
+    /// (`.png` and `.svg`).
+    PathsFigure,
+    /// `report/actions`: the actions over time in each episode (`.png` and `.svg`).
+    ActionsFigure,
+    /// `report/latency`: the percentile curves of the `.hgrm` files (`.png` and `.svg`).
+    LatencyFigure,
 }
 
 impl RunFile {
@@ -75,8 +90,27 @@ impl RunFile {
             RunFile::PolicyComputeHlog => "policy-compute.hlog",
             RunFile::Evaluation => "eval.json",
             RunFile::Recording => "recording.mcap",
+            RunFile::ExperimentSummary => "experiment.json",
+            RunFile::ReportFolder => "report",
+            RunFile::ReportIndex => "report/index.html",
+            RunFile::LearningFigure => "report/learning",
+            RunFile::PathsFigure => "report/paths",
+            RunFile::ActionsFigure => "report/actions",
+            RunFile::LatencyFigure => "report/latency",
         }
     }
+
+    /// The `.hgrm` percentile files a run folder can hold, in the order a report shows them.
+    pub const HISTOGRAMS: [RunFile; 3] = [
+        RunFile::PlantRoundtripHgrm,
+        RunFile::PlantComputeHgrm,
+        RunFile::PolicyComputeHgrm,
+    ];
+}
+
+/// The name of seed `seed`'s run folder inside an experiment folder (`seed-7`).
+pub fn seed_folder_name(seed: u64) -> String {
+    format!("seed-{seed}")
 }
 
 /// Why a run folder could not be created, read or written.
@@ -659,6 +693,14 @@ mod tests {
             PolicyComputeHgrm,
             PolicyComputeHlog,
             Evaluation,
+            Recording,
+            ExperimentSummary,
+            ReportFolder,
+            ReportIndex,
+            LearningFigure,
+            PathsFigure,
+            ActionsFigure,
+            LatencyFigure,
         ];
         let names: std::collections::BTreeSet<&str> = all.iter().map(|f| f.name()).collect();
         assert_eq!(names.len(), all.len());

@@ -5,10 +5,10 @@ use super::record::EpisodeRecord;
 use super::run::{learn, RunConfig, RunError};
 use super::task::TaskKind;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The summary of an experiment; `pvi experiment --json` prints it as one JSON object.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ExperimentSummary {
     /// `"mountain-car"` or `"robotino"`.
     pub task: TaskKind,

@@ -1,0 +1,204 @@
+//! The latency percentile curves of a run's `.hgrm` files, as HdrHistogram's plotter draws
+//! them: the value against the percentile on a log axis of `1 / (1 − percentile)` (so 90 %,
+//! 99 %, 99.9 % … are equally spaced), the value on a log axis in its unit.
+
+use super::canvas::{colour, extent, segments, text, tick, DrawResult, Figure};
+use super::data::RunData;
+use super::hgrm::PercentileCurve;
+use crate::run_dir::RunFile;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+/// One `.hgrm` file's curve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LatencyLine {
+    /// What was measured (`plant round trip`).
+    pub label: String,
+    /// The file (`plant-roundtrip.hgrm`).
+    pub file: String,
+    /// `(percentile in [0, 1), value)`: the file's lines below 100 % (whose `1/(1-p)` is
+    /// finite), values in [`LatencySeries::unit`].
+    pub points: Vec<(f64, f64)>,
+    /// Samples in the file.
+    pub count: u64,
+    /// The largest value (the 100 % line).
+    pub max: f64,
+}
+
+/// What the latency figure plots.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LatencySeries {
+    /// The unit's symbol, `µs`.
+    pub unit: String,
+    /// Whether every file stated its unit (otherwise the README's µs was assumed).
+    pub unit_stated: bool,
+    /// One per file.
+    pub lines: Vec<LatencyLine>,
+}
+
+/// What `file` measured, for the legend.
+pub fn describe(file: RunFile) -> &'static str {
+    match file {
+        RunFile::PlantRoundtripHgrm => "plant: query round trip (state sent → action received)",
+        RunFile::PlantComputeHgrm => "plant: policy compute per query, as the replies report it",
+        RunFile::PolicyComputeHgrm => "policy server: compute per query",
+        _ => "latency",
+    }
+}
+
+/// The curves of `run`'s `.hgrm` files; `None` if it has none (`pvi learn`, an experiment).
+pub fn series(run: &RunData) -> Option<LatencySeries> {
+    if run.latency.is_empty() {
+        return None;
+    }
+    let unit = run.latency[0].1.unit_symbol().to_string();
+    Some(LatencySeries {
+        unit_stated: run.latency.iter().all(|(_, c)| c.unit_stated),
+        lines: run
+            .latency
+            .iter()
+            .map(|(file, curve)| line(*file, curve, &unit))
+            .collect(),
+        unit,
+    })
+}
+
+/// The factor from `unit` to microseconds (1 for an unknown unit).
+fn to_us(unit: &str) -> f64 {
+    match unit {
+        "ns" => 1e-3,
+        "ms" => 1e3,
+        "s" => 1e6,
+        _ => 1.0,
+    }
+}
+
+fn line(file: RunFile, curve: &PercentileCurve, unit: &str) -> LatencyLine {
+    let scale = to_us(curve.unit_symbol()) / to_us(unit);
+    LatencyLine {
+        label: describe(file).to_string(),
+        file: file.name().to_string(),
+        points: curve
+            .points
+            .iter()
+            .filter(|(q, _)| *q < 1.0)
+            .map(|(q, v)| (*q, v * scale))
+            .collect(),
+        count: curve.count,
+        max: curve.max().unwrap_or(0.0) * scale,
+    }
+}
+
+impl LatencyLine {
+    /// The value at percentile `q` (the first line at or above it; the max past the last).
+    pub fn at(&self, q: f64) -> f64 {
+        self.points
+            .iter()
+            .find(|(p, _)| *p >= q)
+            .map_or(self.max, |(_, v)| *v)
+    }
+}
+
+/// Values below this are drawn at it (the log axis has no 0), in the figure's unit.
+const VALUE_FLOOR: f64 = 1e-3;
+
+/// `1 / (1 − p)` as the percentile it stands for: 10 → `90%`, 1000 → `99.9%`.
+fn percentile_tick(v: f64) -> String {
+    if v < 1.0 + 1e-9 {
+        return "0%".into();
+    }
+    let p = 100.0 * (1.0 - 1.0 / v);
+    let decimals = (v.log10().ceil() as i64 - 2).clamp(0, 8) as usize;
+    format!("{p:.decimals$}%")
+}
+
+impl Figure for LatencySeries {
+    fn size(&self) -> (u32, u32) {
+        (1100, 650)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+        let inverse = |q: f64| 1.0 / (1.0 - q);
+        let (_, x_hi) = extent(
+            self.lines
+                .iter()
+                .flat_map(|l| l.points.iter().map(|p| inverse(p.0))),
+        );
+        let (y_lo, y_hi) = extent(
+            self.lines
+                .iter()
+                .flat_map(|l| l.points.iter().map(|p| p.1).chain([l.max])),
+        );
+        let x = 1.0..(x_hi.max(10.0) * 1.5);
+        let y = (y_lo.max(VALUE_FLOOR) / 1.5)..(y_hi.max(VALUE_FLOOR) * 1.5);
+        let unit = &self.unit;
+        let assumed = if self.unit_stated {
+            ""
+        } else {
+            ", unit assumed"
+        };
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                format!("latency percentiles ({unit}{assumed}; the .hgrm files)"),
+                text(18.0),
+            )
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(80)
+            .build_cartesian_2d(x.log_scale(), y.log_scale())?;
+        chart
+            .configure_mesh()
+            .x_desc("percentile (log scale of 1/(1 − percentile))")
+            .y_desc(format!("latency ({unit}, log scale)"))
+            .x_label_formatter(&|v| percentile_tick(*v))
+            .y_label_formatter(&|v| tick(*v))
+            .label_style(text(14.0))
+            .axis_desc_style(text(16.0))
+            .draw()?;
+        for (i, l) in self.lines.iter().enumerate() {
+            let c = colour(i);
+            let points: Vec<(f64, f64)> = l
+                .points
+                .iter()
+                .map(|(q, v)| (inverse(*q), v.max(VALUE_FLOOR)))
+                .collect();
+            let label = format!(
+                "{} — {}: n = {}, p50 {} {unit}, p99 {} {unit}, max {} {unit}",
+                l.file,
+                l.label,
+                l.count,
+                tick(l.at(0.5)),
+                tick(l.at(0.99)),
+                tick(l.max)
+            );
+            chart
+                .draw_series(segments(&chart, &points, c.stroke_width(2)))?
+                .label(label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .label_font(text(13.0))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.4))
+            .draw()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::percentile_tick;
+
+    #[test]
+    fn percentile_ticks_name_the_percentile() {
+        assert_eq!(percentile_tick(1.0), "0%");
+        assert_eq!(percentile_tick(2.0), "50%");
+        assert_eq!(percentile_tick(10.0), "90%");
+        assert_eq!(percentile_tick(100.0), "99%");
+        assert_eq!(percentile_tick(1000.0), "99.9%");
+        assert_eq!(percentile_tick(1e5), "99.999%");
+    }
+}
