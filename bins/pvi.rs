@@ -90,6 +90,10 @@ enum Command {
         /// and model, as restarted ones do.
         #[arg(long, requires = "run_dir")]
         resume: bool,
+        /// Do not write the report (figures and index.html in the run folder's report/) at the
+        /// end; `pvi report RUN_DIR` writes it later.
+        #[arg(long)]
+        no_report: bool,
     },
     /// Record a running stack (its --config and --set, so its service prefix) into
     /// recording.mcap in --run-dir until stopped (Ctrl-C); `pvi run` starts one itself when
@@ -108,7 +112,9 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Learn a task for several seeds and summarise (success rate, errors, episodes to success).
+    /// Learn a task for several seeds and summarise (success rate, errors, episodes to success)
+    /// into an experiment folder (default runs/experiment-<UTC date>-<time>): run.json,
+    /// experiment.json (the summary), a run folder per seed (seed-<n>/) and the report.
     Experiment {
         /// Run config (TOML).
         #[arg(long)]
@@ -126,12 +132,19 @@ enum Command {
         /// more than 1 its learner seconds include waiting for the others).
         #[arg(long, default_value_t = 2)]
         jobs: usize,
-        /// No progress lines on stderr.
+        /// No progress on stderr (a bar on a terminal, a line per finished seed otherwise).
         #[arg(long)]
         quiet: bool,
         /// Override a config key (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
+        /// The experiment folder (must be new or empty; default
+        /// runs/experiment-<UTC date>-<time>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Do not write the report at the end (`pvi report DIR` writes it later).
+        #[arg(long)]
+        no_report: bool,
     },
     /// Draw a run folder's figures (PNG and SVG) and an index.html that shows them into its
     /// report/ folder: error and return per episode, the paths driven, the actions, the latency
@@ -203,7 +216,11 @@ fn main() -> ExitCode {
             seed,
             overrides,
         } => eval(&run_dir, episodes, seed, &overrides),
-        Command::Run { args, resume } => run(&args, resume),
+        Command::Run {
+            args,
+            resume,
+            no_report,
+        } => run(&args, resume, !no_report),
         Command::Record(args) => return record(&args),
         Command::Replay {
             run_dir,
@@ -218,7 +235,19 @@ fn main() -> ExitCode {
             jobs,
             quiet,
             overrides,
-        } => experiment(&config, first_seed, seeds, json, jobs, quiet, &overrides),
+            out,
+            no_report,
+        } => experiment(&ExperimentArgs {
+            config_path: config,
+            first: first_seed,
+            count: seeds,
+            json,
+            jobs,
+            quiet,
+            overrides,
+            out,
+            report: !no_report,
+        }),
         Command::Report { run_dir } => report(&run_dir),
         Command::Latency {
             probe,
@@ -383,17 +412,7 @@ fn learn(args: &ProcessArgs) -> Result<(), Failure> {
         RunEvent::Episode(row) => println!("{}", table_row(row)),
     })
     .map_err(Failure::runtime)?;
-    if let Some(model) = &outcome.model {
-        model
-            .save_json(&run_dir.file(RunFile::Model))
-            .map_err(Failure::runtime)?;
-    }
-    let csv = run_dir.file(RunFile::Transitions);
-    config
-        .task()
-        .write_transitions(&outcome.transitions, &csv)
-        .map_err(|e| Failure::runtime_in(csv.display(), e))?;
-    run_dir.write_json(RunFile::Episodes, &outcome.rows)?;
+    pvi::learn::outcome::write_outcome(&run_dir, &config, &outcome).map_err(Failure::runtime)?;
     println!("run folder: {}", run_dir.path().display());
     Ok(())
 }
@@ -451,48 +470,75 @@ fn eval(
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn experiment(
-    config_path: &std::path::Path,
+/// What `pvi experiment` was asked for.
+struct ExperimentArgs {
+    config_path: PathBuf,
     first: u64,
     count: u64,
     json: bool,
     jobs: usize,
     quiet: bool,
-    overrides: &[String],
-) -> Result<(), Failure> {
+    overrides: Vec<String>,
+    out: Option<PathBuf>,
+    report: bool,
+}
+
+fn experiment(args: &ExperimentArgs) -> Result<(), Failure> {
+    let ExperimentArgs {
+        config_path,
+        first,
+        count,
+        json,
+        jobs,
+        quiet,
+        overrides,
+        ..
+    } = args;
+    let (first, count, json, jobs, quiet) = (*first, *count, *json, *jobs, *quiet);
     if jobs == 0 {
         return Err(Failure::usage("--jobs must be at least 1"));
     }
+    if count == 0 {
+        return Err(Failure::usage("--seeds must be at least 1"));
+    }
     let config: RunConfig = pvi::stack::check::load_run_config(config_path, overrides)?;
     let seeds: Vec<u64> = (first..first + count).collect();
-    let finished = std::sync::atomic::AtomicUsize::new(0);
-    let started = std::time::Instant::now();
-    // One line per finished seed on stderr, so stdout stays the table or the JSON.
-    let progress = |seed: u64, rows: &[pvi::learn::EpisodeRecord]| {
-        if quiet {
-            return;
-        }
-        let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        let last = rows.last();
-        let outcome = match last.and_then(|r| r.final_error_m) {
-            Some(e) => format!("final error {e:.4} m"),
-            None => format!("success {}", last.is_some_and(|r| r.success)),
-        };
-        let learner = rows.iter().map(|r| r.learner_seconds).fold(0.0, f64::max);
-        eprintln!(
-            "experiment: seed {seed} done ({n}/{}, {:.0} s): {outcome}, slowest learner step {learner:.2} s",
-            seeds.len(),
-            started.elapsed().as_secs_f64()
-        );
-    };
-    let summary =
-        pvi::learn::run_experiment(&config, &seeds, jobs, progress).map_err(Failure::runtime)?;
+    let dir = match &args.out {
+        Some(path) => RunDir::create_fresh(path),
+        None => RunDir::create_unique(Path::new("runs"), "experiment"),
+    }?;
+    dir.write_record(RunRecord::now(
+        "pvi experiment",
+        config_path,
+        overrides,
+        first,
+        false,
+        &config,
+    )?)?;
+    // Progress on stderr, so stdout stays the table or the JSON.
+    let progress = pvi::learn::progress::SeedProgress::new(seeds.len(), quiet);
+    let summary = pvi::learn::run_experiment(&config, &seeds, jobs, |seed, outcome| {
+        pvi::learn::write_seed_folder(&dir, config_path, overrides, &config, seed, outcome)?;
+        progress.seed_done(seed, &outcome.rows);
+        Ok(())
+    });
+    progress.finish();
+    let summary = summary.map_err(|e| {
+        Failure::runtime(format!(
+            "{e} (the seeds done so far are in {})",
+            dir.path().display()
+        ))
+    })?;
+    dir.write_json(RunFile::ExperimentSummary, &summary)?;
+    if args.report {
+        report_after("the experiment", dir.path())?;
+    }
     if json {
         println!(
             "{}",
             serde_json::to_string(&summary).map_err(Failure::runtime)?
         );
+        eprintln!("experiment folder: {}", dir.path().display());
         return Ok(());
     }
     println!(
@@ -533,10 +579,28 @@ fn experiment(
             ""
         }
     );
+    println!("experiment folder: {}", dir.path().display());
     Ok(())
 }
 
-fn run(args: &ProcessArgs, resume: bool) -> Result<(), Failure> {
+/// The report of `dir` at the end of `what` (`the run`): a failure says the run's files are
+/// there all the same.
+fn report_after(what: &str, dir: &Path) -> Result<(), Failure> {
+    match pvi::report::write_report(dir) {
+        Ok(report) => {
+            eprintln!("report: {}", report.index.display());
+            Ok(())
+        }
+        Err(e) => Err(Failure::runtime(format!(
+            "{what} finished and its files are in {}, but its report failed: {e} (pvi report {} \
+             tries again)",
+            dir.display(),
+            dir.display()
+        ))),
+    }
+}
+
+fn run(args: &ProcessArgs, resume: bool, report: bool) -> Result<(), Failure> {
     // The supervisor opens iceoryx2 nodes too (to clean a killed child's resources): quiet the
     // default-config warning as the children do.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
@@ -576,6 +640,9 @@ fn run(args: &ProcessArgs, resume: bool) -> Result<(), Failure> {
         "run folder: {} (summary.json, plant-roundtrip.hgrm, policy-compute.hgrm)",
         run_dir.path().display()
     );
+    if report {
+        report_after("the run", run_dir.path())?;
+    }
     Ok(())
 }
 

@@ -1,11 +1,17 @@
 //! Many seeds of one learning run, summarised the way the paper reports results: success rate,
-//! episodes to success, final errors and learner time.
+//! episodes to success, final errors and learner time; each seed's run folder inside the
+//! experiment's folder.
 
+use super::outcome::{write_outcome, OutcomeError};
 use super::record::EpisodeRecord;
-use super::run::{learn, RunConfig, RunError};
+use super::run::{learn, RunConfig, RunError, RunOutcome};
 use super::task::TaskKind;
-use rayon::prelude::*;
+use crate::run_dir::{seed_folder_name, RunDir, RunRecord};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
+use thiserror::Error;
 
 /// The summary of an experiment; `pvi experiment --json` prints it as one JSON object.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -42,30 +48,103 @@ pub struct ExperimentSummary {
     pub seeds_in_parallel: usize,
 }
 
-/// Runs `seeds`, at most `jobs` at a time (each seed's learner still uses every core), calls
-/// `on_seed_done` as each seed finishes, and summarises them in seed order.
+/// Why an experiment stopped: a seed's run failed, or its files could not be written.
+#[derive(Debug, Error)]
+pub enum ExperimentError {
+    /// The seed's learning run failed.
+    #[error("seed {seed}: {source}")]
+    Run {
+        /// The seed.
+        seed: u64,
+        /// Its run's error.
+        #[source]
+        source: RunError,
+    },
+    /// What the experiment does with a finished seed (write its folder) failed.
+    #[error("seed {seed}: {source}")]
+    SeedDone {
+        /// The seed.
+        seed: u64,
+        /// The error, naming the file.
+        #[source]
+        source: OutcomeError,
+    },
+}
+
+/// Runs `seeds`, at most `jobs` at a time: `jobs` workers take the next seed as they finish one
+/// (each seed's learner still uses every core through the global rayon pool). Calls
+/// `on_seed_done` with each finished seed's outcome, on the worker that ran it, and summarises
+/// the seeds in seed order. The first failure (in seed order) stops the workers from taking
+/// more seeds and is returned; the seeds already done have had `on_seed_done`.
 pub fn run_experiment(
     config: &RunConfig,
     seeds: &[u64],
     jobs: usize,
-    on_seed_done: impl Fn(u64, &[EpisodeRecord]) + Sync,
-) -> Result<ExperimentSummary, RunError> {
-    let jobs = jobs.max(1);
+    on_seed_done: impl Fn(u64, &RunOutcome) -> Result<(), OutcomeError> + Sync,
+) -> Result<ExperimentSummary, ExperimentError> {
+    let jobs = jobs.clamp(1, seeds.len().max(1));
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    type SeedResult = Result<Vec<EpisodeRecord>, ExperimentError>;
+    let results: Mutex<Vec<Option<SeedResult>>> =
+        Mutex::new((0..seeds.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= seeds.len() || failed.load(Ordering::Relaxed) {
+                    break;
+                }
+                let seed = seeds[i];
+                let result = learn(config, seed, |_| {})
+                    .map_err(|source| ExperimentError::Run { seed, source })
+                    .and_then(|outcome| {
+                        on_seed_done(seed, &outcome)
+                            .map_err(|source| ExperimentError::SeedDone { seed, source })?;
+                        Ok(outcome.rows)
+                    });
+                if result.is_err() {
+                    failed.store(true, Ordering::Relaxed);
+                }
+                results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(result);
+            });
+        }
+    });
     let mut runs: Vec<Vec<EpisodeRecord>> = Vec::with_capacity(seeds.len());
-    for group in seeds.chunks(jobs) {
-        let done: Vec<Vec<EpisodeRecord>> = group
-            .par_iter()
-            .map(|seed| {
-                let rows = learn(config, *seed, |_| {})?.rows;
-                on_seed_done(*seed, &rows);
-                Ok(rows)
-            })
-            .collect::<Result<_, RunError>>()?;
-        runs.extend(done);
+    for result in results.into_inner().unwrap_or_else(|p| p.into_inner()) {
+        match result {
+            Some(r) => runs.push(r?),
+            // Not started: an earlier failure stopped the workers; it is returned above.
+            None => break,
+        }
     }
     let mut summary = summarise(config, seeds, &runs);
-    summary.seeds_in_parallel = jobs.min(seeds.len()).max(1);
+    summary.seeds_in_parallel = jobs;
     Ok(summary)
+}
+
+/// Writes seed `seed`'s run folder (`seed-<n>/`, [`seed_folder_name`]) inside the experiment
+/// folder `dir`: a `run.json` (program `pvi experiment`, the config file, overrides and this
+/// seed) and what `pvi learn` writes ([`write_outcome`]), so `pvi report` and `pvi eval` read it
+/// as a run folder.
+pub fn write_seed_folder(
+    dir: &RunDir,
+    config_file: &Path,
+    overrides: &[String],
+    config: &RunConfig,
+    seed: u64,
+    outcome: &RunOutcome,
+) -> Result<(), OutcomeError> {
+    let seed_dir = RunDir::create_fresh(&dir.path().join(seed_folder_name(seed)))?;
+    seed_dir.write_record(RunRecord::now(
+        "pvi experiment",
+        config_file,
+        overrides,
+        seed,
+        false,
+        config,
+    )?)?;
+    write_outcome(&seed_dir, config, outcome)
 }
 
 /// Summarises per-seed episode rows.

@@ -6,12 +6,14 @@
 pub mod episode;
 pub mod experiment;
 pub mod learner;
+pub mod outcome;
+pub mod progress;
 pub mod record;
 pub mod run;
 pub mod task;
 
 pub use episode::{run_episode, EpisodeOutcome, EpisodeResult};
-pub use experiment::{run_experiment, ExperimentSummary};
+pub use experiment::{run_experiment, write_seed_folder, ExperimentError, ExperimentSummary};
 pub use learner::{LearnError, LearnStats, Learner, LearnerConfig};
 pub use record::EpisodeRecord;
 pub use run::{learn, RunConfig, RunError, RunEvent, RunOutcome};

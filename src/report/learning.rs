@@ -95,7 +95,7 @@ impl Figure for LearningSeries {
             .max()
             .unwrap_or(1);
         let how = if seeds > 1 {
-            format!("median of up to {seeds} seeds; bands: quartiles (dark), min–max (light)")
+            format!(": median of {seeds} seeds; bands: quartiles (dark), min–max (light)")
         } else {
             String::new()
         };
@@ -125,7 +125,7 @@ impl Figure for LearningSeries {
                 );
                 let y = (lo / 2.0).max(ERROR_FLOOR_CM)..(hi * 2.0);
                 Panel {
-                    title: format!("final position error (true position) {how}"),
+                    title: format!("final position error (true position){how}"),
                     y_desc: "final error (cm, log scale)",
                     lines: self.labelled(&lines),
                     threshold: Some((radius_cm, format!("success: ≤ {} cm", tick(radius_cm)))),
@@ -145,7 +145,7 @@ impl Figure for LearningSeries {
                         .chain([GOAL_POSITION]),
                 );
                 Panel {
-                    title: format!("highest position at a decision {how}"),
+                    title: format!("highest position at a decision{how}"),
                     y_desc: "highest x",
                     lines: self.labelled(&lines),
                     threshold: Some((GOAL_POSITION, format!("goal: x ≥ {GOAL_POSITION}"))),
@@ -164,7 +164,7 @@ impl Figure for LearningSeries {
                 .flat_map(|s| [s.min, s.max]),
         );
         Panel {
-            title: format!("return (sum of rewards) {how}"),
+            title: format!("return (sum of rewards){how}"),
             y_desc: "return",
             lines: self.labelled(&lines),
             threshold: None,
