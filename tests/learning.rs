@@ -313,9 +313,18 @@ fn pvi_learn_writes_a_run_folder_that_pvi_fit_can_refit() {
 #[test]
 fn pvi_experiment_prints_one_json_summary() {
     let config = config_path("mountain-car.toml");
+    let dir = scratch("experiment-json");
+    let out = dir.join("exp");
     let output = pvi(
-        &["experiment", "--seeds", "2", "--json", "--config"],
-        &[&config],
+        &[
+            "experiment",
+            "--seeds",
+            "2",
+            "--json",
+            "--no-report",
+            "--config",
+        ],
+        &[&config, Path::new("--out"), &out],
     );
     let stdout = String::from_utf8(output.stdout).unwrap();
     assert_eq!(stdout.trim().lines().count(), 1, "{stdout}");
@@ -345,6 +354,11 @@ fn pvi_experiment_prints_one_json_summary() {
         assert_eq!(per_episode[0], 0.0, "the random episode needs no learner");
         assert!(per_episode[1..].iter().all(|s| *s > 0.0), "{per_episode:?}");
     }
+    // The folder holds the same summary.
+    let stored: Value =
+        serde_json::from_slice(&std::fs::read(out.join("experiment.json")).unwrap()).unwrap();
+    assert_eq!(stored, summary);
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// `--jobs` changes how many seeds run at once, not what they learn: one at a time gives the
@@ -353,6 +367,7 @@ fn pvi_experiment_prints_one_json_summary() {
 #[test]
 fn pvi_experiment_results_do_not_depend_on_jobs_and_progress_goes_to_stderr() {
     let config = config_path("mountain-car.toml");
+    let dir = scratch("experiment-jobs");
     let run = |jobs: &str| {
         let output = pvi(
             &[
@@ -360,11 +375,12 @@ fn pvi_experiment_results_do_not_depend_on_jobs_and_progress_goes_to_stderr() {
                 "--seeds",
                 "2",
                 "--json",
+                "--no-report",
                 "--jobs",
                 jobs,
                 "--config",
             ],
-            &[&config],
+            &[&config, Path::new("--out"), &dir.join(jobs)],
         );
         let summary: Value = serde_json::from_slice(&output.stdout).unwrap();
         (summary, String::from_utf8(output.stderr).unwrap())
@@ -390,4 +406,5 @@ fn pvi_experiment_results_do_not_depend_on_jobs_and_progress_goes_to_stderr() {
         progress[0].contains("(1/2") && progress[1].contains("(2/2"),
         "{one_err}"
     );
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -141,6 +141,16 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
             >= summary["roundtrip_p50_ns"].as_u64().unwrap()
     );
 
+    // `pvi run` ends with the report (no --no-report): the latency figure of its .hgrm files
+    // among the others (tests/report.rs checks what the figures plot).
+    for figure in ["learning", "paths", "actions", "latency"] {
+        for ext in ["png", "svg"] {
+            let file = dir.join("report").join(format!("{figure}.{ext}"));
+            assert!(file.is_file(), "{}: {stderr}", file.display());
+        }
+    }
+    assert!(dir.join("report/index.html").is_file());
+
     // The learner's files: the model loads, the transitions are the plant's 40.
     pvi::model::LearnedModel::load_json(&dir.join("model.json")).unwrap();
     let data = pvi::data::transitions::read_csv(&dir.join("transitions.csv")).unwrap();

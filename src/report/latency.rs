@@ -102,13 +102,23 @@ impl LatencyLine {
 /// Values below this are drawn at it (the log axis has no 0), in the figure's unit.
 const VALUE_FLOOR: f64 = 1e-3;
 
-/// `1 / (1 − p)` as the percentile it stands for: 10 → `90%`, 1000 → `99.9%`.
-fn percentile_tick(v: f64) -> String {
-    if v < 1.0 + 1e-9 {
+/// The horizontal position of percentile `q`: `log10(1 / (1 − q))`, so 0 %, 90 %, 99 %,
+/// 99.9 % … are at 0, 1, 2, 3 ….
+fn position(q: f64) -> f64 {
+    (1.0 / (1.0 - q)).log10()
+}
+
+/// The percentile at a whole position (0 → `0%`, 1 → `90%`, 3 → `99.9%`); empty between.
+fn percentile_tick(x: f64) -> String {
+    if (x - x.round()).abs() > 1e-6 || x < -1e-6 {
+        return String::new();
+    }
+    let decades = x.round() as usize;
+    if decades == 0 {
         return "0%".into();
     }
-    let p = 100.0 * (1.0 - 1.0 / v);
-    let decimals = (v.log10().ceil() as i64 - 2).clamp(0, 8) as usize;
+    let p = 100.0 * (1.0 - 10f64.powi(-(decades as i32)));
+    let decimals = decades.saturating_sub(2);
     format!("{p:.decimals$}%")
 }
 
@@ -118,18 +128,18 @@ impl Figure for LatencySeries {
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
-        let inverse = |q: f64| 1.0 / (1.0 - q);
         let (_, x_hi) = extent(
             self.lines
                 .iter()
-                .flat_map(|l| l.points.iter().map(|p| inverse(p.0))),
+                .flat_map(|l| l.points.iter().map(|p| position(p.0))),
         );
         let (y_lo, y_hi) = extent(
             self.lines
                 .iter()
                 .flat_map(|l| l.points.iter().map(|p| p.1).chain([l.max])),
         );
-        let x = 1.0..(x_hi.max(10.0) * 1.5);
+        // At least to 99.9 %, and a whole decade past the last line.
+        let x = 0.0..(x_hi.floor() + 1.0).max(3.0);
         let y = (y_lo.max(VALUE_FLOOR) / 1.5)..(y_hi.max(VALUE_FLOOR) * 1.5);
         let unit = &self.unit;
         let assumed = if self.unit_stated {
@@ -145,22 +155,29 @@ impl Figure for LatencySeries {
             .margin(14)
             .x_label_area_size(50)
             .y_label_area_size(80)
-            .build_cartesian_2d(x.log_scale(), y.log_scale())?;
+            .build_cartesian_2d(x.clone(), y.log_scale())?;
         chart
             .configure_mesh()
-            .x_desc("percentile (log scale of 1/(1 − percentile))")
+            .x_desc(
+                "percentile (log scale of 1/(1 − percentile): 90 %, 99 %, 99.9 % equally spaced)",
+            )
+            .x_labels(10 * x.end as usize + 1)
             .y_desc(format!("latency ({unit}, log scale)"))
             .x_label_formatter(&|v| percentile_tick(*v))
             .y_label_formatter(&|v| tick(*v))
             .label_style(text(14.0))
             .axis_desc_style(text(16.0))
             .draw()?;
+        let n = self.lines.len();
         for (i, l) in self.lines.iter().enumerate() {
             let c = colour(i);
+            // Earlier lines wider, so a curve another one covers (the plant's and the policy
+            // server's compute times are the same samples) still shows at its edges.
+            let width = 2 + (n - 1 - i) as u32 * 3 / 2;
             let points: Vec<(f64, f64)> = l
                 .points
                 .iter()
-                .map(|(q, v)| (inverse(*q), v.max(VALUE_FLOOR)))
+                .map(|(q, v)| (position(*q), v.max(VALUE_FLOOR)))
                 .collect();
             let label = format!(
                 "{} — {}: n = {}, p50 {} {unit}, p99 {} {unit}, max {} {unit}",
@@ -172,7 +189,7 @@ impl Figure for LatencySeries {
                 tick(l.max)
             );
             chart
-                .draw_series(segments(&chart, &points, c.stroke_width(2)))?
+                .draw_series(segments(&chart, &points, c.stroke_width(width)))?
                 .label(label)
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))
@@ -180,7 +197,7 @@ impl Figure for LatencySeries {
         }
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
+            .position(SeriesLabelPosition::LowerRight)
             .label_font(text(13.0))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK.mix(0.4))
@@ -194,11 +211,12 @@ mod tests {
 
     #[test]
     fn percentile_ticks_name_the_percentile() {
-        assert_eq!(percentile_tick(1.0), "0%");
-        assert_eq!(percentile_tick(2.0), "50%");
-        assert_eq!(percentile_tick(10.0), "90%");
-        assert_eq!(percentile_tick(100.0), "99%");
-        assert_eq!(percentile_tick(1000.0), "99.9%");
-        assert_eq!(percentile_tick(1e5), "99.999%");
+        assert_eq!(percentile_tick(0.0), "0%");
+        assert_eq!(percentile_tick(0.5), "");
+        assert_eq!(percentile_tick(1.0), "90%");
+        assert_eq!(percentile_tick(2.0), "99%");
+        assert_eq!(percentile_tick(3.0), "99.9%");
+        assert_eq!(percentile_tick(5.0), "99.999%");
+        assert!((super::position(0.99) - 2.0).abs() < 1e-12);
     }
 }
