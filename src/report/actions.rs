@@ -1,7 +1,9 @@
 //! The actions over time, one panel per episode: the robot's wheel speeds (rpm) or the car's
 //! force, each held from its decision to the next (a step line), on the action box's scale.
 
-use super::canvas::{colour, integer_tick, segments, text, tick, DrawResult, Figure};
+use super::canvas::{
+    colour, integer_tick, legend, line_key, segments, text, tick, DrawResult, Figure,
+};
 use super::data::RunData;
 use super::paths::episode_label;
 use crate::learn::TaskKind;
@@ -128,17 +130,9 @@ impl Figure for ActionsSeries {
                 chart
                     .draw_series(segments(&chart, &steps, c.stroke_width(2)))?
                     .label(name.as_str())
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))
-                    });
+                    .legend(line_key(c, 2));
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .label_font(text(12.0))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.4))
-                .draw()?;
+            legend(&mut chart, SeriesLabelPosition::UpperRight, 12.0)?;
         }
         Ok(())
     }

@@ -6,6 +6,7 @@
 //! report needs no font or library on the machine.
 
 use super::ReportError;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -188,6 +189,63 @@ where
         .windows(2)
         .map(|w| PathElement::new(vec![w[0], w[1]], style))
         .collect()
+}
+
+/// A chart with linear axes of `f64`.
+pub type LinearChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A chart on a linear `x` × `y`, as every such panel of the report has it: `title` above,
+/// the axes described (`x_desc`, `y_desc`, with their units) and labelled with [`tick`].
+pub fn linear_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    title: &str,
+    (x, y): (std::ops::Range<f64>, std::ops::Range<f64>),
+    (x_desc, y_desc): (&str, &str),
+) -> Result<LinearChart<'a, DB>, DrawingAreaErrorKind<DB::ErrorType>> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, text(18.0))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d(x, y)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
+        .label_style(text(14.0))
+        .axis_desc_style(text(16.0))
+        .draw()?;
+    Ok(chart)
+}
+
+/// The legend's key of a line of colour `c` and `width`.
+pub fn line_key(c: RGBColor, width: u32) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(width))
+}
+
+/// Draws the legend of `chart`'s labelled series at `position` in `size`-pixel text.
+pub fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    size: f64,
+) -> DrawResult<DB> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .label_font(text(size))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .draw()
+}
+
+/// A thin black dashed line from `from` to `to` (a threshold: the success radius, the goal).
+pub fn dashed(
+    from: (f64, f64),
+    to: (f64, f64),
+) -> DashedLineSeries<std::array::IntoIter<(f64, f64), 2>, i32> {
+    DashedLineSeries::new([from, to], 8, 6, BLACK.stroke_width(1))
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! them: the value against the percentile on a log axis of `1 / (1 − percentile)` (so 90 %,
 //! 99 %, 99.9 % … are equally spaced), the value on a log axis in its unit.
 
-use super::canvas::{colour, extent, segments, text, tick, DrawResult, Figure};
+use super::canvas::{colour, extent, legend, line_key, segments, text, tick, DrawResult, Figure};
 use super::data::RunData;
 use super::hgrm::PercentileCurve;
 use crate::run_dir::RunFile;
@@ -191,17 +191,9 @@ impl Figure for LatencySeries {
             chart
                 .draw_series(segments(&chart, &points, c.stroke_width(width)))?
                 .label(label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))
-                });
+                .legend(line_key(c, width));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .label_font(text(13.0))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .draw()
+        legend(&mut chart, SeriesLabelPosition::LowerRight, 13.0)
     }
 }
 

@@ -3,7 +3,8 @@
 //! the median across seeds, with the interquartile range (dark band) and the range (light band).
 
 use super::canvas::{
-    colour, extent, integer_tick, padded, segments, text, tick, DrawResult, Figure,
+    self, colour, dashed, extent, integer_tick, line_key, padded, segments, text, tick, DrawResult,
+    Figure,
 };
 use super::data::RunData;
 use super::spread::Spread;
@@ -115,14 +116,7 @@ impl Figure for LearningSeries {
                     .map(|l| l.error_m.iter().map(|s| s.as_ref().map(cm)).collect())
                     .collect();
                 let radius_cm = self.success_error_m * 100.0;
-                let (lo, hi) = extent(
-                    lines
-                        .iter()
-                        .flatten()
-                        .flatten()
-                        .flat_map(|s| [s.min, s.max])
-                        .chain([radius_cm]),
-                );
+                let (lo, hi) = span(&lines, Some(radius_cm));
                 let y = (lo / 2.0).max(ERROR_FLOOR_CM)..(hi * 2.0);
                 Panel {
                     title: format!("final position error (true position){how}"),
@@ -136,14 +130,7 @@ impl Figure for LearningSeries {
             TaskKind::MountainCar => {
                 let lines: Vec<Vec<Option<Spread>>> =
                     self.lines.iter().map(|l| l.highest_x.clone()).collect();
-                let (lo, hi) = extent(
-                    lines
-                        .iter()
-                        .flatten()
-                        .flatten()
-                        .flat_map(|s| [s.min, s.max])
-                        .chain([GOAL_POSITION]),
-                );
+                let (lo, hi) = span(&lines, Some(GOAL_POSITION));
                 Panel {
                     title: format!("highest position at a decision{how}"),
                     y_desc: "highest x",
@@ -156,13 +143,7 @@ impl Figure for LearningSeries {
         }
         let lines: Vec<Vec<Option<Spread>>> =
             self.lines.iter().map(|l| l.returns.clone()).collect();
-        let (lo, hi) = extent(
-            lines
-                .iter()
-                .flatten()
-                .flatten()
-                .flat_map(|s| [s.min, s.max]),
-        );
+        let (lo, hi) = span(&lines, None);
         Panel {
             title: format!("return (sum of rewards){how}"),
             y_desc: "return",
@@ -172,6 +153,18 @@ impl Figure for LearningSeries {
         }
         .draw(&bottom, x, padded(lo, hi, 0.08))
     }
+}
+
+/// The smallest and largest value of `lines` (their ranges), and `with` if given.
+fn span(lines: &[Vec<Option<Spread>>], with: Option<f64>) -> (f64, f64) {
+    extent(
+        lines
+            .iter()
+            .flatten()
+            .flatten()
+            .flat_map(|s| [s.min, s.max])
+            .chain(with),
+    )
 }
 
 impl LearningSeries {
@@ -260,31 +253,16 @@ impl Panel<'_> {
             chart
                 .draw_series(segments(&chart, &median, c.stroke_width(2)))?
                 .label(*label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))
-                });
+                .legend(line_key(c, 2));
             chart.draw_series(median.iter().map(|p| Circle::new(*p, 4, c.filled())))?;
         }
         if let Some((level, label)) = threshold {
             let (x0, x1) = (chart.x_range().start, chart.x_range().end);
             chart
-                .draw_series(DashedLineSeries::new(
-                    [(x0, level), (x1, level)],
-                    8,
-                    6,
-                    BLACK.stroke_width(1),
-                ))?
+                .draw_series(dashed((x0, level), (x1, level)))?
                 .label(label)
-                .legend(|(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(1))
-                });
+                .legend(line_key(BLACK, 1));
         }
-        chart
-            .configure_series_labels()
-            .position(legend)
-            .label_font(text(14.0))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .draw()
+        canvas::legend(&mut chart, legend, 14.0)
     }
 }

@@ -3,7 +3,10 @@
 //! goal); for the car, whose state is `(x, v)`, the position over time and the phase portrait
 //! `(x, v)`. From `transitions.csv`: the learning state (the robot's odometry), not per tick.
 
-use super::canvas::{colour, extent, padded, segments, text, tick, DrawResult, Figure};
+use super::canvas::{
+    self, colour, dashed, extent, line_key, linear_chart, padded, segments, tick, DrawResult,
+    Figure,
+};
 use super::data::{RunData, Trajectory};
 use crate::learn::TaskKind;
 use crate::plant::mountain_car::GOAL_POSITION;
@@ -208,21 +211,12 @@ impl PathsSeries {
         goal: [f64; 2],
         legend: bool,
     ) -> DrawResult<DB> {
-        let mut chart = ChartBuilder::on(area)
-            .caption(title, text(18.0))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(view.0.clone(), view.1.clone())?;
-        chart
-            .configure_mesh()
-            .x_desc("x (m)")
-            .y_desc("y (m)")
-            .x_label_formatter(&|v| tick(*v))
-            .y_label_formatter(&|v| tick(*v))
-            .label_style(text(14.0))
-            .axis_desc_style(text(16.0))
-            .draw()?;
+        let mut chart = linear_chart(
+            area,
+            title,
+            (view.0.clone(), view.1.clone()),
+            ("x (m)", "y (m)"),
+        )?;
         let r = self.success_error_m;
         let circle: Vec<(f64, f64)> = (0..=96)
             .map(|k| {
@@ -250,9 +244,7 @@ impl PathsSeries {
             for (k, piece) in clip_polyline(&points, &view).into_iter().enumerate() {
                 let series = chart.draw_series(segments(&chart, &piece, c.stroke_width(2)))?;
                 if legend && k == 0 {
-                    series.label(line.label.as_str()).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))
-                    });
+                    series.label(line.label.as_str()).legend(line_key(c, 2));
                 }
             }
             chart.draw_series(
@@ -282,13 +274,7 @@ impl PathsSeries {
                 .legend(|(x, y)| TriangleMarker::new((x + 12, y), 7, BLACK.filled()));
         }
         if legend {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .label_font(text(14.0))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.4))
-                .draw()?;
+            canvas::legend(&mut chart, SeriesLabelPosition::UpperLeft, 14.0)?;
         }
         Ok(())
     }
@@ -303,21 +289,12 @@ impl PathsSeries {
         let (t0, t1) = extent(self.lines.iter().flat_map(|l| l.times.iter().copied()));
         let (x0, x1) = extent(states().map(|s| s[0]).chain([GOAL_POSITION]));
         let (v0, v1) = extent(states().map(|s| s[1]));
-        let mut chart = ChartBuilder::on(left)
-            .caption(format!("position of {}", self.subject), text(18.0))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(70)
-            .build_cartesian_2d(padded(t0, t1, 0.02), padded(x0, x1, 0.05))?;
-        chart
-            .configure_mesh()
-            .x_desc("time (simulator steps)")
-            .y_desc("x")
-            .x_label_formatter(&|v| tick(*v))
-            .y_label_formatter(&|v| tick(*v))
-            .label_style(text(14.0))
-            .axis_desc_style(text(16.0))
-            .draw()?;
+        let mut chart = linear_chart(
+            left,
+            &format!("position of {}", self.subject),
+            (padded(t0, t1, 0.02), padded(x0, x1, 0.05)),
+            ("time (simulator steps)", "x"),
+        )?;
         for (i, line) in self.lines.iter().enumerate() {
             let c = colour(i);
             let points: Vec<(f64, f64)> = line
@@ -329,42 +306,20 @@ impl PathsSeries {
             chart
                 .draw_series(segments(&chart, &points, c.stroke_width(2)))?
                 .label(line.label.as_str())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))
-                });
+                .legend(line_key(c, 2));
         }
         let (a, b) = (chart.x_range().start, chart.x_range().end);
         chart
-            .draw_series(DashedLineSeries::new(
-                [(a, GOAL_POSITION), (b, GOAL_POSITION)],
-                8,
-                6,
-                BLACK.stroke_width(1),
-            ))?
+            .draw_series(dashed((a, GOAL_POSITION), (b, GOAL_POSITION)))?
             .label(format!("goal: x ≥ {GOAL_POSITION}"))
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(1)));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .label_font(text(14.0))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .draw()?;
-        let mut phase = ChartBuilder::on(right)
-            .caption("phase portrait (each decision)", text(18.0))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(padded(x0, x1, 0.05), padded(v0, v1, 0.05))?;
-        phase
-            .configure_mesh()
-            .x_desc("x")
-            .y_desc("v")
-            .x_label_formatter(&|v| tick(*v))
-            .y_label_formatter(&|v| tick(*v))
-            .label_style(text(14.0))
-            .axis_desc_style(text(16.0))
-            .draw()?;
+            .legend(line_key(BLACK, 1));
+        canvas::legend(&mut chart, SeriesLabelPosition::LowerRight, 14.0)?;
+        let mut phase = linear_chart(
+            right,
+            "phase portrait (each decision; colours as on the left)",
+            (padded(x0, x1, 0.05), padded(v0, v1, 0.05)),
+            ("x", "v"),
+        )?;
         for (i, line) in self.lines.iter().enumerate() {
             let c = colour(i);
             let points: Vec<(f64, f64)> = line.states.iter().map(|s| (s[0], s[1])).collect();
@@ -372,12 +327,7 @@ impl PathsSeries {
             phase.draw_series(points.iter().map(|p| Circle::new(*p, 3, c.filled())))?;
         }
         let (v_lo, v_hi) = (phase.y_range().start, phase.y_range().end);
-        phase.draw_series(DashedLineSeries::new(
-            [(GOAL_POSITION, v_lo), (GOAL_POSITION, v_hi)],
-            8,
-            6,
-            BLACK.stroke_width(1),
-        ))?;
+        phase.draw_series(dashed((GOAL_POSITION, v_lo), (GOAL_POSITION, v_hi)))?;
         Ok(())
     }
 }
