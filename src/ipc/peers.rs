@@ -33,12 +33,24 @@ pub(crate) fn peers_of<F: PortFactory<Service = Svc>>(
     factory: &F,
     own: &UniqueNodeId,
 ) -> Result<Peers, IpcError> {
+    peers_among(factory, own, |_| true)
+}
+
+/// Lists the nodes other than `own` attached to the service behind `factory` for which `keep`
+/// holds (e.g. those that hold a publisher: the plant, not a recorder that also listens).
+pub(crate) fn peers_among<F: PortFactory<Service = Svc>>(
+    factory: &F,
+    own: &UniqueNodeId,
+    keep: impl Fn(&UniqueNodeId) -> bool,
+) -> Result<Peers, IpcError> {
     let mut peers = Peers::default();
     factory
         .nodes(|state| {
             match state {
-                NodeState::Alive(view) if view.id() != own => peers.alive.push(PeerId(*view.id())),
-                NodeState::Dead(view) if view.id() != own => peers.dead += 1,
+                NodeState::Alive(view) if view.id() != own && keep(view.id()) => {
+                    peers.alive.push(PeerId(*view.id()))
+                }
+                NodeState::Dead(view) if view.id() != own && keep(view.id()) => peers.dead += 1,
                 _ => {}
             }
             CallbackProgression::Continue

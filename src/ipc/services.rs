@@ -56,9 +56,11 @@ use super::error::{Iceoryx2Error, IpcError};
 use super::messages::{
     ActionQuery, ActionReply, EpisodeEvent, ModelHeader, ServerAnnouncement, TransitionMsg,
 };
-use super::peers::{peers_of, Peers};
+use super::peers::{peers_among, peers_of, Peers};
 use super::variant::Svc;
 use super::wait::{wait_until, WaitStrategy};
+use iceoryx2::prelude::CallbackProgression;
+use iceoryx2::service::port_factory::PortFactory as _;
 
 /// Readers a query or reply blackboard supports.
 const BOARD_MAX_READERS: usize = 4;
@@ -1221,10 +1223,17 @@ impl std::fmt::Debug for TransitionSubscriber {
 }
 
 impl TransitionSubscriber {
-    /// The other nodes attached to the transition service: the plant, when one is connected
-    /// (dead-node detection).
+    /// The other nodes that publish on the transition service: the plant, when one is connected
+    /// (dead-node detection; a recorder listening beside the learner is not one of them).
     pub fn publishers(&self) -> Result<Peers, IpcError> {
-        peers_of(&self.transitions, &self.own_node)
+        let mut publishing = Vec::new();
+        self.transitions.dynamic_config().list_publishers(|p| {
+            publishing.push(p.node_id);
+            CallbackProgression::Continue
+        });
+        peers_among(&self.transitions, &self.own_node, |id| {
+            publishing.contains(id)
+        })
     }
 
     /// The oldest queued transition, if any; an invalid one is an error (and is consumed).
