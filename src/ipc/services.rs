@@ -47,9 +47,11 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::writer::{EntryHandleMut, Writer};
 use iceoryx2::prelude::{
-    AllocationStrategy, NodeName, ServiceName, SignalHandlingMode, ZeroCopySend,
+    AllocationStrategy, CallbackProgression, NodeName, ServiceName, SignalHandlingMode,
+    ZeroCopySend,
 };
 use iceoryx2::sample::Sample;
+use iceoryx2::service::port_factory::PortFactory as _;
 
 use super::config::IpcConfig;
 use super::error::{Iceoryx2Error, IpcError};
@@ -59,8 +61,6 @@ use super::messages::{
 use super::peers::{peers_among, peers_of, Peers};
 use super::variant::Svc;
 use super::wait::{wait_until, WaitStrategy};
-use iceoryx2::prelude::CallbackProgression;
-use iceoryx2::service::port_factory::PortFactory as _;
 
 /// Readers a query or reply blackboard supports.
 const BOARD_MAX_READERS: usize = 4;
@@ -232,6 +232,32 @@ pub(crate) fn send_err(
     IpcError::Send {
         service: service.to_string(),
         source: Iceoryx2Error::new(e),
+    }
+}
+
+/// Appends every message queued on `sub` (of the service `service`) that `valid` accepts to
+/// `out`; returns how many were appended and how many were invalid and skipped.
+pub(crate) fn drain_valid<T: Copy + std::fmt::Debug + ZeroCopySend>(
+    sub: &Subscriber<Svc, T, ()>,
+    service: &str,
+    valid: impl Fn(&T) -> bool,
+    out: &mut Vec<T>,
+) -> Result<(usize, usize), IpcError> {
+    let (mut ok, mut bad) = (0, 0);
+    loop {
+        match sub.receive() {
+            Ok(Some(sample)) => {
+                let msg = *sample.payload();
+                if valid(&msg) {
+                    out.push(msg);
+                    ok += 1;
+                } else {
+                    bad += 1;
+                }
+            }
+            Ok(None) => return Ok((ok, bad)),
+            Err(e) => return Err(recv_err(service, e)),
+        }
     }
 }
 
@@ -1270,22 +1296,12 @@ impl TransitionSubscriber {
         &self,
         out: &mut Vec<TransitionMsg>,
     ) -> Result<(usize, usize), IpcError> {
-        let (mut ok, mut bad) = (0, 0);
-        loop {
-            match self.transition_sub.receive() {
-                Ok(Some(sample)) => {
-                    let msg = *sample.payload();
-                    if msg.validate().is_ok() {
-                        out.push(msg);
-                        ok += 1;
-                    } else {
-                        bad += 1;
-                    }
-                }
-                Ok(None) => return Ok((ok, bad)),
-                Err(e) => return Err(recv_err(&self.names.transitions, e)),
-            }
-        }
+        drain_valid(
+            &self.transition_sub,
+            &self.names.transitions,
+            |m| m.validate().is_ok(),
+            out,
+        )
     }
 
     /// Waits until a transition or an episode event is queued, or `deadline` passes

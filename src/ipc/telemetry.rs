@@ -27,7 +27,7 @@ use super::config::IpcConfig;
 use super::error::{Iceoryx2Error, IpcError};
 use super::messages::TelemetryTick;
 use super::services::{
-    create_node, open_err, open_pubsub, port_err, recv_err, send_err, service_name, IpcNode,
+    create_node, drain_valid, open_err, open_pubsub, port_err, send_err, service_name, IpcNode,
     ServiceNames,
 };
 use super::variant::Svc;
@@ -224,22 +224,7 @@ impl TelemetrySubscriber {
 
     /// Appends every queued valid tick to `out`; returns (appended, invalid and skipped).
     pub fn drain(&self, out: &mut Vec<TelemetryTick>) -> Result<(usize, usize), IpcError> {
-        let (mut ok, mut bad) = (0, 0);
-        loop {
-            match self.sub.receive() {
-                Ok(Some(sample)) => {
-                    let tick = *sample.payload();
-                    if tick.validate().is_ok() {
-                        out.push(tick);
-                        ok += 1;
-                    } else {
-                        bad += 1;
-                    }
-                }
-                Ok(None) => return Ok((ok, bad)),
-                Err(e) => return Err(recv_err(&self.service, e)),
-            }
-        }
+        drain_valid(&self.sub, &self.service, |t| t.validate().is_ok(), out)
     }
 }
 

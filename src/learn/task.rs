@@ -158,11 +158,7 @@ impl TaskConfig {
         check_range("goal_x", self.goal_x, MIN_POSITION..=MAX_POSITION)?;
         let [lo, hi] = self.spread_speed_mps;
         ensure(
-            lo.is_finite()
-                && hi.is_finite()
-                && lo < hi
-                && (-10.0..=10.0).contains(&lo)
-                && (-10.0..=10.0).contains(&hi),
+            lo < hi && (-10.0..=10.0).contains(&lo) && (-10.0..=10.0).contains(&hi),
             "spread_speed_mps",
             || {
                 format!("must be [lowest, highest] with -10 <= lowest < highest <= 10 m/s, got [{lo}, {hi}]")
