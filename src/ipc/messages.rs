@@ -561,6 +561,14 @@ impl TickSource {
     }
 }
 
+/// Wall-clock time now, nanoseconds since the Unix epoch (0 if the clock is before it): the
+/// time stamp of [`TelemetryTick::time_ns`] and of the recorder's log times.
+pub fn unix_time_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
 /// Bit of [`TelemetryTick::flags`]: a decision was made at this tick (a query was sent).
 pub const TICK_DECISION: u32 = 1;
 

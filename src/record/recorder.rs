@@ -13,6 +13,7 @@ use super::topics::{
     self, ActionMessage, ModelMessage, QueryMessage, StateMessage, TransitionMessage,
 };
 use super::RecordError;
+use crate::ipc::messages::unix_time_ns;
 use crate::ipc::{cleanup_stale_nodes, IpcNode, TelemetrySubscriber, TelemetryTick, TransitionMsg};
 use crate::learn::RunConfig;
 use crate::run_dir::{RunDir, RunFile};
@@ -138,12 +139,6 @@ impl McapOut {
     }
 }
 
-fn now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
-
 /// Records until `stop` is set, then drains what is queued and finishes the file.
 pub fn run_recorder(
     config: &RunConfig,
@@ -198,7 +193,7 @@ pub fn run_recorder(
         let (_, bad) = transitions.drain_transitions(&mut inbox)?;
         report.invalid += bad as u64;
         for t in &inbox {
-            out.write(3, now_ns(), &TransitionMessage::of(t))?;
+            out.write(3, unix_time_ns(), &TransitionMessage::of(t))?;
             report.transitions += 1;
         }
         // The episode events are the learner's business; their queue is emptied.
@@ -209,7 +204,7 @@ pub fn run_recorder(
                 last_model = header.version;
                 match ModelMessage::new(&header, sample.body()) {
                     Some(message) => {
-                        out.write(4, now_ns(), &message)?;
+                        out.write(4, unix_time_ns(), &message)?;
                         report.models += 1;
                     }
                     None => eprintln!(

@@ -267,9 +267,7 @@ impl TransitionSink<StackError> for Published<'_> {
         let Ok(mut tick) = TelemetryTick::new(t.observation, t.state, t.action, source) else {
             return Ok(());
         };
-        tick.time_ns = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
+        tick.time_ns = crate::ipc::messages::unix_time_ns();
         tick.model_version = t.model_version;
         (tick.episode, tick.step, tick.tick) = (t.episode, t.step, t.tick);
         if t.decided {
