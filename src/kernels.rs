@@ -280,6 +280,11 @@ pub fn se_moment_pass(
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
         return unsafe { avx512::se_moment_pass(cols, n, m, b, v, alpha, q, first, second) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
+        return unsafe { avx2::se_moment_pass(cols, n, m, b, v, alpha, q, first, second) };
+    }
     dispatch(
         #[inline(always)]
         || se_moment_pass_body(cols, n, m, b, v, alpha, q, first, second),
@@ -450,6 +455,11 @@ pub fn lanes_lower_solve(
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
         return unsafe { avx512::lanes_lower_solve(factor, inv_diag, n, b, acc, out) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
+        return unsafe { avx2::lanes_lower_solve(factor, inv_diag, n, b, out) };
+    }
     dispatch(
         #[inline(always)]
         || lanes_lower_solve_body(factor, inv_diag, n, b, acc, out),
@@ -509,6 +519,12 @@ pub fn lanes_lower_transposed_solve(
         unsafe { avx512::lanes_lower_transposed_solve(factor, inv_diag, n, v, acc, out) };
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
+        unsafe { avx2::lanes_lower_transposed_solve(factor, inv_diag, n, v, acc, out) };
+        return;
+    }
     dispatch(
         #[inline(always)]
         || lanes_lower_transposed_solve_body(factor, inv_diag, n, v, acc, out),
@@ -558,6 +574,11 @@ pub fn lanes_gradient_sums(
     if has_avx512() {
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
         return unsafe { avx512::lanes_gradient_sums(col, n, x, k, alpha, w) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
+        return unsafe { avx2::lanes_gradient_sums(col, n, x, k, alpha, w) };
     }
     dispatch(
         #[inline(always)]
@@ -640,11 +661,203 @@ pub fn nearest(cols: &[f64], n: usize, s: &[f64], inv_lengthscales: &[f64]) -> u
 
 /// The kernels that need `exp`, in explicit AVX2 + FMA (the compiler does not vectorise the
 /// polynomial `exp` of the portable code): the same algorithm as [`exp_block`], four lanes at
-/// a time.
+/// a time; and the triangular solves and gradient sums of the GP groups, one block of
+/// [`LANES`] as two registers, the forward solve by rows so that it reads the packed factor in
+/// order and keeps its sums in registers.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{padded_len, Lanes, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
+    use super::{packed_row, padded_len, Lanes, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
     use std::arch::x86_64::*;
+
+    /// A block of eight lanes as two registers.
+    #[derive(Clone, Copy)]
+    struct Pair(__m256d, __m256d);
+
+    impl Pair {
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        fn zero() -> Self {
+            Self(_mm256_setzero_pd(), _mm256_setzero_pd())
+        }
+
+        /// Safety: `p` points to eight readable `f64`.
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn load(p: *const f64) -> Self {
+            // SAFETY: the caller's.
+            unsafe { Self(_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4))) }
+        }
+
+        /// Safety: `p` points to eight writable `f64`.
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn store(self, p: *mut f64) {
+            // SAFETY: the caller's.
+            unsafe {
+                _mm256_storeu_pd(p, self.0);
+                _mm256_storeu_pd(p.add(4), self.1);
+            }
+        }
+
+        /// `a · b + self`.
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        fn fmadd(self, a: Self, b: Self) -> Self {
+            Self(
+                _mm256_fmadd_pd(a.0, b.0, self.0),
+                _mm256_fmadd_pd(a.1, b.1, self.1),
+            )
+        }
+
+        /// `a · b` broadcast `b`, plus `self`.
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        fn fmadd_scalar(self, a: Self, b: __m256d) -> Self {
+            Self(
+                _mm256_fmadd_pd(a.0, b, self.0),
+                _mm256_fmadd_pd(a.1, b, self.1),
+            )
+        }
+
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        fn add(self, b: Self) -> Self {
+            Self(_mm256_add_pd(self.0, b.0), _mm256_add_pd(self.1, b.1))
+        }
+
+        /// `(self − b) · c`.
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        fn sub_mul(self, b: Self, c: Self) -> Self {
+            Self(
+                _mm256_mul_pd(_mm256_sub_pd(self.0, b.0), c.0),
+                _mm256_mul_pd(_mm256_sub_pd(self.1, b.1), c.1),
+            )
+        }
+
+        #[inline]
+        #[target_feature(enable = "avx2,fma")]
+        fn lanes(self) -> Lanes {
+            let mut out = Lanes::default();
+            // SAFETY: a block holds eight f64.
+            unsafe { self.store(out.0.as_mut_ptr()) };
+            out
+        }
+    }
+
+    /// [`super::lanes_lower_solve`] by rows: `out_i = (b_i − Σ_{j<i} L_ij out_j) / L_ii`, each
+    /// sum over the row of the packed factor in two interleaved parts. Safety: AVX2 and FMA
+    /// present; `factor` holds `packed_row(n)` blocks, `inv_diag`, `b` and `out` at least `n`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn lanes_lower_solve(
+        factor: &[Lanes],
+        inv_diag: &[Lanes],
+        n: usize,
+        b: &[Lanes],
+        out: &mut [Lanes],
+    ) -> Lanes {
+        let f = factor.as_ptr().cast::<f64>();
+        let o = out.as_mut_ptr().cast::<f64>();
+        let mut sq = Pair::zero();
+        for i in 0..n {
+            let row = packed_row(i);
+            let (mut even, mut odd) = (Pair::zero(), Pair::zero());
+            let mut j = 0;
+            // SAFETY: row + j < packed_row(n) for j < i < n; out[j] for j < i is written.
+            unsafe {
+                while j + 1 < i {
+                    even = even.fmadd(Pair::load(f.add(8 * (row + j))), Pair::load(o.add(8 * j)));
+                    odd = odd.fmadd(
+                        Pair::load(f.add(8 * (row + j + 1))),
+                        Pair::load(o.add(8 * (j + 1))),
+                    );
+                    j += 2;
+                }
+                if j < i {
+                    even = even.fmadd(Pair::load(f.add(8 * (row + j))), Pair::load(o.add(8 * j)));
+                }
+                let x = Pair::load(b[i].0.as_ptr())
+                    .sub_mul(even.add(odd), Pair::load(inv_diag[i].0.as_ptr()));
+                sq = sq.fmadd(x, x);
+                x.store(o.add(8 * i));
+            }
+        }
+        sq.lanes()
+    }
+
+    /// [`super::lanes_lower_transposed_solve`], two rows of the factor at a time (each pass
+    /// over `acc` takes the updates of both). Safety: as [`lanes_lower_solve`] with `v` for
+    /// `b`, and `acc` at least `n`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn lanes_lower_transposed_solve(
+        factor: &[Lanes],
+        inv_diag: &[Lanes],
+        n: usize,
+        v: &[Lanes],
+        acc: &mut [Lanes],
+        out: &mut [Lanes],
+    ) {
+        acc[..n].iter_mut().for_each(|a| *a = Lanes::default());
+        let f = factor.as_ptr().cast::<f64>();
+        let a = acc.as_mut_ptr().cast::<f64>();
+        let mut i = n;
+        // SAFETY: every index below is below n (blocks of acc, out, v, inv_diag) or below
+        // packed_row(n) (blocks of the factor).
+        unsafe {
+            while i >= 2 {
+                let (hi, lo) = (i - 1, i - 2);
+                let x_hi = Pair::load(v[hi].0.as_ptr()).sub_mul(
+                    Pair::load(a.add(8 * hi)),
+                    Pair::load(inv_diag[hi].0.as_ptr()),
+                );
+                let (row_hi, row_lo) = (packed_row(hi), packed_row(lo));
+                // acc_lo += L_hi,lo x_hi, then x_lo from it.
+                let acc_lo =
+                    Pair::load(a.add(8 * lo)).fmadd(Pair::load(f.add(8 * (row_hi + lo))), x_hi);
+                let x_lo = Pair::load(v[lo].0.as_ptr())
+                    .sub_mul(acc_lo, Pair::load(inv_diag[lo].0.as_ptr()));
+                x_hi.store(out[hi].0.as_mut_ptr());
+                x_lo.store(out[lo].0.as_mut_ptr());
+                for j in 0..lo {
+                    let p = a.add(8 * j);
+                    Pair::load(p)
+                        .fmadd(Pair::load(f.add(8 * (row_hi + j))), x_hi)
+                        .fmadd(Pair::load(f.add(8 * (row_lo + j))), x_lo)
+                        .store(p);
+                }
+                i -= 2;
+            }
+            if i == 1 {
+                let x = Pair::load(v[0].0.as_ptr())
+                    .sub_mul(Pair::load(a), Pair::load(inv_diag[0].0.as_ptr()));
+                x.store(out[0].0.as_mut_ptr());
+            }
+        }
+    }
+
+    /// [`super::lanes_gradient_sums`]. Safety: AVX2 and FMA present; `col`, `k`, `alpha` and
+    /// `w` hold at least `n` values.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn lanes_gradient_sums(
+        col: &[f64],
+        n: usize,
+        x: f64,
+        k: &[Lanes],
+        alpha: &[Lanes],
+        w: &[Lanes],
+    ) -> (Lanes, Lanes) {
+        let (mut sa, mut sw) = (Pair::zero(), Pair::zero());
+        for i in 0..n {
+            let d = _mm256_set1_pd(x - col[i]);
+            // SAFETY: i < n and every block holds eight f64.
+            unsafe {
+                let kd = Pair::zero().fmadd_scalar(Pair::load(k[i].0.as_ptr()), d);
+                sa = sa.fmadd(kd, Pair::load(alpha[i].0.as_ptr()));
+                sw = sw.fmadd(kd, Pair::load(w[i].0.as_ptr()));
+            }
+        }
+        (sa.lanes(), sw.lanes())
+    }
 
     /// [`super::exp_block`] on four lanes.
     #[inline]
@@ -746,6 +959,72 @@ mod avx2 {
             unsafe { _mm256_storeu_pd(q.as_mut_ptr().add(at), e) };
         }
         [hsum(tb), hsum(tv), hsum(tq)]
+    }
+
+    /// [`super::se_moment_pass`], four centres at a time. Safety: AVX2 and FMA present; `cols`
+    /// holds `m.len()` columns of `padded_len(n)`, `b` and `q` at least `padded_len(n)` values,
+    /// `v` empty or `n`, `first` and `second` at least `m.len()`.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn se_moment_pass(
+        cols: &[f64],
+        n: usize,
+        m: &[f64],
+        b: &[f64],
+        v: &[f64],
+        alpha: [f64; 3],
+        q: &mut [f64],
+        first: &mut [f64],
+        second: &mut [f64],
+    ) {
+        let np = padded_len(n);
+        let [ab, av, a1] = alpha;
+        let (ab4, av4, a14) = (_mm256_set1_pd(ab), _mm256_set1_pd(av), _mm256_set1_pd(a1));
+        let with_v = !v.is_empty() && av != 0.0;
+        let mut vtail = [0.0; 4];
+        for at in (0..np).step_by(4) {
+            // SAFETY: b and q hold np values, at + 4 <= np.
+            let (bb, qb) = unsafe {
+                (
+                    _mm256_loadu_pd(b.as_ptr().add(at)),
+                    _mm256_loadu_pd(q.as_ptr().add(at)),
+                )
+            };
+            let vb = if !with_v {
+                _mm256_setzero_pd()
+            } else if at + 4 <= n {
+                // SAFETY: at + 4 <= n <= v.len().
+                unsafe { _mm256_loadu_pd(v.as_ptr().add(at)) }
+            } else {
+                vtail.iter_mut().for_each(|x| *x = 0.0);
+                let live = n.saturating_sub(at);
+                vtail[..live].copy_from_slice(&v[at.min(n)..n]);
+                // SAFETY: vtail holds four values.
+                unsafe { _mm256_loadu_pd(vtail.as_ptr()) }
+            };
+            let u = _mm256_mul_pd(_mm256_fmadd_pd(ab4, bb, _mm256_fmadd_pd(av4, vb, a14)), qb);
+            // SAFETY: q holds np values.
+            unsafe { _mm256_storeu_pd(q.as_mut_ptr().add(at), u) };
+        }
+        for (j, mj) in m.iter().enumerate() {
+            let mj = _mm256_set1_pd(*mj);
+            let (mut f, mut g) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+            for at in (0..np).step_by(4) {
+                // SAFETY: column j and q hold np values, at + 4 <= np.
+                let (c, u) = unsafe {
+                    (
+                        _mm256_loadu_pd(cols.as_ptr().add(j * np + at)),
+                        _mm256_loadu_pd(q.as_ptr().add(at)),
+                    )
+                };
+                let d = _mm256_sub_pd(c, mj);
+                let ud = _mm256_mul_pd(u, d);
+                f = _mm256_add_pd(f, ud);
+                g = _mm256_fmadd_pd(ud, d, g);
+            }
+            first[j] = hsum(f);
+            second[j] = hsum(g);
+        }
     }
 
     /// [`super::lanes_kernel_vectors`], one block as two halves of four lanes. Safety: AVX2
