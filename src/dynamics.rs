@@ -9,7 +9,7 @@
 
 use crate::data::transitions::Transitions;
 use crate::gp::fit::RelativeBounds;
-use crate::gp::{fit, FitOptions, Gp, GpError, GpWorkspace};
+use crate::gp::{fit, greedy_variance_subset, FitOptions, Gp, GpError, GpWorkspace};
 use crate::kernels;
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
@@ -48,6 +48,11 @@ pub struct DynamicsFitConfig {
     /// `s` fitted beside the weights (a drive's ramp or torque limit caps the response to a
     /// large command; a large fitted `s` is the linear mean).
     pub saturating_mean: bool,
+    /// Most transitions the predictive variances are conditioned on (0: all of them). Past it,
+    /// the variances come from a greedy subset ([`crate::gp::greedy_variance_subset`]) and the
+    /// means still from every transition, so a prediction costs `O(n)` in the transitions
+    /// instead of `O(n²)`.
+    pub variance_points: usize,
 }
 
 /// Most action dimensions an [`ActionMap`] may map (the gradient is chained on the stack).
@@ -153,6 +158,7 @@ impl Default for DynamicsFitConfig {
             action_map: None,
             action_relative_to: None,
             saturating_mean: false,
+            variance_points: 0,
         }
     }
 }
@@ -404,15 +410,28 @@ pub struct DynamicsModel {
     /// State entries subtracted from the mapped action inputs, if any.
     action_relative_to: Option<Vec<usize>>,
     dims: Vec<DimensionModel>,
+    /// The subset the variances are conditioned on, when not every transition.
+    variance: Option<VarianceSubset>,
     /// The GPs laid out for the vectorised predictions, [`kernels::LANES`] per group.
     query: Vec<QueryGroup>,
+}
+
+/// The transitions a model's predictive variances are conditioned on, and one GP per state
+/// dimension trained on only them (the model's hyperparameters): their variances are the
+/// model's, their means unused.
+#[derive(Debug, Clone)]
+struct VarianceSubset {
+    indices: Vec<usize>,
+    gps: Vec<Gp>,
 }
 
 /// Up to [`kernels::LANES`] of the model's GPs laid out for the vectorised predictions, one GP
 /// per lane (the GPs of a model share their training inputs): training inputs by column, and
 /// per training point `α`, the Cholesky factor `L` packed by row and `1 / L_ii` as lane blocks,
 /// so each step of the two triangular solves advances every GP of the group at once (the same
-/// substitutions as the scalar code).
+/// substitutions as the scalar code). With a variance subset of `m` points, the training points
+/// are reordered so that the subset comes first, in its order, and `L` is the subset's factor:
+/// the solves run over the first `m` entries of the kernel vector.
 #[derive(Debug, Clone)]
 struct QueryGroup {
     /// First state dimension of the group.
@@ -420,6 +439,8 @@ struct QueryGroup {
     /// GPs in the group.
     count: usize,
     n: usize,
+    /// Training points the variances are conditioned on (the first `n_var` in this order).
+    n_var: usize,
     columns: Vec<f64>,
     alpha: Vec<kernels::Lanes>,
     inv_len2: Vec<kernels::Lanes>,
@@ -430,41 +451,64 @@ struct QueryGroup {
 
 impl QueryGroup {
     /// The group of `gps` (at most `LANES`, all with the same training inputs), the first of
-    /// them the model's dimension `first`. Unused lanes hold a unit factor and a zero kernel.
-    fn new(first: usize, gps: &[&Gp]) -> Self {
+    /// them the model's dimension `first`, with their variances conditioned on `variance`'s
+    /// subset (its indices and the GPs trained on it, one per GP of `gps`) when given. Unused
+    /// lanes hold a unit factor and a zero kernel.
+    fn new(first: usize, gps: &[&Gp], variance: Option<(&[usize], &[Gp])>) -> Self {
         use kernels::{packed_row, Lanes};
         debug_assert!(!gps.is_empty() && gps.len() <= kernels::LANES);
         let n = gps[0].len();
         let dim = gps[0].input_dim();
+        // Training points in query order: the variance subset first, then the others.
+        let order: Vec<usize> = match variance {
+            Some((indices, _)) => {
+                let mut in_subset = vec![false; n];
+                indices.iter().for_each(|i| in_subset[*i] = true);
+                let rest = (0..n).filter(|i| !in_subset[*i]);
+                indices.iter().copied().chain(rest).collect()
+            }
+            None => (0..n).collect(),
+        };
+        let factor_gps: Vec<&Gp> = match variance {
+            Some((_, subset)) => subset.iter().collect(),
+            None => gps.to_vec(),
+        };
+        let n_var = factor_gps[0].len();
         let mut alpha = vec![Lanes::default(); n];
         let mut inv_len2 = vec![Lanes::default(); dim];
         let mut signal_var = Lanes::default();
-        let mut factor = vec![Lanes::default(); packed_row(n)];
-        let mut inv_diag = vec![Lanes::splat(1.0); n];
-        for i in 0..n {
+        let mut factor = vec![Lanes::default(); packed_row(n_var)];
+        let mut inv_diag = vec![Lanes::splat(1.0); n_var];
+        for i in 0..n_var {
             factor[packed_row(i) + i] = Lanes::splat(1.0);
         }
-        for (g, gp) in gps.iter().enumerate() {
-            for (a, v) in alpha.iter_mut().zip(gp.alpha().iter()) {
-                a.0[g] = *v;
+        for (g, (gp, fgp)) in gps.iter().zip(&factor_gps).enumerate() {
+            for (a, i) in alpha.iter_mut().zip(&order) {
+                a.0[g] = gp.alpha()[*i];
             }
             for (w, v) in inv_len2.iter_mut().zip(gp.kernel().inv_len2()) {
                 w.0[g] = *v;
             }
             signal_var.0[g] = gp.kernel().signal_var();
-            for i in 0..n {
-                let row = gp.factor_row(i);
+            for i in 0..n_var {
+                let row = fgp.factor_row(i);
                 for (j, l) in row.iter().enumerate() {
                     factor[packed_row(i) + j].0[g] = *l;
                 }
                 inv_diag[i].0[g] = 1.0 / row[i];
             }
         }
+        let inputs = gps[0].inputs();
+        let ordered: Vec<f64> = order
+            .iter()
+            .flat_map(|i| inputs[i * dim..(i + 1) * dim].iter().copied())
+            .collect();
         Self {
             first,
             count: gps.len(),
             n,
-            columns: kernels::to_columns(gps[0].inputs(), dim),
+            n_var,
+            columns: kernels::to_columns(&ordered, dim),
             alpha,
             inv_len2,
             signal_var,
@@ -473,8 +517,8 @@ impl QueryGroup {
         }
     }
 
-    /// Means `k·α` and latent variances `σf² − |L⁻¹k|²` (not clamped) of the group's GPs,
-    /// leaving `k` and `v = L⁻¹k` in the workspace.
+    /// Means `k·α` and latent variances `σf² − |L⁻¹k|²` (not clamped; `k` cut to the variance
+    /// subset) of the group's GPs, leaving `k` and `v = L⁻¹k` in the workspace.
     #[inline]
     fn mean_and_variance(&self, ws: &mut DynamicsWorkspace) -> (kernels::Lanes, kernels::Lanes) {
         let mu = kernels::lanes_kernel_vectors(
@@ -489,7 +533,7 @@ impl QueryGroup {
         let sq = kernels::lanes_lower_solve(
             &self.factor,
             &self.inv_diag,
-            self.n,
+            self.n_var,
             &ws.k,
             &mut ws.acc,
             &mut ws.v,
@@ -502,11 +546,34 @@ impl QueryGroup {
     }
 }
 
+/// The query groups of a model's GPs: consecutive GPs with the same training inputs (all of a
+/// fitted model's) share a group, their variances conditioned on `variance` when given.
+fn query_groups(dims: &[DimensionModel], variance: Option<&VarianceSubset>) -> Vec<QueryGroup> {
+    let gps: Vec<&Gp> = dims.iter().map(|m| &m.gp).collect();
+    let mut query = Vec::new();
+    let mut first = 0;
+    while first < gps.len() {
+        let mut end = first + 1;
+        while end < gps.len()
+            && end - first < kernels::LANES
+            && gps[end].inputs() == gps[first].inputs()
+        {
+            end += 1;
+        }
+        let subset = variance.map(|v| (v.indices.as_slice(), &v.gps[first..end]));
+        query.push(QueryGroup::new(first, &gps[first..end], subset));
+        first = end;
+    }
+    query
+}
+
 /// Scratch buffers for allocation-free predictions from one [`DynamicsModel`].
 #[derive(Debug, Clone)]
 pub struct DynamicsWorkspace {
     x: Vec<f64>,
     gp: GpWorkspace,
+    /// For the scalar predictions of the variance subset's GPs.
+    gp_variance: GpWorkspace,
     k: Vec<kernels::Lanes>,
     v: Vec<kernels::Lanes>,
     w: Vec<kernels::Lanes>,
@@ -579,6 +646,11 @@ impl DynamicsModel {
             })
             .collect::<Result<Vec<_>, GpError>>()?;
         let mut model = Self::from_parts(ds, da, state_inputs, planar_pose, dims)?;
+        if config.variance_points > 0 && model.len() > config.variance_points {
+            let gps: Vec<&Gp> = model.dims.iter().map(|m| &m.gp).collect();
+            let subset = greedy_variance_subset(&gps, config.variance_points);
+            model = model.with_variance_subset(subset)?;
+        }
         if let Some(map) = action_map {
             model = model.with_action_map(map)?;
         }
@@ -656,21 +728,7 @@ impl DynamicsModel {
                 }
             }
         }
-        // Consecutive GPs with the same training inputs (all of a fitted model's) share a group.
-        let gps: Vec<&Gp> = dims.iter().map(|m| &m.gp).collect();
-        let mut query = Vec::new();
-        let mut first = 0;
-        while first < gps.len() {
-            let mut end = first + 1;
-            while end < gps.len()
-                && end - first < kernels::LANES
-                && gps[end].inputs() == gps[first].inputs()
-            {
-                end += 1;
-            }
-            query.push(QueryGroup::new(first, &gps[first..end]));
-            first = end;
-        }
+        let query = query_groups(&dims, None);
         Ok(Self {
             state_dim,
             action_dim,
@@ -679,8 +737,63 @@ impl DynamicsModel {
             action_map: None,
             action_relative_to: None,
             dims,
+            variance: None,
             query,
         })
+    }
+
+    /// The same model with its predictive variances conditioned on the transitions `indices`
+    /// only (distinct indices into the training set, in any order; the order is kept): the
+    /// variances are those of GPs with the same hyperparameters trained on that subset, the
+    /// means still come from every transition.
+    pub fn with_variance_subset(mut self, indices: Vec<usize>) -> Result<Self, GpError> {
+        let n = self.len();
+        let mut seen = vec![false; n];
+        for (k, i) in indices.iter().enumerate() {
+            if *i >= n {
+                return Err(GpError::InvalidValue(format!(
+                    "variance subset entry {k} is {i}, expected an index below the {n} transitions"
+                )));
+            }
+            if std::mem::replace(&mut seen[*i], true) {
+                return Err(GpError::InvalidValue(format!(
+                    "variance subset entry {k} repeats transition {i}"
+                )));
+            }
+        }
+        if indices.is_empty() {
+            return Err(GpError::InvalidValue(
+                "variance subset is empty, expected at least one transition".into(),
+            ));
+        }
+        let dim = self.state_inputs.len() + self.action_dim;
+        let gps = self
+            .dims
+            .iter()
+            .map(|m| {
+                let (inputs, targets) = (m.gp.inputs(), m.gp.targets());
+                let sub_inputs: Vec<f64> = indices
+                    .iter()
+                    .flat_map(|i| inputs[i * dim..(i + 1) * dim].iter().copied())
+                    .collect();
+                let sub_targets: Vec<f64> = indices.iter().map(|i| targets[*i]).collect();
+                Gp::new(
+                    &sub_inputs,
+                    dim,
+                    &sub_targets,
+                    m.gp.hyperparameters().clone(),
+                )
+            })
+            .collect::<Result<Vec<_>, GpError>>()?;
+        let subset = VarianceSubset { indices, gps };
+        self.query = query_groups(&self.dims, Some(&subset));
+        self.variance = Some(subset);
+        Ok(self)
+    }
+
+    /// The transitions the predictive variances are conditioned on, when not all of them.
+    pub fn variance_subset(&self) -> Option<&[usize]> {
+        self.variance.as_ref().map(|v| v.indices.as_slice())
     }
 
     /// The GP inputs `[s_I; a]` of every transition, row-major.
@@ -732,10 +845,12 @@ impl DynamicsModel {
     /// Buffers sized for this model.
     pub fn workspace(&self) -> DynamicsWorkspace {
         let n = self.len();
+        let n_var = self.variance_subset().map_or(n, <[usize]>::len);
         let block = kernels::Lanes::default();
         DynamicsWorkspace {
             x: vec![0.0; self.state_inputs.len() + self.action_dim],
             gp: GpWorkspace::new(n, self.action_dim),
+            gp_variance: GpWorkspace::new(n_var, self.action_dim),
             k: vec![block; n],
             v: vec![block; n],
             w: vec![block; n],
@@ -803,15 +918,16 @@ impl DynamicsModel {
         self.fill_input(s, a, &mut ws.x);
         for g in &self.query {
             let (mu, raw_var) = g.mean_and_variance(ws);
-            // w = K_y⁻¹ k = L⁻ᵀ v.
+            // w = K_y⁻¹ k = L⁻ᵀ v, zero past the variance subset.
             kernels::lanes_lower_transposed_solve(
                 &g.factor,
                 &g.inv_diag,
-                g.n,
+                g.n_var,
                 &ws.v,
                 &mut ws.acc,
                 &mut ws.w,
             );
+            ws.w[g.n_var..g.n].fill(kernels::Lanes::default());
             let np = kernels::padded_len(g.n);
             for c in 0..da {
                 let d = first + c;
@@ -869,7 +985,10 @@ impl DynamicsModel {
     ) {
         self.fill_input(s, a, &mut ws.x);
         for (j, m) in self.dims.iter().enumerate() {
-            let (mu, v) = m.gp.predict(&ws.x, &mut ws.gp);
+            let (mu, mut v) = m.gp.predict(&ws.x, &mut ws.gp);
+            if let Some(subset) = &self.variance {
+                v = subset.gps[j].predict(&ws.x, &mut ws.gp_variance).1;
+            }
             let prior = m.mean.as_ref().map_or(0.0, |l| l.eval(&ws.x));
             mean[j] = s[j] + prior + mu;
             var[j] = v;
@@ -897,13 +1016,15 @@ impl DynamicsModel {
         self.fill_input(s, a, &mut ws.x);
         for (j, m) in self.dims.iter().enumerate() {
             let dm = &mut d_mean[j * da..(j + 1) * da];
-            let (mu, v) = m.gp.predict_with_gradient(
-                &ws.x,
-                first,
-                &mut ws.gp,
-                dm,
-                &mut d_var[j * da..(j + 1) * da],
-            );
+            let dv = &mut d_var[j * da..(j + 1) * da];
+            let (mu, mut v) = m.gp.predict_with_gradient(&ws.x, first, &mut ws.gp, dm, dv);
+            if let Some(subset) = &self.variance {
+                // Only the subset GP's variance and its gradient are the model's.
+                let mut unused = vec![0.0; da];
+                v = subset.gps[j]
+                    .predict_with_gradient(&ws.x, first, &mut ws.gp_variance, &mut unused, dv)
+                    .1;
+            }
             let prior = match &m.mean {
                 Some(l) => {
                     for (c, g) in dm.iter_mut().enumerate() {
@@ -1240,6 +1361,84 @@ mod tests {
         check_against_scalar(&planar_model(13, 2), "planar, 13", 1.0, 4);
         let synthetic = crate::synthetic::robot_model(30, 10, 1).dynamics;
         check_against_scalar(&synthetic, "synthetic", 3000.0, 5);
+    }
+
+    /// A variance subset: the vectorised code matches the scalar code (whose variances come from
+    /// GPs trained on the subset alone), the means are the full model's, and no variance falls
+    /// below the full model's (conditioning on fewer points never removes uncertainty).
+    #[test]
+    fn a_variance_subset_keeps_the_means_and_never_lowers_the_variances() {
+        let full = planar_model(40, 7);
+        let gps: Vec<&Gp> = full.dims().iter().map(|m| &m.gp).collect();
+        let subset = crate::gp::greedy_variance_subset(&gps, 15);
+        let model = full.clone().with_variance_subset(subset.clone()).unwrap();
+        assert_eq!(model.variance_subset(), Some(subset.as_slice()));
+        check_against_scalar(&model, "subset of 15", 1.0, 9);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
+        let (mut ws_full, mut ws_sub) = (full.workspace(), model.workspace());
+        let mut out = [[0.0; 6]; 4];
+        let mut worst_gap = 0.0f64;
+        for _ in 0..200 {
+            let s: Vec<f64> = (0..6).map(|_| rng.random_range(-1.5..1.5)).collect();
+            let a: Vec<f64> = (0..3).map(|_| rng.random_range(-1.5..1.5)).collect();
+            let [fm, fv, sm, sv] = &mut out;
+            full.predict(&s, &a, &mut ws_full, fm, fv);
+            model.predict(&s, &a, &mut ws_sub, sm, sv);
+            for j in 0..6 {
+                assert!(
+                    (fm[j] - sm[j]).abs() <= 1e-9 * fm[j].abs().max(1.0),
+                    "mean {j}"
+                );
+                assert!(
+                    sv[j] >= fv[j] - 1e-12,
+                    "variance {j}: {} < {}",
+                    sv[j],
+                    fv[j]
+                );
+                worst_gap = worst_gap.max(sv[j] - fv[j]);
+            }
+        }
+        assert!(
+            worst_gap > 1e-9,
+            "15 of 40 points should leave some variance unexplained"
+        );
+    }
+
+    #[test]
+    fn the_fit_conditions_the_variances_on_a_subset_only_past_variance_points() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut data = Transitions::new(2, 1);
+        for _ in 0..30 {
+            let s = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            let a = [rng.random_range(-1.0..1.0)];
+            let next = [s[0] + 0.1 * s[1], s[1] + 0.2 * a[0]];
+            data.push(&s, &a, &next).unwrap();
+        }
+        let fit = |variance_points| {
+            let config = DynamicsFitConfig {
+                restarts: 0,
+                max_iterations: 30,
+                variance_points,
+                ..Default::default()
+            };
+            DynamicsModel::fit(&data, &config).unwrap()
+        };
+        assert_eq!(fit(0).variance_subset(), None);
+        assert_eq!(fit(30).variance_subset(), None);
+        assert_eq!(fit(12).variance_subset().map(<[usize]>::len), Some(12));
+    }
+
+    #[test]
+    fn a_bad_variance_subset_is_refused_with_the_entry_named() {
+        let model = planar_model(13, 2);
+        for (subset, needle) in [
+            (vec![0, 13], "entry 1 is 13"),
+            (vec![4, 2, 4], "entry 2 repeats transition 4"),
+            (vec![], "empty"),
+        ] {
+            let e = model.clone().with_variance_subset(subset).unwrap_err();
+            assert!(e.to_string().contains(needle), "{e}");
+        }
     }
 
     /// More state dimensions than lanes (two groups), and GPs with training inputs of their

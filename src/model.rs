@@ -20,8 +20,8 @@ use thiserror::Error;
 /// The `format` tag of a model file.
 pub const MODEL_FORMAT: &str = "pvi-model";
 /// The model-file layout this build reads and writes (2: plans with one value function per
-/// decision, value priors).
-pub const MODEL_FORMAT_VERSION: u32 = 2;
+/// decision, value priors; 3: the variance subset of the training data).
+pub const MODEL_FORMAT_VERSION: u32 = 3;
 
 /// Why a model could not be read, written or accepted.
 #[derive(Debug, Error)]
@@ -89,6 +89,10 @@ pub struct TrainingData {
     /// rows of `inputs` then hold `[s_I; M a − s_rel]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_relative_to: Option<Vec<usize>>,
+    /// The transitions the predictive variances are conditioned on, in the order chosen, when
+    /// not all of them (`learner.dynamics.variance_points`); the means use every transition.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variance_subset: Option<Vec<usize>>,
     /// One row `[s_I; a]` per transition.
     pub inputs: Vec<Vec<f64>>,
     /// `targets[j][i]`: the GP target of transition `i`, `s'_j − s_j` minus the linear mean
@@ -302,6 +306,7 @@ impl LearnedModel {
                 planar_pose: self.dynamics.planar_pose(),
                 action_map: self.dynamics.action_map().map(<[f64]>::to_vec),
                 action_relative_to: self.dynamics.action_relative_to().map(<[usize]>::to_vec),
+                variance_subset: self.dynamics.variance_subset().map(<[usize]>::to_vec),
                 inputs,
                 targets: dims.iter().map(|m| m.gp.targets().to_vec()).collect(),
             },
@@ -484,6 +489,11 @@ impl LearnedModel {
             dynamics = dynamics
                 .with_action_relative_to(rel)
                 .map_err(|e| invalid("training.action_relative_to", e.to_string()))?;
+        }
+        if let Some(subset) = file.training.variance_subset {
+            dynamics = dynamics
+                .with_variance_subset(subset)
+                .map_err(|e| invalid("training.variance_subset", e.to_string()))?;
         }
         let policy = match file.policy {
             None => None,

@@ -156,6 +156,11 @@ fn combinations() -> Vec<(String, DynamicsFitConfig)> {
             },
         ));
     }
+    // ... with the variances conditioned on 12 of the transitions (the tests fit 30).
+    let mut subset = out.last().cloned().expect("a combination");
+    subset.0.push_str(" variance_points=12");
+    subset.1.variance_points = 12;
+    out.push(subset);
     out
 }
 
@@ -736,6 +741,16 @@ fn model_file_round_trips_with_every_option_combination() {
             config.action_relative_to.as_deref(),
             "{label}"
         );
+        assert_eq!(
+            loaded.dynamics.variance_subset(),
+            model.dynamics.variance_subset(),
+            "{label}"
+        );
+        assert_eq!(
+            model.dynamics.variance_subset().map(<[usize]>::len),
+            (config.variance_points > 0).then_some(config.variance_points),
+            "{label}"
+        );
         if config.saturating_mean {
             assert!(
                 model.dynamics.dims().iter().all(|d| d
@@ -859,5 +874,63 @@ fn a_damaged_action_map_in_the_model_file_is_refused() {
     assert!(
         m1.iter().zip(&m2).any(|(x, y)| (x - y).abs() > 1e-6),
         "{m1:?} vs {m2:?}"
+    );
+}
+
+/// A model file whose variance subset names a transition twice or one past the data is
+/// refused, naming the field; the subset is what the variances use (dropping it changes them).
+#[test]
+fn a_damaged_variance_subset_in_the_model_file_is_refused() {
+    let config = combinations().pop().unwrap().1;
+    assert_eq!(config.variance_points, 12);
+    let model = model_with_policy(
+        DynamicsModel::fit(&robot_data(30, 73), &config).unwrap(),
+        74,
+    );
+    let base: serde_json::Value = serde_json::from_slice(&model.to_json_bytes()).unwrap();
+    type Edit = fn(&mut serde_json::Value);
+    let edits: [(&str, Edit); 3] = [
+        ("a repeated entry", |m| {
+            let first = m[0].clone();
+            m.as_array_mut().unwrap().push(first);
+        }),
+        ("an entry past the data", |m| m[3] = 30.into()),
+        ("empty", |m| m.as_array_mut().unwrap().clear()),
+    ];
+    for (what, edit) in edits {
+        let mut v = base.clone();
+        edit(&mut v["training"]["variance_subset"]);
+        let e = LearnedModel::from_json_bytes(&serde_json::to_vec(&v).unwrap(), "edited")
+            .err()
+            .unwrap_or_else(|| panic!("{what}: accepted"));
+        assert!(
+            e.to_string().contains("training.variance_subset"),
+            "{what}: {e}"
+        );
+    }
+    let mut v = base;
+    v["training"]
+        .as_object_mut()
+        .unwrap()
+        .remove("variance_subset");
+    let full = LearnedModel::from_json_bytes(&serde_json::to_vec(&v).unwrap(), "edited").unwrap();
+    let (s, a) = ([0.1, 0.0, 0.2, 0.3, -0.1, 0.2], [1200.0, -800.0, 400.0]);
+    let (m1, v1) = predict(&model.dynamics, &s, &a);
+    let (m2, v2) = predict(&full.dynamics, &s, &a);
+    for j in 0..6 {
+        assert!(
+            (m1[j] - m2[j]).abs() <= 1e-9 * m2[j].abs().max(1e-6),
+            "mean {j}"
+        );
+        assert!(
+            v1[j] >= v2[j] - 1e-15,
+            "variance {j}: {} < {}",
+            v1[j],
+            v2[j]
+        );
+    }
+    assert!(
+        v1.iter().zip(&v2).any(|(x, y)| x - y > 1e-12),
+        "the subset's variances equal the full data's: {v1:?} {v2:?}"
     );
 }

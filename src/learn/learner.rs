@@ -174,6 +174,16 @@ impl LearnerConfig {
             "must be positive".into()
         })?;
         ensure(
+            self.dynamics.variance_points <= MAX_VARIANCE_POINTS,
+            "dynamics.variance_points",
+            || {
+                format!(
+                    "must be at most {MAX_VARIANCE_POINTS} (0: every transition), got {}",
+                    self.dynamics.variance_points
+                )
+            },
+        )?;
+        ensure(
             self.dynamics.max_iterations > 0,
             "dynamics.max_iterations",
             || "must be positive".into(),
@@ -211,6 +221,9 @@ impl LearnerConfig {
         Ok(())
     }
 }
+
+/// Largest `learner.dynamics.variance_points` (a subset's factor grows as its square).
+pub const MAX_VARIANCE_POINTS: usize = 100_000;
 
 /// What one learning step did and how long it took.
 #[derive(Debug, Clone, PartialEq, Serialize)]
