@@ -193,12 +193,19 @@ impl RunConfig {
         }
     }
 
-    /// The controller of a run seeded with `seed` (its exploration), with no model yet.
+    /// The controller of an in-process run seeded with `seed` (its exploration), with no model
+    /// yet. On the built-in simulator, which waits for every action, a query has no compute
+    /// budget (`policy.budget_us` is for a plant that runs in real time): the run is then the
+    /// same whatever else the machine is doing.
     pub fn controller(&self, task: &Task, seed: u64) -> Controller {
+        let mut policy = self.policy.clone();
+        if self.plant.backend == PlantBackend::Sim {
+            policy.budget_us = None;
+        }
         Controller::new(
             task.state_dim(),
             task.action_box.clone(),
-            self.policy.clone(),
+            policy,
             exploration_seed(seed),
         )
     }
