@@ -62,8 +62,16 @@ enum Command {
         subset: bool,
     },
     /// Learn a task in one process (Algorithm 1) and write the run folder (default
-    /// runs/learn-<UTC date>-<time>; a folder given with --run-dir must be new or empty).
-    Learn(ProcessArgs),
+    /// runs/learn-<UTC date>-<time>; a folder given with --run-dir must be new or empty) and
+    /// its report.
+    Learn {
+        #[command(flatten)]
+        args: ProcessArgs,
+        /// Do not write the report (figures and index.html in the run folder's report/) at the
+        /// end; `pvi report RUN_DIR` writes it later.
+        #[arg(long)]
+        no_report: bool,
+    },
     /// Run a run folder's learned model with no learning and no exploration, on the simulator or
     /// the hardware bridge its config names (change it with --set), and write eval.json there.
     Eval {
@@ -209,7 +217,7 @@ fn main() -> ExitCode {
             subset,
         } => fit_settings(config.as_deref(), &overrides, restarts, seed)
             .and_then(|settings| fit(&transitions, &out, &settings, max_transitions, subset)),
-        Command::Learn(args) => learn(&args),
+        Command::Learn { args, no_report } => learn(&args, !no_report),
         Command::Eval {
             run_dir,
             episodes,
@@ -384,7 +392,7 @@ fn fit(
     Ok(())
 }
 
-fn learn(args: &ProcessArgs) -> Result<(), Failure> {
+fn learn(args: &ProcessArgs, report: bool) -> Result<(), Failure> {
     let (config, seed) = args.load()?;
     let run_dir = match &args.run_dir {
         Some(path) => RunDir::create_fresh(path),
@@ -414,6 +422,9 @@ fn learn(args: &ProcessArgs) -> Result<(), Failure> {
     .map_err(Failure::runtime)?;
     pvi::learn::outcome::write_outcome(&run_dir, &config, &outcome).map_err(Failure::runtime)?;
     println!("run folder: {}", run_dir.path().display());
+    if report {
+        report_after("the run", run_dir.path())?;
+    }
     Ok(())
 }
 

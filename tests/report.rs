@@ -38,8 +38,8 @@ fn pvi(cwd: &Path, args: &[&str]) -> (String, String) {
     (stdout, stderr)
 }
 
-/// `pvi learn` of `config_file` with `sets` into `dir`.
-fn learn(dir: &Path, config_file: &str, seed: &str, sets: &[&str]) {
+/// `pvi learn` of `config_file` with `sets` (and `flags`) into `dir`.
+fn learn(dir: &Path, config_file: &str, seed: &str, sets: &[&str], flags: &[&str]) {
     let config = config(config_file);
     let mut args = vec![
         "learn",
@@ -53,6 +53,7 @@ fn learn(dir: &Path, config_file: &str, seed: &str, sets: &[&str]) {
     for s in sets {
         args.extend(["--set", s]);
     }
+    args.extend(flags);
     pvi(dir.parent().unwrap(), &args);
 }
 
@@ -167,7 +168,10 @@ fn assert_trajectories_match_csv(
 fn a_mountain_car_run_report_plots_its_files() {
     let outer = scratch("car");
     let dir = outer.join("run");
-    learn(&dir, "mountain-car.toml", "1", &["episodes.count=2"]);
+    learn(&dir, "mountain-car.toml", "1", &["episodes.count=2"], &[]);
+    // `pvi learn` ends with the report; `pvi report` writes it again.
+    assert!(dir.join("report").join("index.html").exists());
+    std::fs::remove_dir_all(dir.join("report")).unwrap();
     let (stdout, _) = pvi(&outer, &["report", dir.to_str().unwrap()]);
     assert!(stdout.contains("index.html"), "{stdout}");
     let report = dir.join("report");
@@ -215,7 +219,14 @@ fn a_mountain_car_run_report_plots_its_files() {
 fn a_robot_run_report_plots_errors_paths_and_latency() {
     let outer = scratch("robot");
     let dir = outer.join("run");
-    learn(&dir, "robotino.toml", "0", &["episodes.count=2"]);
+    learn(
+        &dir,
+        "robotino.toml",
+        "0",
+        &["episodes.count=2"],
+        &["--no-report"],
+    );
+    assert!(!dir.join("report").exists(), "--no-report wrote a report");
     // Latency files as `pvi run` writes them, from known samples.
     let mut recorder = pvi::latency::LatencyRecorder::new();
     for us in 1..=1000u64 {
@@ -423,7 +434,13 @@ fn a_folder_that_is_not_a_run_is_a_usage_error_naming_it() {
     );
     // A broken transitions file is named, with its line.
     let run = dir.join("run");
-    learn(&run, "mountain-car.toml", "1", &["episodes.count=1"]);
+    learn(
+        &run,
+        "mountain-car.toml",
+        "1",
+        &["episodes.count=1"],
+        &["--no-report"],
+    );
     std::fs::write(
         run.join("transitions.csv"),
         "episode,step,x,v,force,next_x,next_v,reward\n1,0,0.1,zero,0.5,0.1,0.0,0.2\n",
