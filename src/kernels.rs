@@ -666,7 +666,7 @@ pub fn nearest(cols: &[f64], n: usize, s: &[f64], inv_lengthscales: &[f64]) -> u
 /// order and keeps its sums in registers.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{packed_row, padded_len, Lanes, EXP_C, LANES, LN2_HI, LN2_LO, SHIFT};
+    use super::{packed_row, padded_len, Lanes, EXP_C, LN2_HI, LN2_LO, SHIFT};
     use std::arch::x86_64::*;
 
     /// A block of eight lanes as two registers.
@@ -895,6 +895,23 @@ mod avx2 {
         _mm256_cmp_pd::<_CMP_LT_OQ>(idx, left)
     }
 
+    /// `v[at..at + 4]`, zero past `n` (`v` holds at least `n` values; the last block of four
+    /// may start past the last value, when `n` mod 8 <= 4).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn load_upto(v: &[f64], at: usize, n: usize) -> __m256d {
+        if at + 4 <= n {
+            // SAFETY: at + 4 <= n <= v.len().
+            unsafe { _mm256_loadu_pd(v.as_ptr().add(at)) }
+        } else {
+            let mut tail = [0.0; 4];
+            let live = n.saturating_sub(at);
+            tail[..live].copy_from_slice(&v[at.min(n)..n]);
+            // SAFETY: tail holds four values.
+            unsafe { _mm256_loadu_pd(tail.as_ptr()) }
+        }
+    }
+
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn hsum(x: __m256d) -> f64 {
@@ -924,7 +941,6 @@ mod avx2 {
             _mm256_setzero_pd(),
             _mm256_setzero_pd(),
         );
-        let mut vtail = [0.0; LANES];
         for at in (0..np).step_by(4) {
             let mut r = _mm256_setzero_pd();
             for j in 0..k {
@@ -942,18 +958,7 @@ mod avx2 {
             tb = _mm256_fmadd_pd(bb, e, tb);
             tq = _mm256_add_pd(tq, e);
             if !v.is_empty() {
-                let vb = if at + 4 <= n {
-                    // SAFETY: at + 4 <= n <= v.len().
-                    unsafe { _mm256_loadu_pd(v.as_ptr().add(at)) }
-                } else {
-                    // The last block of four may start past the last value (`n` mod 8 <= 4).
-                    vtail[..4].iter_mut().for_each(|x| *x = 0.0);
-                    let live = n.saturating_sub(at);
-                    vtail[..live].copy_from_slice(&v[at.min(n)..n]);
-                    // SAFETY: vtail holds at least four values.
-                    unsafe { _mm256_loadu_pd(vtail.as_ptr()) }
-                };
-                tv = _mm256_fmadd_pd(vb, e, tv);
+                tv = _mm256_fmadd_pd(load_upto(v, at, n), e, tv);
             }
             // SAFETY: q holds np values.
             unsafe { _mm256_storeu_pd(q.as_mut_ptr().add(at), e) };
@@ -981,7 +986,6 @@ mod avx2 {
         let [ab, av, a1] = alpha;
         let (ab4, av4, a14) = (_mm256_set1_pd(ab), _mm256_set1_pd(av), _mm256_set1_pd(a1));
         let with_v = !v.is_empty() && av != 0.0;
-        let mut vtail = [0.0; 4];
         for at in (0..np).step_by(4) {
             // SAFETY: b and q hold np values, at + 4 <= np.
             let (bb, qb) = unsafe {
@@ -990,17 +994,10 @@ mod avx2 {
                     _mm256_loadu_pd(q.as_ptr().add(at)),
                 )
             };
-            let vb = if !with_v {
-                _mm256_setzero_pd()
-            } else if at + 4 <= n {
-                // SAFETY: at + 4 <= n <= v.len().
-                unsafe { _mm256_loadu_pd(v.as_ptr().add(at)) }
+            let vb = if with_v {
+                load_upto(v, at, n)
             } else {
-                vtail.iter_mut().for_each(|x| *x = 0.0);
-                let live = n.saturating_sub(at);
-                vtail[..live].copy_from_slice(&v[at.min(n)..n]);
-                // SAFETY: vtail holds four values.
-                unsafe { _mm256_loadu_pd(vtail.as_ptr()) }
+                _mm256_setzero_pd()
             };
             let u = _mm256_mul_pd(_mm256_fmadd_pd(ab4, bb, _mm256_fmadd_pd(av4, vb, a14)), qb);
             // SAFETY: q holds np values.
