@@ -157,9 +157,14 @@ enum Command {
     /// Draw a run folder's figures (PNG and SVG) and an index.html that shows them into its
     /// report/ folder: error and return per episode, the paths driven, the actions, the latency
     /// curves; for an experiment folder, the same across seeds, and each seed's own report.
+    /// With several folders and --out, one learning figure compares them (a line per folder).
     Report {
-        /// A run folder of `pvi learn` or `pvi run`, or an experiment folder of `pvi experiment`.
-        run_dir: PathBuf,
+        /// Run folders of `pvi learn` or `pvi run`, or experiment folders of `pvi experiment`.
+        #[arg(required = true, value_name = "RUN_DIR")]
+        run_dirs: Vec<PathBuf>,
+        /// With several folders: where the comparison goes (its report/ folder; created).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Measure the policy query round trip over iceoryx2 against a bare echo over the same
     /// transport, alternating in one run, and print both percentile tables (µs), their
@@ -256,7 +261,7 @@ fn main() -> ExitCode {
             out,
             report: !no_report,
         }),
-        Command::Report { run_dir } => report(&run_dir),
+        Command::Report { run_dirs, out } => report(&run_dirs, out.as_deref()),
         Command::Latency {
             probe,
             queries,
@@ -701,8 +706,22 @@ fn replay(run_dir: &Path, recording: Option<&Path>, json: bool) -> Result<(), Fa
 }
 
 /// `pvi report`: the figures and the page, and where they are.
-fn report(dir: &Path) -> Result<(), Failure> {
-    let report = pvi::report::write_report(dir).map_err(report_failure)?;
+fn report(dirs: &[PathBuf], out: Option<&Path>) -> Result<(), Failure> {
+    let report = match (dirs, out) {
+        ([dir], None) => pvi::report::write_report(dir),
+        (_, Some(out)) if dirs.len() > 1 => pvi::report::write_comparison_report(out, dirs),
+        (_, Some(_)) => {
+            return Err(Failure::usage(
+                "--out is for comparing several folders: give two or more",
+            ))
+        }
+        (_, None) => {
+            return Err(Failure::usage(
+                "several folders compare into one report: say where with --out DIR",
+            ))
+        }
+    }
+    .map_err(report_failure)?;
     println!(
         "report: {} ({} figure files)",
         report.index.display(),

@@ -459,3 +459,97 @@ fn a_folder_that_is_not_a_run_is_a_usage_error_naming_it() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `pvi experiment` of the robot config (2 seeds, 2 episodes) toward `direction` into `dir`.
+fn experiment(outer: &Path, dir: &Path, direction: &str) {
+    let config = config("robotino.toml");
+    let direction = format!("task.direction={direction}");
+    pvi(
+        outer,
+        &[
+            "experiment",
+            "--seeds",
+            "2",
+            "--quiet",
+            "--no-report",
+            "--config",
+            config.to_str().unwrap(),
+            "--set",
+            "episodes.count=2",
+            "--set",
+            &direction,
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+    );
+}
+
+/// Two experiments compared in one report: a line per experiment, labelled by its variant, and a
+/// table with each experiment's median final error as its experiment.json has it. One folder
+/// with --out, several without, and a run of another task kind are refused as usage errors.
+#[test]
+fn several_experiments_compare_in_one_learning_figure() {
+    let outer = scratch("compare");
+    let (forward, left, out) = (
+        outer.join("forward"),
+        outer.join("left"),
+        outer.join("both"),
+    );
+    experiment(&outer, &forward, "forward");
+    experiment(&outer, &left, "left");
+    let (stdout, _) = pvi(
+        &outer,
+        &[
+            "report",
+            forward.to_str().unwrap(),
+            left.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(stdout.contains("index.html"), "{stdout}");
+    let report = out.join("report");
+    assert_figures(&report, &["learning"]);
+    let svg = std::fs::read_to_string(report.join("learning.svg")).unwrap();
+    for label in ["robot forward 1 m", "robot left 1 m"] {
+        assert!(svg.contains(label), "the figure has no line {label:?}");
+    }
+    let index = std::fs::read_to_string(report.join("index.html")).unwrap();
+    for dir in [&forward, &left] {
+        let summary: Value =
+            serde_json::from_slice(&std::fs::read(dir.join("experiment.json")).unwrap()).unwrap();
+        let median = summary["median_final_error_m"].as_f64().unwrap() * 100.0;
+        assert!(
+            index.contains(&format!("<td>{median:.2}</td>")),
+            "{}: median {median:.2} cm not in the page",
+            dir.display()
+        );
+    }
+    let usage = |args: &[&Path], out: Option<&Path>| {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_pvi"));
+        command.arg("report").args(args);
+        if let Some(out) = out {
+            command.arg("--out").arg(out);
+        }
+        let result = command.output().unwrap();
+        let stderr = String::from_utf8_lossy(&result.stderr).into_owned();
+        assert_eq!(result.status.code(), Some(2), "{stderr}");
+        stderr
+    };
+    assert!(usage(&[&forward], Some(&out)).contains("two or more"));
+    assert!(usage(&[&forward, &left], None).contains("--out"));
+    let car = outer.join("car");
+    learn(
+        &car,
+        "mountain-car.toml",
+        "1",
+        &["episodes.count=1"],
+        &["--no-report"],
+    );
+    let stderr = usage(&[&forward, &car], Some(&out));
+    assert!(
+        stderr.contains("one task kind") && stderr.contains("car"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&outer).ok();
+}

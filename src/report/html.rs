@@ -1,7 +1,7 @@
 //! `index.html`: one page that shows a report's figures (the PNGs, each linked to its SVG)
 //! with what produced the folder and a table of its episodes or seeds.
 
-use super::data::{ExperimentData, RunData};
+use super::data::{ExperimentData, Folder, RunData};
 use crate::learn::EpisodeRecord;
 use crate::run_dir::RunRecord;
 use std::fmt::Write;
@@ -188,7 +188,52 @@ pub fn experiment_page(exp: &ExperimentData, entries: &[FigureEntry]) -> String 
     page(&format!("pvi report: {}", folder_name(&exp.dir)), &body)
 }
 
-fn folder_name(dir: &std::path::Path) -> String {
+/// The page of a comparison of folders (`labels[i]` names `folders[i]`): per folder its label,
+/// seeds, successes by episode and median final error, and a link to its own report.
+pub fn comparison_page(folders: &[Folder], labels: &[String], entries: &[FigureEntry]) -> String {
+    let mut body = String::from(
+        "<table>\n<tr><th class=\"l\">line</th><th>seeds</th><th>successes by episode</th>\
+         <th>median final error (cm)</th><th class=\"l\">report</th></tr>\n",
+    );
+    for (folder, label) in folders.iter().zip(labels) {
+        let (dir, seeds, successes, median) = match folder {
+            Folder::Run(run) => {
+                let successes: Vec<usize> = run
+                    .episodes
+                    .iter()
+                    .map(|e| usize::from(e.success))
+                    .collect();
+                let last = run.episodes.last().and_then(|e| e.final_error_m);
+                (&run.dir, 1, successes, last)
+            }
+            Folder::Experiment(exp) => (
+                &exp.dir,
+                exp.summary.seeds.len(),
+                exp.summary.successes_by_episode.clone(),
+                exp.summary.median_final_error_m,
+            ),
+        };
+        let link = std::fs::canonicalize(dir)
+            .unwrap_or_else(|_| dir.clone())
+            .join("report")
+            .join("index.html");
+        let _ = writeln!(
+            body,
+            "<tr><td class=\"l\">{}</td><td>{seeds}</td><td>{successes:?}</td><td>{}</td>\
+             <td class=\"l\"><a href=\"file://{}\">{}</a></td></tr>",
+            escape(label),
+            median.map_or("–".to_string(), |e| format!("{:.2}", e * 100.0)),
+            escape(&link.display().to_string()),
+            escape(&folder_name(dir))
+        );
+    }
+    body.push_str("</table>\n");
+    figures(&mut body, entries);
+    page("pvi report: comparison", &body)
+}
+
+/// The last component of `dir` (the whole path when it has none).
+pub(super) fn folder_name(dir: &std::path::Path) -> String {
     dir.file_name().map_or_else(
         || dir.display().to_string(),
         |n| n.to_string_lossy().into_owned(),

@@ -97,6 +97,85 @@ pub fn write_report(dir: &Path) -> Result<Report, ReportError> {
     }
 }
 
+/// Writes into `out/report/` a report comparing the run or experiment folders `dirs` (at least
+/// two, all of one task kind): the learning figure with one line per folder (an experiment's
+/// median and spread across its seeds, labelled by its variant) and a page that links each
+/// folder's own report.
+pub fn write_comparison_report(out: &Path, dirs: &[PathBuf]) -> Result<Report, ReportError> {
+    let folders = dirs
+        .iter()
+        .map(|d| Folder::load(d))
+        .collect::<Result<Vec<_>, _>>()?;
+    let lines: Vec<(String, Vec<&RunData>)> = folders
+        .iter()
+        .map(|f| match f {
+            Folder::Run(run) => (html::folder_name(&run.dir), vec![&**run]),
+            Folder::Experiment(exp) => (exp.variant(), exp.seeds.iter().collect()),
+        })
+        .collect();
+    let Some((_, first_runs)) = lines.first() else {
+        return Err(ReportError::NotAFolder {
+            path: out.to_path_buf(),
+            reason: "no folders to compare".into(),
+        });
+    };
+    let Some(first) = first_runs.first() else {
+        return Err(ReportError::Data {
+            path: dirs[0].join(RunFile::ExperimentSummary.name()),
+            reason: "no seeds".into(),
+        });
+    };
+    let kind = first.task.kind;
+    for ((_, runs), dir) in lines.iter().zip(dirs) {
+        if runs.iter().any(|r| r.task.kind != kind) {
+            return Err(ReportError::NotAFolder {
+                path: dir.clone(),
+                reason: format!(
+                    "a {:?} task, but {} is a {kind:?} one: only folders of one task kind compare",
+                    runs[0].task.kind,
+                    dirs[0].display()
+                ),
+            });
+        }
+    }
+    // Two folders of the same variant are told apart by their folder names.
+    let labels: Vec<String> = lines
+        .iter()
+        .zip(dirs)
+        .map(|((label, _), dir)| {
+            if lines.iter().filter(|(l, _)| l == label).count() > 1 {
+                format!("{label} ({})", html::folder_name(dir))
+            } else {
+                label.clone()
+            }
+        })
+        .collect();
+    report_folder(out)?;
+    let curve = learning::series(
+        kind,
+        first.task.success_error_m,
+        lines
+            .iter()
+            .zip(&labels)
+            .map(|((_, runs), label)| learning::line(label, runs))
+            .collect(),
+    );
+    let mut files = Vec::new();
+    let mut entries = Vec::new();
+    let seeds = lines.iter().map(|(_, r)| r.len()).max().unwrap_or(1);
+    add(
+        out,
+        RunFile::LearningFigure,
+        &curve,
+        "Error and return per episode, one line per folder",
+        learning_caption(first, seeds),
+        &mut files,
+        &mut entries,
+    )?;
+    let index = write_index(out, html::comparison_page(&folders, &labels, &entries))?;
+    Ok(Report { index, files })
+}
+
 /// Creates `dir/report/`.
 fn report_folder(dir: &Path) -> Result<PathBuf, ReportError> {
     let path = dir.join(RunFile::ReportFolder.name());
