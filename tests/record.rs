@@ -102,6 +102,17 @@ fn the_recording_has_a_state_per_tick_and_a_transition_per_decision() {
             )
         })
         .collect();
+    // Every channel names the entries of the vectors its messages hold (the robot's task).
+    for c in summary.channels.values() {
+        let m = &c.metadata;
+        assert_eq!(m["state_names"], "x,y,theta,vx,vy,omega", "{}", c.topic);
+        assert_eq!(
+            m["action_names"], "wheel0_rpm,wheel1_rpm,wheel2_rpm",
+            "{}",
+            c.topic
+        );
+        assert_eq!(m["state_observation_entries"], "0,1,2,3,4,5", "{}", c.topic);
+    }
     for topic in [
         "/pvi/state",
         "/pvi/action",

@@ -80,9 +80,16 @@ impl McapOut {
             .library(concat!("pvi ", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
+        // The names of the vectors' entries: `state`, `next_state` (the learning state),
+        // `action`, and which entries of the plant's `observation` form the learning state.
+        let task = config.task();
         let mut metadata = BTreeMap::new();
         metadata.insert("task".to_string(), format!("{:?}", config.task.kind));
         metadata.insert("prefix".to_string(), config.stack.ipc.prefix.clone());
+        metadata.insert("state_names".to_string(), task.state_names.join(","));
+        metadata.insert("action_names".to_string(), task.action_names().join(","));
+        let dims: Vec<String> = task.state_dims.iter().map(usize::to_string).collect();
+        metadata.insert("state_observation_entries".to_string(), dims.join(","));
         let mut channels = [0u16; 5];
         for (slot, (topic, schema_name, schema)) in channels.iter_mut().zip(topics::schemas()) {
             let data = serde_json::to_vec(&schema).map_err(|e| RecordError::json(topic, e))?;
