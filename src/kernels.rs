@@ -1040,7 +1040,24 @@ mod avx2 {
         let np = padded_len(n);
         let half = _mm256_set1_pd(-0.5);
         let mut out = Lanes::default();
-        for h in 0..2 {
+        // Unused lanes have no signal. With lanes 6 and 7 unused (a model of 5 or 6 GPs, as the
+        // robot's), lanes 4 and 5 of two training points share one register; with 4 to 7
+        // unused, they are zero. Each used lane's operations are those of the plain loop, so
+        // the results are the same to the bit.
+        let upper = &signal_var.0[4..];
+        let halves = if upper.iter().all(|v| *v == 0.0) {
+            for k in &mut kv[..n] {
+                k.0[4..].fill(0.0);
+            }
+            1
+        } else if upper[2] == 0.0 && upper[3] == 0.0 {
+            // SAFETY: as the caller's; lanes 4 and 5 of every block are read and written.
+            unsafe { lanes_four_and_five(cols, n, x, inv_len2, signal_var, alpha, kv, &mut out) };
+            1
+        } else {
+            2
+        };
+        for h in 0..halves {
             let o = 4 * h;
             // SAFETY: every block holds eight values, o + 4 <= 8.
             let sv = unsafe { _mm256_loadu_pd(signal_var.0.as_ptr().add(o)) };
@@ -1060,6 +1077,62 @@ mod avx2 {
             unsafe { _mm256_storeu_pd(out.0.as_mut_ptr().add(o), mean) };
         }
         out
+    }
+
+    /// Lanes 4 and 5 of [`lanes_kernel_vectors`] (6 and 7 unused, set to zero), two training
+    /// points per register: `[i: 4, 5; i + 1: 4, 5]`, with the operations of the plain loop
+    /// lane by lane, then the means in the same order. Safety: as [`lanes_kernel_vectors`].
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn lanes_four_and_five(
+        cols: &[f64],
+        n: usize,
+        x: &[f64],
+        inv_len2: &[Lanes],
+        signal_var: &Lanes,
+        alpha: &[Lanes],
+        kv: &mut [Lanes],
+        out: &mut Lanes,
+    ) {
+        let np = padded_len(n);
+        let half = _mm256_set1_pd(-0.5);
+        // SAFETY: every block holds eight values; lanes 4 and 5 are two of them.
+        let pair = |l: &Lanes| unsafe { _mm256_broadcast_pd(&*l.0.as_ptr().add(4).cast()) };
+        let sv = pair(signal_var);
+        for i in (0..n).step_by(2) {
+            let next = (i + 1).min(n - 1);
+            let mut r = _mm256_setzero_pd();
+            for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+                let (d0, d1) = (xj - cols[j * np + i], xj - cols[j * np + next]);
+                let dd = _mm256_setr_pd(d0 * d0, d0 * d0, d1 * d1, d1 * d1);
+                r = _mm256_fmadd_pd(dd, pair(w), r);
+            }
+            let e = _mm256_mul_pd(sv, exp4(_mm256_mul_pd(r, half)));
+            // SAFETY: i, next < n <= kv.len(); lanes 4..6 of a block are two f64.
+            unsafe {
+                _mm_storeu_pd(kv[i].0.as_mut_ptr().add(4), _mm256_castpd256_pd128(e));
+                if next > i {
+                    _mm_storeu_pd(
+                        kv[next].0.as_mut_ptr().add(4),
+                        _mm256_extractf128_pd::<1>(e),
+                    );
+                }
+            }
+        }
+        let mut mean = _mm_setzero_pd();
+        for (k, a) in kv[..n].iter_mut().zip(alpha) {
+            k.0[6..].fill(0.0);
+            // SAFETY: lanes 4..6 of a block are two f64.
+            unsafe {
+                let (kk, aa) = (
+                    _mm_loadu_pd(k.0.as_ptr().add(4)),
+                    _mm_loadu_pd(a.0.as_ptr().add(4)),
+                );
+                mean = _mm_fmadd_pd(kk, aa, mean);
+            }
+        }
+        // SAFETY: lanes 4..6 of a block are two f64.
+        unsafe { _mm_storeu_pd(out.0.as_mut_ptr().add(4), mean) };
     }
 }
 
@@ -1507,6 +1580,16 @@ mod tests {
                 &mut f,
                 &mut g,
             );
+            // Every lane used, lanes 6 and 7 unused (the robot's six GPs), lanes 4 to 7 unused.
+            let mut narrow = Vec::new();
+            for used in [6, 4] {
+                let sv_used = Lanes(std::array::from_fn(
+                    |l| if l < used { sv.0[l] } else { 0.0 },
+                ));
+                let mut kv = vec![Lanes::splat(f64::NAN); n];
+                let mean = lanes_kernel_vectors(&cols, n, &m, &inv_len2, &sv_used, &alpha, &mut kv);
+                narrow.extend(kv.iter().chain([&mean]).flat_map(|b| b.0));
+            }
             let mut kv = vec![Lanes::default(); n];
             let mean = lanes_kernel_vectors(&cols, n, &m, &inv_len2, &sv, &alpha, &mut kv);
             let (mut lo, mut up) = (vec![Lanes::default(); n], vec![Lanes::default(); n]);
@@ -1516,6 +1599,7 @@ mod tests {
             let (sa, sw) = lanes_gradient_sums(&cols[2 * np..], n, 0.3, &kv, &alpha, &lo);
             let near = nearest(&cols, n, &m, &p);
             let mut all = totals.to_vec();
+            all.extend(narrow);
             all.extend(f.iter().chain(&g));
             for x in kv
                 .iter()
