@@ -918,7 +918,7 @@ impl DynamicsModel {
         self.fill_input(s, a, &mut ws.x);
         for g in &self.query {
             let (mu, raw_var) = g.mean_and_variance(ws);
-            // w = K_y⁻¹ k = L⁻ᵀ v, zero past the variance subset.
+            // w = K_y⁻¹ k = L⁻ᵀ v over the variance subset (the first n_var points).
             kernels::lanes_lower_transposed_solve(
                 &g.factor,
                 &g.inv_diag,
@@ -927,14 +927,19 @@ impl DynamicsModel {
                 &mut ws.acc,
                 &mut ws.w,
             );
-            ws.w[g.n_var..g.n].fill(kernels::Lanes::default());
             let np = kernels::padded_len(g.n);
             for c in 0..da {
                 let d = first + c;
                 let col = &g.columns[d * np..(d + 1) * np];
                 // ∂k_i/∂x_d = −k_i (x_d − X_id) / ℓ_d².
-                let (sa, sw) =
-                    kernels::lanes_gradient_sums(col, g.n, ws.x[d], &ws.k, &g.alpha, &ws.w);
+                let (sa, sw) = kernels::lanes_gradient_sums(
+                    col,
+                    g.n,
+                    ws.x[d],
+                    &ws.k,
+                    &g.alpha,
+                    &ws.w[..g.n_var],
+                );
                 for lane in 0..g.count {
                     let j = g.first + lane;
                     let w = g.inv_len2[d].0[lane];

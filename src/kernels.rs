@@ -557,7 +557,9 @@ fn lanes_lower_transposed_solve_body(
 }
 
 /// `(Σ_i k_i α_i (x − X_i), Σ_i k_i w_i (x − X_i))` lane by lane over one input column `col`
-/// of `n` training inputs: the sums behind a group of GPs' input gradients.
+/// of `n` training inputs: the sums behind a group of GPs' input gradients. `w` weighs the
+/// first `w.len()` points (at most `n`; the variance subset comes first), the rest count as
+/// zero.
 pub fn lanes_gradient_sums(
     col: &[f64],
     n: usize,
@@ -567,7 +569,7 @@ pub fn lanes_gradient_sums(
     w: &[Lanes],
 ) -> (Lanes, Lanes) {
     assert!(
-        col.len() >= n && k.len() >= n && alpha.len() >= n && w.len() >= n,
+        col.len() >= n && k.len() >= n && alpha.len() >= n,
         "lanes_gradient_sums: buffers shorter than the training set"
     );
     #[cfg(target_arch = "x86_64")]
@@ -601,7 +603,9 @@ fn lanes_gradient_sums_body(
         for l in 0..LANES {
             let kd = k[i].0[l] * d;
             sa[l] = kd.mul_add(alpha[i].0[l], sa[l]);
-            sw[l] = kd.mul_add(w[i].0[l], sw[l]);
+            if let Some(wi) = w.get(i) {
+                sw[l] = kd.mul_add(wi.0[l], sw[l]);
+            }
         }
     }
     (Lanes(sa), Lanes(sw))
@@ -709,14 +713,11 @@ mod avx2 {
             )
         }
 
-        /// `a · b` broadcast `b`, plus `self`.
+        /// `self · b`, `b` one value in every lane.
         #[inline]
         #[target_feature(enable = "avx2,fma")]
-        fn fmadd_scalar(self, a: Self, b: __m256d) -> Self {
-            Self(
-                _mm256_fmadd_pd(a.0, b, self.0),
-                _mm256_fmadd_pd(a.1, b, self.1),
-            )
+        fn mul_scalar(self, b: __m256d) -> Self {
+            Self(_mm256_mul_pd(self.0, b), _mm256_mul_pd(self.1, b))
         }
 
         #[inline]
@@ -835,8 +836,8 @@ mod avx2 {
         }
     }
 
-    /// [`super::lanes_gradient_sums`]. Safety: AVX2 and FMA present; `col`, `k`, `alpha` and
-    /// `w` hold at least `n` values.
+    /// [`super::lanes_gradient_sums`]. Safety: AVX2 and FMA present; `col`, `k` and `alpha`
+    /// hold at least `n` values.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn lanes_gradient_sums(
         col: &[f64],
@@ -851,9 +852,11 @@ mod avx2 {
             let d = _mm256_set1_pd(x - col[i]);
             // SAFETY: i < n and every block holds eight f64.
             unsafe {
-                let kd = Pair::zero().fmadd_scalar(Pair::load(k[i].0.as_ptr()), d);
+                let kd = Pair::load(k[i].0.as_ptr()).mul_scalar(d);
                 sa = sa.fmadd(kd, Pair::load(alpha[i].0.as_ptr()));
-                sw = sw.fmadd(kd, Pair::load(w[i].0.as_ptr()));
+                if let Some(wi) = w.get(i) {
+                    sw = sw.fmadd(kd, Pair::load(wi.0.as_ptr()));
+                }
             }
         }
         (sa.lanes(), sw.lanes())
@@ -1370,8 +1373,8 @@ mod avx512 {
         }
     }
 
-    /// [`super::lanes_gradient_sums`]. Safety: AVX-512F and FMA present; `col`, `k`, `alpha`
-    /// and `w` hold at least `n` values.
+    /// [`super::lanes_gradient_sums`]. Safety: AVX-512F and FMA present; `col`, `k` and
+    /// `alpha` hold at least `n` values.
     #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn lanes_gradient_sums(
         col: &[f64],
@@ -1388,7 +1391,9 @@ mod avx512 {
             unsafe {
                 let kd = _mm512_mul_pd(_mm512_load_pd(k[i].0.as_ptr()), d);
                 sa = _mm512_fmadd_pd(kd, _mm512_load_pd(alpha[i].0.as_ptr()), sa);
-                sw = _mm512_fmadd_pd(kd, _mm512_load_pd(w[i].0.as_ptr()), sw);
+                if let Some(wi) = w.get(i) {
+                    sw = _mm512_fmadd_pd(kd, _mm512_load_pd(wi.0.as_ptr()), sw);
+                }
             }
         }
         let (mut a, mut b) = (Lanes::default(), Lanes::default());
@@ -1597,6 +1602,13 @@ mod tests {
             let sq = lanes_lower_solve(&tri, &inv_diag, n, &kv, &mut acc, &mut lo);
             lanes_lower_transposed_solve(&tri, &inv_diag, n, &lo, &mut acc, &mut up);
             let (sa, sw) = lanes_gradient_sums(&cols[2 * np..], n, 0.3, &kv, &alpha, &lo);
+            // Weights of the first half only: the same sums as those weights padded with zeros.
+            let half = n / 2;
+            let mut padded = lo.clone();
+            padded[half..].fill(Lanes::default());
+            let short = lanes_gradient_sums(&cols[2 * np..], n, 0.3, &kv, &alpha, &lo[..half]);
+            let zeros = lanes_gradient_sums(&cols[2 * np..], n, 0.3, &kv, &alpha, &padded);
+            assert_eq!(short, zeros, "n = {n}: short weights against zero padding");
             let near = nearest(&cols, n, &m, &p);
             let mut all = totals.to_vec();
             all.extend(narrow);
@@ -1605,7 +1617,7 @@ mod tests {
                 .iter()
                 .chain(&lo)
                 .chain(&up)
-                .chain([&mean, &sq, &sa, &sw])
+                .chain([&mean, &sq, &sa, &sw, &short.1])
             {
                 all.extend(x.0);
             }
