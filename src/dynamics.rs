@@ -498,11 +498,7 @@ impl QueryGroup {
                 inv_diag[i].0[g] = 1.0 / row[i];
             }
         }
-        let inputs = gps[0].inputs();
-        let ordered: Vec<f64> = order
-            .iter()
-            .flat_map(|i| inputs[i * dim..(i + 1) * dim].iter().copied())
-            .collect();
+        let ordered = rows_at(gps[0].inputs(), dim, &order);
         Self {
             first,
             count: gps.len(),
@@ -544,6 +540,14 @@ impl QueryGroup {
         }
         (mu, var)
     }
+}
+
+/// Rows `indices` (in that order) of the row-major `rows`, `width` values per row.
+fn rows_at(rows: &[f64], width: usize, indices: &[usize]) -> Vec<f64> {
+    indices
+        .iter()
+        .flat_map(|i| rows[i * width..(i + 1) * width].iter().copied())
+        .collect()
 }
 
 /// The query groups of a model's GPs: consecutive GPs with the same training inputs (all of a
@@ -771,12 +775,8 @@ impl DynamicsModel {
             .dims
             .iter()
             .map(|m| {
-                let (inputs, targets) = (m.gp.inputs(), m.gp.targets());
-                let sub_inputs: Vec<f64> = indices
-                    .iter()
-                    .flat_map(|i| inputs[i * dim..(i + 1) * dim].iter().copied())
-                    .collect();
-                let sub_targets: Vec<f64> = indices.iter().map(|i| targets[*i]).collect();
+                let sub_inputs = rows_at(m.gp.inputs(), dim, &indices);
+                let sub_targets = rows_at(m.gp.targets(), 1, &indices);
                 Gp::new(
                     &sub_inputs,
                     dim,
