@@ -315,6 +315,26 @@ fn sections_are_checked_against_each_other_before_any_child_starts() {
             "`plant.robotino_rest.motor_limit_rpm` must equal plant.robotino.motor_limit_rpm = 3000",
         ),
         (
+            mc.clone(),
+            "task.direction=left",
+            "`task.direction` applies only to kind = \"robotino\", and this task is \"mountain-car\"",
+        ),
+        (
+            config(),
+            "task.goal_x=0.3",
+            "`task.goal_x` applies only to kind = \"mountain-car\", and this task is \"robotino\"",
+        ),
+        (
+            mc.clone(),
+            "plant.robotino.motor_limit_rpm=2000",
+            "`plant.robotino` applies only to task.kind = \"robotino\", and this task is \"mountain-car\"",
+        ),
+        (
+            config(),
+            "plant.mountain_car.start_position=-0.5",
+            "`plant.mountain_car` applies only to task.kind = \"mountain-car\", and this task is \"robotino\"",
+        ),
+        (
             config(),
             "episodes.count=1000",
             "`episodes.count` × task.decisions = 1000 × 8 = 8000 transitions: more than the learner's limit of 4000",

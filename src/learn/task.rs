@@ -59,30 +59,37 @@ pub enum RobotState {
 }
 
 /// The `[task]` table: which benchmark and its reward and timing.
+///
+/// Keys that belong to one kind (the robot's `direction`, `distance_m`, `state`, the reward
+/// weights and the spread box; the car's `goal_x`) are options: absent means the kind's default
+/// ([`TaskConfig::with_defaults`] fills them in), and [`TaskConfig::validate`] refuses one given
+/// for the other kind, naming it. A recorded config (`run.json`) is read without that check.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TaskConfig {
     /// `"mountain-car"` or `"robotino"`.
     pub kind: TaskKind,
-    /// Robot: direction of the translation.
-    #[serde(default = "default_direction")]
-    pub direction: Direction,
-    /// Robot: length of the translation, metres.
-    #[serde(default = "default_distance")]
-    pub distance_m: f64,
-    /// Robot: what the learning state holds.
-    #[serde(default = "default_robot_state")]
-    pub state: RobotState,
-    /// Robot: reward weight of the heading error against the position error (0 ignores θ).
-    #[serde(default = "default_theta_weight")]
-    pub theta_weight: f64,
+    /// Robot: direction of the translation (default forward).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub direction: Option<Direction>,
+    /// Robot: length of the translation, metres (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distance_m: Option<f64>,
+    /// Robot: what the learning state holds (default pose and velocity).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<RobotState>,
+    /// Robot: reward weight of the heading error against the position error (0 ignores θ;
+    /// default 0.5).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta_weight: Option<f64>,
     /// Robot with `state = "pose-velocity"`: reward weight of the body velocity (rewards
-    /// arriving at rest; 0 ignores the velocity).
-    #[serde(default = "default_velocity_weight")]
-    pub velocity_weight: f64,
-    /// Mountain car: the goal position of the reward (the episode succeeds at `x ≥ 0.45`).
-    #[serde(default = "default_goal_x")]
-    pub goal_x: f64,
+    /// arriving at rest; 0 ignores the velocity; default 0.25).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_weight: Option<f64>,
+    /// Mountain car: the goal position of the reward (the episode succeeds at `x ≥ 0.45`;
+    /// default the track's end).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_x: Option<f64>,
     /// Cost width `c` of the saturating reward (default 0.25 for the robot, 0.15 for the car).
     pub cost_width: Option<f64>,
     /// Width of a narrower bump mixed into the reward (none by default): it is steep where the
@@ -94,87 +101,191 @@ pub struct TaskConfig {
     pub precision_share: f64,
     /// Robot with `state = "pose-velocity"`: the body speeds the support points are spread
     /// over, along the direction of the goal, `[lowest, highest]` (m/s; negative is away from
-    /// the goal). The learner spreads a fixed number of points over the state box: a box no
-    /// wider than the motions the task needs holds them denser where the plan has to be precise.
-    #[serde(default = "default_spread_speed")]
-    pub spread_speed_mps: [f64; 2],
+    /// the goal; default `[-0.4, 0.8]`). The learner spreads a fixed number of points over the
+    /// state box: a box no wider than the motions the task needs holds them denser where the
+    /// plan has to be precise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread_speed_mps: Option<[f64; 2]>,
     /// Robot with `state = "pose-velocity"`: the body speed across the direction of the goal the
-    /// support points are spread over, `±` this (m/s).
-    #[serde(default = "default_spread_lateral_speed")]
-    pub spread_lateral_speed_mps: f64,
+    /// support points are spread over, `±` this (m/s; default 0.4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread_lateral_speed_mps: Option<f64>,
     /// Robot with `state = "pose-velocity"`: the turn rate the support points are spread over,
-    /// `±` this (rad/s).
-    #[serde(default = "default_spread_turn_rate")]
-    pub spread_turn_rate_radps: f64,
+    /// `±` this (rad/s; default 0.8).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread_turn_rate_radps: Option<f64>,
     /// Decisions (transitions) per episode.
     pub decisions: usize,
     /// Plant ticks per decision: the action is held this long (the mountain car's action repeat).
     pub decision_every: usize,
 }
 
-fn default_direction() -> Direction {
-    Direction::Forward
+/// The robot's task keys when absent.
+const ROBOT_DEFAULTS: RobotKeys = RobotKeys {
+    direction: Direction::Forward,
+    distance_m: 1.0,
+    state: RobotState::PoseVelocity,
+    theta_weight: 0.5,
+    velocity_weight: 0.25,
+    spread_speed_mps: [-0.4, 0.8],
+    spread_lateral_speed_mps: 0.4,
+    spread_turn_rate_radps: 0.8,
+};
+
+/// The robot-only keys of a [`TaskConfig`], resolved.
+#[derive(Debug, Clone, Copy)]
+struct RobotKeys {
+    direction: Direction,
+    distance_m: f64,
+    state: RobotState,
+    theta_weight: f64,
+    velocity_weight: f64,
+    spread_speed_mps: [f64; 2],
+    spread_lateral_speed_mps: f64,
+    spread_turn_rate_radps: f64,
 }
-fn default_distance() -> f64 {
-    1.0
-}
-fn default_robot_state() -> RobotState {
-    RobotState::PoseVelocity
-}
-fn default_theta_weight() -> f64 {
-    0.5
-}
-fn default_velocity_weight() -> f64 {
-    0.25
-}
-fn default_spread_speed() -> [f64; 2] {
-    [-0.4, 0.8]
-}
-fn default_spread_lateral_speed() -> f64 {
-    0.4
-}
-fn default_spread_turn_rate() -> f64 {
-    0.8
-}
+
 fn default_precision_share() -> f64 {
     0.5
 }
-fn default_goal_x() -> f64 {
-    MAX_POSITION
-}
 
 impl TaskConfig {
-    /// Range checks, naming the key inside `[task]`.
+    /// The robot's direction (its default when absent).
+    pub fn direction(&self) -> Direction {
+        self.robot().direction
+    }
+
+    /// The robot's translation length, metres.
+    pub fn distance_m(&self) -> f64 {
+        self.robot().distance_m
+    }
+
+    /// What the robot's learning state holds.
+    pub fn state(&self) -> RobotState {
+        self.robot().state
+    }
+
+    /// The robot's keys, each given or its default.
+    fn robot(&self) -> RobotKeys {
+        let d = ROBOT_DEFAULTS;
+        RobotKeys {
+            direction: self.direction.unwrap_or(d.direction),
+            distance_m: self.distance_m.unwrap_or(d.distance_m),
+            state: self.state.unwrap_or(d.state),
+            theta_weight: self.theta_weight.unwrap_or(d.theta_weight),
+            velocity_weight: self.velocity_weight.unwrap_or(d.velocity_weight),
+            spread_speed_mps: self.spread_speed_mps.unwrap_or(d.spread_speed_mps),
+            spread_lateral_speed_mps: self
+                .spread_lateral_speed_mps
+                .unwrap_or(d.spread_lateral_speed_mps),
+            spread_turn_rate_radps: self
+                .spread_turn_rate_radps
+                .unwrap_or(d.spread_turn_rate_radps),
+        }
+    }
+
+    /// The keys given that apply only to the other kind of task, by name.
+    fn foreign_keys(&self) -> Vec<&'static str> {
+        let robot = [
+            ("direction", self.direction.is_some()),
+            ("distance_m", self.distance_m.is_some()),
+            ("state", self.state.is_some()),
+            ("theta_weight", self.theta_weight.is_some()),
+            ("velocity_weight", self.velocity_weight.is_some()),
+            ("spread_speed_mps", self.spread_speed_mps.is_some()),
+            (
+                "spread_lateral_speed_mps",
+                self.spread_lateral_speed_mps.is_some(),
+            ),
+            (
+                "spread_turn_rate_radps",
+                self.spread_turn_rate_radps.is_some(),
+            ),
+        ];
+        let car = [("goal_x", self.goal_x.is_some())];
+        let foreign: &[(&'static str, bool)] = match self.kind {
+            TaskKind::MountainCar => &robot,
+            TaskKind::Robotino => &car,
+        };
+        foreign
+            .iter()
+            .filter(|(_, given)| *given)
+            .map(|(k, _)| *k)
+            .collect()
+    }
+
+    /// The same config with every absent key of its kind set to its default: the resolved
+    /// config a run records.
+    pub fn with_defaults(mut self) -> Self {
+        match self.kind {
+            TaskKind::MountainCar => {
+                self.goal_x.get_or_insert(MAX_POSITION);
+            }
+            TaskKind::Robotino => {
+                let r = self.robot();
+                self.direction = Some(r.direction);
+                self.distance_m = Some(r.distance_m);
+                self.state = Some(r.state);
+                self.theta_weight = Some(r.theta_weight);
+                self.velocity_weight = Some(r.velocity_weight);
+                self.spread_speed_mps = Some(r.spread_speed_mps);
+                self.spread_lateral_speed_mps = Some(r.spread_lateral_speed_mps);
+                self.spread_turn_rate_radps = Some(r.spread_turn_rate_radps);
+            }
+        }
+        self
+    }
+
+    /// Range checks, naming the key inside `[task]`; a key of the other kind of task is an
+    /// error.
     pub fn validate(&self) -> Result<(), ValidationError> {
+        use std::ops::Bound::{Excluded, Included};
+        if let Some(key) = self.foreign_keys().first() {
+            let (kind, other) = match self.kind {
+                TaskKind::MountainCar => ("mountain-car", "robotino"),
+                TaskKind::Robotino => ("robotino", "mountain-car"),
+            };
+            return Err(ValidationError::new(
+                *key,
+                format!("applies only to kind = \"{other}\", and this task is \"{kind}\""),
+            ));
+        }
         ensure(self.decisions > 0, "decisions", || {
             "must be positive".into()
         })?;
         ensure(self.decision_every > 0, "decision_every", || {
             "must be positive".into()
         })?;
-        check_range("distance_m", self.distance_m, 0.01..=10.0)?;
-        check_range("theta_weight", self.theta_weight, 0.0..=100.0)?;
-        check_range("velocity_weight", self.velocity_weight, 0.0..=100.0)?;
-        check_range("goal_x", self.goal_x, MIN_POSITION..=MAX_POSITION)?;
-        let [lo, hi] = self.spread_speed_mps;
-        ensure(
-            lo < hi && (-10.0..=10.0).contains(&lo) && (-10.0..=10.0).contains(&hi),
-            "spread_speed_mps",
-            || {
-                format!("must be [lowest, highest] with -10 <= lowest < highest <= 10 m/s, got [{lo}, {hi}]")
-            },
-        )?;
-        use std::ops::Bound::{Excluded, Included};
-        check_range(
-            "spread_lateral_speed_mps",
-            self.spread_lateral_speed_mps,
-            (Excluded(0.0), Included(10.0)),
-        )?;
-        check_range(
-            "spread_turn_rate_radps",
-            self.spread_turn_rate_radps,
-            (Excluded(0.0), Included(100.0)),
-        )?;
+        if self.kind == TaskKind::MountainCar {
+            check_range(
+                "goal_x",
+                self.goal_x.unwrap_or(MAX_POSITION),
+                MIN_POSITION..=MAX_POSITION,
+            )?;
+        } else {
+            let r = self.robot();
+            check_range("distance_m", r.distance_m, 0.01..=10.0)?;
+            check_range("theta_weight", r.theta_weight, 0.0..=100.0)?;
+            check_range("velocity_weight", r.velocity_weight, 0.0..=100.0)?;
+            let [lo, hi] = r.spread_speed_mps;
+            ensure(
+                lo < hi && (-10.0..=10.0).contains(&lo) && (-10.0..=10.0).contains(&hi),
+                "spread_speed_mps",
+                || {
+                    format!("must be [lowest, highest] with -10 <= lowest < highest <= 10 m/s, got [{lo}, {hi}]")
+                },
+            )?;
+            check_range(
+                "spread_lateral_speed_mps",
+                r.spread_lateral_speed_mps,
+                (Excluded(0.0), Included(10.0)),
+            )?;
+            check_range(
+                "spread_turn_rate_radps",
+                r.spread_turn_rate_radps,
+                (Excluded(0.0), Included(100.0)),
+            )?;
+        }
         if let Some(c) = self.cost_width {
             check_range("cost_width", c, 1e-4..=100.0)?;
         }
@@ -242,7 +353,7 @@ impl Task {
                     state_dims: vec![0, 1],
                     state_names: vec!["x".into(), "v".into()],
                     reward: RewardSpec {
-                        goal: vec![config.goal_x, 0.0],
+                        goal: vec![config.goal_x.unwrap_or(MAX_POSITION), 0.0],
                         weights: vec![1.0, 0.0],
                         cost_width: c,
                         precision: config.precision_cost_width.map(|w| PrecisionTerm {
@@ -265,8 +376,9 @@ impl Task {
             }
             TaskKind::Robotino => {
                 let c = config.cost_width.unwrap_or(0.25);
-                let u = config.direction.unit();
-                let goal = [u[0] * config.distance_m, u[1] * config.distance_m];
+                let r = config.robot();
+                let u = r.direction.unit();
+                let goal = [u[0] * r.distance_m, u[1] * r.distance_m];
                 let margin = 0.3;
                 let (mut lo, mut hi) = (
                     vec![goal[0].min(0.0) - margin, goal[1].min(0.0) - margin, -0.4],
@@ -275,15 +387,15 @@ impl Task {
                 let mut names: Vec<String> = ["x", "y", "theta"].map(String::from).to_vec();
                 let mut dims = vec![0, 1, 2];
                 let mut goal_state = vec![goal[0], goal[1], 0.0];
-                let mut weights = vec![1.0, 1.0, config.theta_weight];
-                if config.state == RobotState::PoseVelocity {
+                let mut weights = vec![1.0, 1.0, r.theta_weight];
+                if r.state == RobotState::PoseVelocity {
                     dims.extend([3, 4, 5]);
                     names.extend(["vx", "vy", "omega"].map(String::from));
                     goal_state.extend([0.0; 3]);
-                    let w = config.velocity_weight;
+                    let w = r.velocity_weight;
                     weights.extend([w, w, 0.0]);
-                    let [slow, fast] = config.spread_speed_mps;
-                    let across = config.spread_lateral_speed_mps;
+                    let [slow, fast] = r.spread_speed_mps;
+                    let across = r.spread_lateral_speed_mps;
                     for along in u {
                         let (l, h) = if along > 0.0 {
                             (slow * along, fast * along)
@@ -295,7 +407,7 @@ impl Task {
                         lo.push(l);
                         hi.push(h);
                     }
-                    let turn = config.spread_turn_rate_radps;
+                    let turn = r.spread_turn_rate_radps;
                     lo.push(-turn);
                     hi.push(turn);
                 }
@@ -452,6 +564,89 @@ mod tests {
         assert!(
             err.contains("spread_speed_mps") && err.contains("must"),
             "{err}"
+        );
+    }
+
+    fn car_config(extra: &str) -> TaskConfig {
+        toml::from_str(&format!(
+            "kind = \"mountain-car\"\ndecisions = 100\ndecision_every = 5\n{extra}"
+        ))
+        .unwrap()
+    }
+
+    #[test]
+    fn a_key_of_the_other_kind_of_task_is_an_error_naming_it() {
+        for key in [
+            "direction = \"left\"",
+            "distance_m = 2.0",
+            "state = \"pose\"",
+            "theta_weight = 1.0",
+            "velocity_weight = 0.0",
+            "spread_speed_mps = [-0.2, 0.4]",
+            "spread_lateral_speed_mps = 0.2",
+            "spread_turn_rate_radps = 0.5",
+        ] {
+            let name = key.split(' ').next().unwrap();
+            let err = car_config(key).validate().unwrap_err();
+            assert_eq!(err.key, name, "{key}");
+            assert!(err.reason.contains("only to kind = \"robotino\""), "{err}");
+        }
+        car_config("goal_x = 0.3").validate().unwrap();
+        let err = robot_config("forward", "goal_x = 0.3")
+            .validate()
+            .unwrap_err();
+        assert_eq!(err.key, "goal_x");
+        assert!(
+            err.reason.contains("only to kind = \"mountain-car\""),
+            "{err}"
+        );
+    }
+
+    /// The resolved config records every key of its kind and none of the other's, and resolves
+    /// to the same task as the config it came from.
+    #[test]
+    fn defaults_fill_in_the_keys_of_the_kind_only() {
+        let robot = robot_config("left", "theta_weight = 2.0").with_defaults();
+        robot.validate().unwrap();
+        let json = serde_json::to_value(&robot).unwrap();
+        for key in [
+            "direction",
+            "distance_m",
+            "state",
+            "spread_speed_mps",
+            "velocity_weight",
+        ] {
+            assert!(json.get(key).is_some(), "robot: {key} missing");
+        }
+        assert!(json.get("goal_x").is_none());
+        assert_eq!(json["theta_weight"], 2.0);
+        assert_eq!(json["direction"], "left");
+        assert_eq!(
+            robot_task(&robot),
+            robot_task(&robot_config("left", "theta_weight = 2.0"))
+        );
+        let car = car_config("").with_defaults();
+        car.validate().unwrap();
+        let json = serde_json::to_value(&car).unwrap();
+        assert_eq!(json["goal_x"], MAX_POSITION);
+        assert!(json.get("direction").is_none() && json.get("spread_speed_mps").is_none());
+    }
+
+    /// A config recorded by an earlier version (every robot key on a mountain car, as
+    /// `run.json` held them) still reads: the check is for what a user writes, not for records.
+    #[test]
+    fn a_recorded_config_with_the_other_kinds_keys_still_resolves() {
+        let old = serde_json::json!({
+            "kind": "mountain-car", "direction": "forward", "distance_m": 1.0, "state": "pose-velocity",
+            "theta_weight": 0.5, "velocity_weight": 0.25, "goal_x": 0.6, "cost_width": 0.15,
+            "precision_share": 0.5, "spread_speed_mps": [-0.4, 0.8], "spread_lateral_speed_mps": 0.4,
+            "spread_turn_rate_radps": 0.8, "decisions": 100, "decision_every": 5
+        });
+        let config: TaskConfig = serde_json::from_value(old).unwrap();
+        let task = Task::new(&config, &[-1.0], &[1.0], 0.1);
+        assert_eq!(
+            task,
+            Task::new(&car_config("goal_x = 0.6"), &[-1.0], &[1.0], 0.1)
         );
     }
 }

@@ -190,11 +190,11 @@ impl ExperimentData {
             crate::learn::TaskKind::MountainCar => "mountain car".to_string(),
             crate::learn::TaskKind::Robotino => {
                 let t = &self.config.task;
-                let direction = serde_json::to_value(t.direction)
+                let direction = serde_json::to_value(t.direction())
                     .ok()
                     .and_then(|v| v.as_str().map(str::to_string))
                     .unwrap_or_default();
-                format!("robot {direction} {} m", t.distance_m)
+                format!("robot {direction} {} m", t.distance_m())
             }
         };
         for o in &self.record.overrides {

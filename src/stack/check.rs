@@ -24,9 +24,41 @@ use std::path::Path;
 pub const MAX_LEARNER_TRANSITIONS: usize = 4000;
 
 /// Loads the run config at `path` with `overrides` and checks the whole of it (see the module
-/// documentation).
+/// documentation); the task's absent keys are set to their defaults, so the config a run
+/// records is the one it used.
 pub fn load_run_config(path: &Path, overrides: &[String]) -> Result<RunConfig, ConfigError> {
-    crate::config::load_validated(path, overrides, check_run_config)
+    let mut config: RunConfig = crate::config::load_validated(path, overrides, check_run_config)?;
+    config.task = config.task.with_defaults();
+    Ok(config)
+}
+
+/// A `[plant]` table of another task's plant, set away from its defaults, is an error naming
+/// it: it would be ignored. (Both robot tables are the robot's whatever the backend, so a
+/// config swaps `plant.backend` without removing one.)
+fn check_plant_tables_fit_the_task(c: &RunConfig) -> Result<(), ValidationError> {
+    let p = &c.plant;
+    let car_given = p.mountain_car != Default::default();
+    let robot_given = [
+        ("plant.robotino", p.robotino != Default::default()),
+        ("plant.robotino_rest", p.robotino_rest != Default::default()),
+    ];
+    let (foreign, kind, other): (&[(&str, bool)], _, _) = match c.task.kind {
+        TaskKind::MountainCar => (&robot_given, "mountain-car", "robotino"),
+        TaskKind::Robotino => (
+            &[("plant.mountain_car", car_given)],
+            "robotino",
+            "mountain-car",
+        ),
+    };
+    match foreign.iter().find(|(_, given)| *given) {
+        Some((table, _)) => Err(ValidationError::new(
+            *table,
+            format!(
+                "applies only to task.kind = \"{other}\", and this task is \"{kind}\" (remove the table)"
+            ),
+        )),
+        None => Ok(()),
+    }
 }
 
 /// A check of a section that reports `"<field> <what is wrong>"` as one string, as the plant
@@ -265,6 +297,7 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
     }
 
     // Across sections.
+    check_plant_tables_fit_the_task(c)?;
     match (c.task.kind, c.plant.backend) {
         (TaskKind::MountainCar, PlantBackend::RobotinoRest) => {
             return Err(ValidationError::new(
