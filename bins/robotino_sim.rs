@@ -39,7 +39,7 @@
 use clap::{Parser, ValueEnum};
 use pvi::exit::Failure;
 use pvi::plant::robotino::{OmniDriveKinematics, RobotinoSim, RobotinoSimConfig};
-use pvi::plant::Plant;
+use pvi::plant::{Plant, PlantError};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -110,12 +110,12 @@ struct Robot {
 }
 
 impl Robot {
-    fn new(config: RobotinoSimConfig, seed: u64, clock: Clock) -> Result<Self, String> {
-        let mut sim = RobotinoSim::new(config, seed).map_err(|e| e.to_string())?;
+    fn new(config: RobotinoSimConfig, seed: u64, clock: Clock) -> Result<Self, PlantError> {
+        let mut sim = RobotinoSim::new(config, seed)?;
         let kin = sim.kinematics().clone();
         let period_s = sim.spec().tick_seconds;
         let mut reading = [0.0; 6];
-        sim.observe(&mut reading).map_err(|e| e.to_string())?;
+        sim.observe(&mut reading)?;
         Ok(Self {
             sim,
             kin,
@@ -132,7 +132,7 @@ impl Robot {
     }
 
     /// One control period: the 200 ms rule, the simulator's tick, a new odometry reading.
-    fn step(&mut self) -> Result<(), String> {
+    fn step(&mut self) -> Result<(), PlantError> {
         if self.command_live {
             let stale = match self.clock {
                 Clock::Realtime => self.last_post_wall.elapsed() >= COMMAND_TIMEOUT,
@@ -142,21 +142,19 @@ impl Robot {
                 }
             };
             if stale {
-                self.sim.apply(&[0.0; 3]).map_err(|e| e.to_string())?;
+                self.sim.apply(&[0.0; 3])?;
                 self.command_live = false;
             }
         }
-        self.sim.tick().map_err(|e| e.to_string())?;
-        self.sim
-            .observe(&mut self.reading)
-            .map_err(|e| e.to_string())?;
+        self.sim.tick()?;
+        self.sim.observe(&mut self.reading)?;
         self.seq += 1;
         Ok(())
     }
 
-    fn set_command(&mut self, body: [f64; 3]) -> Result<(), String> {
+    fn set_command(&mut self, body: [f64; 3]) -> Result<(), PlantError> {
         let rpm = self.kin.wheel_speeds_from_body(body[0], body[1], body[2]);
-        self.sim.apply(&rpm).map_err(|e| e.to_string())?;
+        self.sim.apply(&rpm)?;
         self.command_live = true;
         self.last_post_wall = Instant::now();
         self.last_post_seq = self.seq;
@@ -170,11 +168,9 @@ impl Robot {
         reading_json(&self.reading, self.seq)
     }
 
-    fn truth_json(&mut self) -> Result<String, String> {
+    fn truth_json(&mut self) -> Result<String, PlantError> {
         let mut truth = [0.0; 6];
-        self.sim
-            .ground_truth(&mut truth)
-            .map_err(|e| e.to_string())?;
+        self.sim.ground_truth(&mut truth)?;
         Ok(reading_json(&truth, self.seq))
     }
 }

@@ -10,7 +10,8 @@ use crate::ipc::{
 };
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::RunConfig;
-use crate::model::LearnedModel;
+use crate::model::{LearnedModel, ModelError};
+use crate::policy::search::SearchError;
 use crate::run_dir::{RunDir, RunFile};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -137,19 +138,33 @@ impl PlantTracker {
 
 /// Puts `model` (version `claimed`, from `source`) into the controller, or refuses it with the
 /// reason; counts either outcome in `report` and, when installed, sets `version`.
+/// Why the policy server refused a model (it keeps serving the one it has).
+#[derive(Debug, thiserror::Error)]
+enum RefusedModel {
+    /// The file or message does not hold a valid model.
+    #[error(transparent)]
+    Invalid(#[from] ModelError),
+    /// A model without a value function cannot answer queries.
+    #[error("it has dynamics but no policy (value function)")]
+    NoPolicy,
+    /// The model does not fit the task's action search.
+    #[error(transparent)]
+    Unfit(#[from] SearchError),
+}
+
 fn install_model(
     controller: &mut Controller,
-    model: Result<LearnedModel, String>,
+    model: Result<LearnedModel, ModelError>,
     claimed: u64,
     source: &str,
     version: &mut u64,
     report: &mut PolicyReport,
 ) {
-    let result = model.and_then(|model| {
+    let result = model.map_err(RefusedModel::from).and_then(|model| {
         if model.policy.is_none() {
-            return Err("it has dynamics but no policy (value function)".to_string());
+            return Err(RefusedModel::NoPolicy);
         }
-        controller.set_model(model).map_err(|e| e.to_string())
+        Ok(controller.set_model(model)?)
     });
     match result {
         Ok(()) => {
@@ -279,7 +294,7 @@ pub fn run_policy_server(
     // A restarted server picks up the latest model from disk until the learner publishes.
     let on_disk = run_dir.file(RunFile::Model);
     if on_disk.exists() {
-        let model = LearnedModel::load_json(&on_disk).map_err(|e| e.to_string());
+        let model = LearnedModel::load_json(&on_disk);
         let claimed = model.as_ref().map_or(0, |m| m.version);
         let source = on_disk.display().to_string();
         install_model(
@@ -311,8 +326,7 @@ pub fn run_policy_server(
         if header.version <= *version {
             return Ok(());
         }
-        let model = LearnedModel::from_json_bytes(sample.body(), &node.names().model)
-            .map_err(|e| e.to_string());
+        let model = LearnedModel::from_json_bytes(sample.body(), &node.names().model);
         install_model(
             controller,
             model,
