@@ -13,14 +13,14 @@ use crate::ipc::error::IpcError;
 use crate::ipc::variant::Svc;
 
 /// Readers a query or reply blackboard supports.
-pub(super) const BOARD_MAX_READERS: usize = 4;
+const BOARD_MAX_READERS: usize = 4;
 /// Nodes that can open a query or reply blackboard.
-pub(super) const BOARD_MAX_NODES: usize = 16;
+const BOARD_MAX_NODES: usize = 16;
 
 /// Key of the single entry of the query and reply blackboards.
-pub(super) const BOARD_KEY: u64 = 0;
+const BOARD_KEY: u64 = 0;
 
-pub(super) type Board = iceoryx2::service::port_factory::blackboard::PortFactory<Svc, u64>;
+type Board = iceoryx2::service::port_factory::blackboard::PortFactory<Svc, u64>;
 
 /// Creates the blackboard `name` with one entry holding `initial`. The names of the query and
 /// reply boards are new for every server incarnation, so the board does not exist yet; a
@@ -50,12 +50,12 @@ pub(super) fn open_board(node: &Node<Svc>, name: &str) -> Result<Board, IpcError
 }
 
 /// A board's reader port and its handle on the entry (the port must outlive the handle's use).
-pub(super) type BoardReader<V> = (Reader<Svc, u64>, EntryHandle<Svc, u64, V>);
+type BoardReader<V> = (Reader<Svc, u64>, EntryHandle<Svc, u64, V>);
 /// A board's writer port and its handle on the entry.
-pub(super) type BoardWriter<V> = (Writer<Svc, u64>, EntryHandleMut<Svc, u64, V>);
+type BoardWriter<V> = (Writer<Svc, u64>, EntryHandleMut<Svc, u64, V>);
 
 /// A reader of `board` and its handle on the single entry.
-pub(super) fn board_reader<V: ZeroCopySend + Copy + 'static>(
+fn board_reader<V: ZeroCopySend + Copy + 'static>(
     board: &Board,
     service: &str,
 ) -> Result<BoardReader<V>, IpcError> {
@@ -70,7 +70,7 @@ pub(super) fn board_reader<V: ZeroCopySend + Copy + 'static>(
 }
 
 /// The writer of `board` (`role` names who may hold it in errors) and its handle on the entry.
-pub(super) fn board_writer<V: ZeroCopySend + Copy + 'static>(
+fn board_writer<V: ZeroCopySend + Copy + 'static>(
     board: &Board,
     service: &str,
     role: &'static str,
@@ -87,7 +87,7 @@ pub(super) fn board_writer<V: ZeroCopySend + Copy + 'static>(
 
 /// 64 bits that differ between processes, calls and moments (not cryptographic): the clock,
 /// the pid and a per-process counter through the splitmix64 finaliser.
-pub(super) fn fresh_bits() -> u64 {
+fn fresh_bits() -> u64 {
     static CALLS: AtomicU64 = AtomicU64::new(0);
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -112,4 +112,51 @@ pub(super) fn session_seq_start() -> u64 {
 /// A new policy-server incarnation id (never 0).
 pub(super) fn new_incarnation() -> u64 {
     fresh_bits().max(1)
+}
+
+/// What a query or reply board holds: plain data iceoryx2 copies in and out of shared memory.
+pub(super) trait BoardValue: ZeroCopySend + Copy + 'static {}
+impl<T: ZeroCopySend + Copy + 'static> BoardValue for T {}
+
+/// One end's view of the two boards of a server incarnation: it reads `R` from one and writes
+/// `W` to the other (the server reads queries and writes replies, the plant the reverse), so
+/// one type serves both ends of the query channel. Field order is drop order: the entry handles
+/// before their ports, the ports before the services.
+pub(super) struct BoardPair<R: BoardValue, W: BoardValue> {
+    pub(super) read: EntryHandle<Svc, u64, R>,
+    pub(super) write: EntryHandleMut<Svc, u64, W>,
+    _reader: Reader<Svc, u64>,
+    _writer: Writer<Svc, u64>,
+    pub(super) read_board: Board,
+    pub(super) write_board: Board,
+    /// The server incarnation the boards belong to.
+    pub(super) incarnation: u64,
+    pub(super) read_name: String,
+    pub(super) write_name: String,
+}
+
+impl<R: BoardValue, W: BoardValue> BoardPair<R, W> {
+    /// The ends on `read` and `write` (each a board and its service name). The writer is taken
+    /// first (`writer_role` names who may hold it in errors): when another process holds it,
+    /// no reader is made.
+    pub(super) fn new(
+        incarnation: u64,
+        (read_board, read_name): (Board, String),
+        (write_board, write_name): (Board, String),
+        writer_role: &'static str,
+    ) -> Result<Self, IpcError> {
+        let (writer, write) = board_writer(&write_board, &write_name, writer_role)?;
+        let (reader, read) = board_reader(&read_board, &read_name)?;
+        Ok(Self {
+            read,
+            write,
+            _reader: reader,
+            _writer: writer,
+            read_board,
+            write_board,
+            incarnation,
+            read_name,
+            write_name,
+        })
+    }
 }

@@ -8,7 +8,7 @@ use std::time::Duration;
 use crate::ipc::error::{Iceoryx2Error, IpcError};
 
 /// How often a [`HistoryThread`] serves late subscribers their history.
-pub(super) const HISTORY_REFRESH: Duration = Duration::from_millis(20);
+const HISTORY_REFRESH: Duration = Duration::from_millis(20);
 
 /// A publisher on a thread (and iceoryx2 node) of its own that keeps serving its latest sample
 /// to subscribers that connect later: iceoryx2 delivers a service's history only when the

@@ -21,12 +21,12 @@ use crate::ipc::variant::Svc;
 use crate::ipc::wait::{wait_until, WaitStrategy};
 
 /// Longest single block while waiting for a model (history arrives without a notification).
-pub(super) const MODEL_WAIT_SLICE: Duration = Duration::from_millis(25);
+const MODEL_WAIT_SLICE: Duration = Duration::from_millis(25);
 
-pub(super) type ModelService =
+type ModelService =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ModelHeader>;
 
-pub(super) fn open_model_service(node: &Node<Svc>, name: &str) -> Result<ModelService, IpcError> {
+fn open_model_service(node: &Node<Svc>, name: &str) -> Result<ModelService, IpcError> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<[u8]>()
         .user_header::<ModelHeader>()

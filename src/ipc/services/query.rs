@@ -6,13 +6,12 @@ use std::time::{Duration, Instant};
 use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::reader::EntryHandle;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::writer::{EntryHandleMut, Writer};
 
 use super::boards::{
-    board_reader, board_writer, create_board, new_incarnation, open_board, session_seq_start, Board,
+    create_board, new_incarnation, open_board, session_seq_start, BoardPair, BoardValue,
 };
 use super::common::{
     create_node, open_err, open_pubsub, port_err, recv_err, send_err, service_name,
@@ -31,7 +30,7 @@ use crate::ipc::wait::{wait_until, WaitStrategy};
 pub const ANNOUNCE_WAIT: Duration = Duration::from_secs(2);
 
 /// The newest announcement queued on `sub`, if any (older ones are dropped).
-pub(super) fn newest_announcement(
+fn newest_announcement(
     sub: &Subscriber<Svc, ServerAnnouncement, ()>,
     service: &str,
 ) -> Result<Option<ServerAnnouncement>, IpcError> {
@@ -46,7 +45,7 @@ pub(super) fn newest_announcement(
 }
 
 /// The announcer of a policy server: a [`HistoryThread`] publishing the current incarnation.
-pub(super) struct Announcer {
+struct Announcer {
     thread: HistoryThread<u64>,
 }
 
@@ -93,81 +92,105 @@ impl Announcer {
     }
 }
 
-/// The query and reply boards of one server incarnation, from the server's side. Field order
-/// is drop order: the entry handles before their ports, the ports before the services.
-pub(super) struct ServerBoards {
-    query: EntryHandle<Svc, u64, ActionQuery>,
-    reply: EntryHandleMut<Svc, u64, ActionReply>,
-    _query_reader: Reader<Svc, u64>,
-    _reply_writer: Writer<Svc, u64>,
-    query_board: Board,
-    reply_board: Board,
-    incarnation: u64,
-    query_name: String,
+/// The boards of one server incarnation from the server's side: it reads queries and writes
+/// replies.
+type ServerBoards = BoardPair<ActionQuery, ActionReply>;
+/// The boards of one server incarnation from the plant's side: it writes queries and reads
+/// replies.
+type ClientBoards = BoardPair<ActionReply, ActionQuery>;
+
+/// Creates the boards of a new incarnation.
+fn create_server_boards(node: &Node<Svc>, names: &ServiceNames) -> Result<ServerBoards, IpcError> {
+    let incarnation = new_incarnation();
+    let (query_name, reply_name) = (
+        names.policy_query(incarnation),
+        names.policy_reply(incarnation),
+    );
+    let query_board = create_board(node, &query_name, ActionQuery::EMPTY)?;
+    let reply_board = create_board(node, &reply_name, ActionReply::EMPTY)?;
+    BoardPair::new(
+        incarnation,
+        (query_board, query_name),
+        (reply_board, reply_name),
+        "writer",
+    )
 }
 
-impl ServerBoards {
-    /// Creates the boards of a new incarnation.
-    fn create(node: &Node<Svc>, names: &ServiceNames) -> Result<Self, IpcError> {
-        let incarnation = new_incarnation();
-        let (query_name, reply_name) = (
-            names.policy_query(incarnation),
-            names.policy_reply(incarnation),
-        );
-        let query_board = create_board(node, &query_name, ActionQuery::EMPTY)?;
-        let reply_board = create_board(node, &reply_name, ActionReply::EMPTY)?;
-        let (query_reader, query) = board_reader(&query_board, &query_name)?;
-        let (reply_writer, reply) = board_writer(&reply_board, &reply_name, "writer")?;
+/// Opens the boards of `incarnation`: fails while another plant writes its query board (or a
+/// killed plant's entry is still registered there, until the server renews).
+fn open_client_boards(
+    node: &Node<Svc>,
+    names: &ServiceNames,
+    incarnation: u64,
+) -> Result<ClientBoards, IpcError> {
+    let (query_name, reply_name) = (
+        names.policy_query(incarnation),
+        names.policy_reply(incarnation),
+    );
+    let query_board = open_board(node, &query_name)?;
+    let reply_board = open_board(node, &reply_name)?;
+    BoardPair::new(
+        incarnation,
+        (reply_board, reply_name),
+        (query_board, query_name),
+        "writer (one plant per stack)",
+    )
+}
+
+/// What both ends of the action-query channel hold besides their counters: the boards of the
+/// incarnation they talk over, a listener on their own wake service (only when their strategy
+/// blocks) and a notifier on the other end's. Field order is drop order (boards first).
+struct QueryEnd<R: BoardValue, W: BoardValue> {
+    boards: BoardPair<R, W>,
+    listener: Option<Listener<Svc>>,
+    wake: Wake,
+    wait: WaitStrategy,
+    /// The wake service this end listens on.
+    heard: String,
+    /// The wake service this end notifies.
+    woken: String,
+}
+
+impl<R: BoardValue, W: BoardValue> QueryEnd<R, W> {
+    /// The end on `boards` that listens on the wake service `heard` (if `wait` blocks) and
+    /// notifies `woken`.
+    fn new(
+        node: &Node<Svc>,
+        boards: BoardPair<R, W>,
+        heard: &str,
+        woken: &str,
+        wait: WaitStrategy,
+    ) -> Result<Self, IpcError> {
         Ok(Self {
-            query,
-            reply,
-            _query_reader: query_reader,
-            _reply_writer: reply_writer,
-            query_board,
-            reply_board,
-            incarnation,
-            query_name,
+            boards,
+            listener: open_listener(node, heard, wait)?,
+            wake: Wake::open(node, woken)?,
+            wait,
+            heard: heard.to_string(),
+            woken: woken.to_string(),
         })
     }
-}
 
-/// The query and reply boards of one server incarnation, from the plant's side.
-pub(super) struct ClientBoards {
-    query: EntryHandleMut<Svc, u64, ActionQuery>,
-    reply: EntryHandle<Svc, u64, ActionReply>,
-    _query_writer: Writer<Svc, u64>,
-    _reply_reader: Reader<Svc, u64>,
-    _query_board: Board,
-    _reply_board: Board,
-    incarnation: u64,
-    query_name: String,
-    reply_name: String,
-}
+    /// Writes `value` to the other end's board (it replaces the earlier one) and wakes it.
+    fn post(&self, value: W) -> Result<(), IpcError> {
+        self.boards.write.update_with_copy(value);
+        self.wake.notify(&self.woken)
+    }
 
-impl ClientBoards {
-    /// Opens the boards of `incarnation`: fails while another plant writes its query board (or
-    /// a killed plant's entry is still registered there, until the server renews).
-    fn open(node: &Node<Svc>, names: &ServiceNames, incarnation: u64) -> Result<Self, IpcError> {
-        let (query_name, reply_name) = (
-            names.policy_query(incarnation),
-            names.policy_reply(incarnation),
-        );
-        let query_board = open_board(node, &query_name)?;
-        let reply_board = open_board(node, &reply_name)?;
-        let (query_writer, query) =
-            board_writer(&query_board, &query_name, "writer (one plant per stack)")?;
-        let (reply_reader, reply) = board_reader(&reply_board, &reply_name)?;
-        Ok(Self {
-            query,
-            reply,
-            _query_writer: query_writer,
-            _reply_reader: reply_reader,
-            _query_board: query_board,
-            _reply_board: reply_board,
-            incarnation,
-            query_name,
-            reply_name,
-        })
+    /// Polls `take` on this end's board (its entry and service name) with the end's strategy
+    /// until it returns something or `deadline` passes (`None`: no limit).
+    fn wait_for<T>(
+        &self,
+        deadline: Option<Instant>,
+        mut take: impl FnMut(&EntryHandle<Svc, u64, R>, &str) -> Result<Option<T>, IpcError>,
+    ) -> Result<Option<T>, IpcError> {
+        wait_until(
+            self.wait,
+            self.listener.as_ref(),
+            &self.heard,
+            deadline,
+            || take(&self.boards.read, &self.boards.read_name),
+        )
     }
 }
 
@@ -178,12 +201,9 @@ impl ClientBoards {
 /// publish-subscribe and request-response in iceoryx2 0.10, which allocate a reference-counted
 /// handle for every sample sent.
 pub struct PolicyServerPort {
-    boards: ServerBoards,
-    query_listener: Option<Listener<Svc>>,
-    reply_wake: Wake,
+    end: QueryEnd<ActionQuery, ActionReply>,
     announcer: Announcer,
     own_node: UniqueNodeId,
-    wait: WaitStrategy,
     names: ServiceNames,
     last_seq: u64,
     skipped: u64,
@@ -192,8 +212,8 @@ pub struct PolicyServerPort {
 impl std::fmt::Debug for PolicyServerPort {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("PolicyServerPort")
-            .field("service", &self.boards.query_name)
-            .field("wait", &self.wait)
+            .field("service", &self.end.boards.read_name)
+            .field("wait", &self.end.wait)
             .field("last_seq", &self.last_seq)
             .field("skipped", &self.skipped)
             .finish()
@@ -201,7 +221,7 @@ impl std::fmt::Debug for PolicyServerPort {
 }
 
 /// The newest query on the board if it was not seen yet; updates `last_seq` and `skipped`.
-pub(super) fn take_new_query(
+fn take_new_query(
     entry: &EntryHandle<Svc, u64, ActionQuery>,
     last_seq: &mut u64,
     skipped: &mut u64,
@@ -228,10 +248,10 @@ impl PolicyServerPort {
     /// is an error (and is not returned again).
     pub fn try_receive_query(&mut self) -> Result<Option<ActionQuery>, IpcError> {
         take_new_query(
-            &self.boards.query,
+            &self.end.boards.read,
             &mut self.last_seq,
             &mut self.skipped,
-            &self.boards.query_name,
+            &self.end.boards.read_name,
         )
     }
 
@@ -241,27 +261,19 @@ impl PolicyServerPort {
         deadline: Option<Instant>,
     ) -> Result<Option<ActionQuery>, IpcError> {
         let Self {
-            boards,
-            query_listener,
-            wait,
-            names,
+            end,
             last_seq,
             skipped,
             ..
         } = self;
-        wait_until(
-            *wait,
-            query_listener.as_ref(),
-            &names.policy_query_wake,
-            deadline,
-            || take_new_query(&boards.query, last_seq, skipped, &boards.query_name),
-        )
+        end.wait_for(deadline, |entry, service| {
+            take_new_query(entry, last_seq, skipped, service)
+        })
     }
 
     /// Publishes `reply` to the plant (it replaces any earlier reply).
     pub fn send_reply(&self, reply: &ActionReply) -> Result<(), IpcError> {
-        self.boards.reply.update_with_copy(*reply);
-        self.reply_wake.notify(&self.names.policy_reply_wake)
+        self.end.post(*reply)
     }
 
     /// Waits for a query (until `deadline`), answers it with `compute` and sends the reply with
@@ -291,23 +303,23 @@ impl PolicyServerPort {
 
     /// The port's wait strategy.
     pub fn wait_strategy(&self) -> WaitStrategy {
-        self.wait
+        self.end.wait
     }
 
     /// The current incarnation (names the boards).
     pub fn incarnation(&self) -> u64 {
-        self.boards.incarnation
+        self.end.boards.incarnation
     }
 
     /// The query board of the current incarnation (`<prefix>/policy/<id>/query`).
     pub fn query_service(&self) -> &str {
-        &self.boards.query_name
+        &self.end.boards.read_name
     }
 
     /// The other nodes attached to the query board: the plant, when one is connected (dead-node
     /// detection; lists shared memory, so not for the query path).
     pub fn clients(&self) -> Result<Peers, IpcError> {
-        peers_of(&self.boards.query_board, &self.own_node)
+        peers_of(&self.end.boards.read_board, &self.own_node)
     }
 
     /// Removes the resources of every dead node attached to the query or reply board (all of
@@ -315,8 +327,14 @@ impl PolicyServerPort {
     /// doing it.
     pub fn clean_up_dead_clients(&self, timeout: Duration) {
         use iceoryx2::service::port_factory::PortFactory;
-        self.boards.query_board.blocking_cleanup_dead_nodes(timeout);
-        self.boards.reply_board.blocking_cleanup_dead_nodes(timeout);
+        self.end
+            .boards
+            .read_board
+            .blocking_cleanup_dead_nodes(timeout);
+        self.end
+            .boards
+            .write_board
+            .blocking_cleanup_dead_nodes(timeout);
     }
 
     /// Starts a new incarnation on `node` (the node this port was made on): new boards,
@@ -324,20 +342,17 @@ impl PolicyServerPort {
     /// entry iceoryx2 0.10 would keep taken for as long as the old board lives: the restarted
     /// plant takes the new board on its first try.
     pub fn renew(&mut self, node: &IpcNode) -> Result<(), IpcError> {
-        self.boards = ServerBoards::create(&node.node, &self.names)?;
+        self.end.boards = create_server_boards(&node.node, &self.names)?;
         self.last_seq = 0;
-        self.announcer.announce(self.boards.incarnation)
+        self.announcer.announce(self.end.boards.incarnation)
     }
 }
 
 /// The plant's end of the action-query channel (see [`PolicyServerPort`]).
 pub struct PolicyClientPort {
-    boards: ClientBoards,
-    reply_listener: Option<Listener<Svc>>,
-    query_wake: Wake,
+    end: QueryEnd<ActionReply, ActionQuery>,
     announcements: Subscriber<Svc, ServerAnnouncement, ()>,
     announced: u64,
-    wait: WaitStrategy,
     names: ServiceNames,
     next_seq: u64,
     pending: Option<u64>,
@@ -348,8 +363,8 @@ pub struct PolicyClientPort {
 impl std::fmt::Debug for PolicyClientPort {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("PolicyClientPort")
-            .field("service", &self.boards.query_name)
-            .field("wait", &self.wait)
+            .field("service", &self.end.boards.write_name)
+            .field("wait", &self.end.wait)
             .field("pending", &self.pending)
             .field("stale", &self.stale)
             .finish()
@@ -357,7 +372,7 @@ impl std::fmt::Debug for PolicyClientPort {
 }
 
 /// The reply to `pending` if it is on the board; other new replies are counted as stale.
-pub(super) fn take_reply(
+fn take_reply(
     entry: &EntryHandle<Svc, u64, ActionReply>,
     pending: &mut Option<u64>,
     last_reply_seq: &mut u64,
@@ -385,7 +400,7 @@ impl PolicyClientPort {
     /// that arrives later is discarded.
     pub fn send_query(&mut self, state: &[f64]) -> Result<u64, IpcError> {
         let query = ActionQuery::new(0, state)
-            .map_err(|e| IpcError::payload(&self.boards.query_name, e))?;
+            .map_err(|e| IpcError::payload(&self.end.boards.write_name, e))?;
         self.send(query)
     }
 
@@ -394,7 +409,7 @@ impl PolicyClientPort {
     pub fn send(&mut self, mut query: ActionQuery) -> Result<u64, IpcError> {
         query
             .validate()
-            .map_err(|e| IpcError::payload(&self.boards.query_name, e))?;
+            .map_err(|e| IpcError::payload(&self.end.boards.write_name, e))?;
         let seq = self.next_seq;
         self.next_seq = match self.next_seq.wrapping_add(1) {
             0 => 1,
@@ -402,8 +417,7 @@ impl PolicyClientPort {
         };
         query.seq = seq;
         self.pending = Some(seq);
-        self.boards.query.update_with_copy(query);
-        self.query_wake.notify(&self.names.policy_query_wake)?;
+        self.end.post(query)?;
         Ok(seq)
     }
 
@@ -411,11 +425,11 @@ impl PolicyClientPort {
     /// discarded and counted in [`Self::stale_replies`]; an invalid reply is an error.
     pub fn try_receive_reply(&mut self) -> Result<Option<ActionReply>, IpcError> {
         take_reply(
-            &self.boards.reply,
+            &self.end.boards.read,
             &mut self.pending,
             &mut self.last_reply_seq,
             &mut self.stale,
-            &self.boards.reply_name,
+            &self.end.boards.read_name,
         )
     }
 
@@ -423,10 +437,7 @@ impl PolicyClientPort {
     /// `None` if it did not arrive in time (the caller then applies the safe action).
     pub fn wait_reply(&mut self, deadline: Instant) -> Result<Option<ActionReply>, IpcError> {
         let Self {
-            boards,
-            reply_listener,
-            wait,
-            names,
+            end,
             pending,
             last_reply_seq,
             stale,
@@ -435,21 +446,9 @@ impl PolicyClientPort {
         if pending.is_none() {
             return Ok(None);
         }
-        wait_until(
-            *wait,
-            reply_listener.as_ref(),
-            &names.policy_reply_wake,
-            Some(deadline),
-            || {
-                take_reply(
-                    &boards.reply,
-                    pending,
-                    last_reply_seq,
-                    stale,
-                    &boards.reply_name,
-                )
-            },
-        )
+        end.wait_for(Some(deadline), |entry, service| {
+            take_reply(entry, pending, last_reply_seq, stale, service)
+        })
     }
 
     /// Sends a query for `state` and waits for its reply until `deadline`.
@@ -471,17 +470,17 @@ impl PolicyClientPort {
         if let Some(a) = newest_announcement(&self.announcements, &self.names.policy_announce)? {
             self.announced = a.incarnation;
         }
-        if self.announced == self.boards.incarnation {
+        if self.announced == self.end.boards.incarnation {
             return Ok(false);
         }
-        self.boards = ClientBoards::open(&node.node, &self.names, self.announced)?;
+        self.end.boards = open_client_boards(&node.node, &self.names, self.announced)?;
         self.last_reply_seq = 0;
         Ok(true)
     }
 
     /// The server incarnation whose boards this port uses.
     pub fn server_incarnation(&self) -> u64 {
-        self.boards.incarnation
+        self.end.boards.incarnation
     }
 
     /// Sequence number of the query still waiting for its reply, if any.
@@ -496,7 +495,7 @@ impl PolicyClientPort {
 
     /// The port's wait strategy.
     pub fn wait_strategy(&self) -> WaitStrategy {
-        self.wait
+        self.end.wait
     }
 }
 
@@ -510,16 +509,19 @@ impl IpcNode {
     /// The policy server's port with a wait strategy other than the configured one.
     pub fn policy_server_with(&self, wait: WaitStrategy) -> Result<PolicyServerPort, IpcError> {
         let n = &self.names;
-        let boards = ServerBoards::create(&self.node, n)?;
+        let boards = create_server_boards(&self.node, n)?;
         let announcer = Announcer::new(n, &format!("{}-announce", self.node_name))?;
         announcer.announce(boards.incarnation)?;
         Ok(PolicyServerPort {
-            boards,
             own_node: *self.node.id(),
-            query_listener: open_listener(&self.node, &n.policy_query_wake, wait)?,
-            reply_wake: Wake::open(&self.node, &n.policy_reply_wake)?,
+            end: QueryEnd::new(
+                &self.node,
+                boards,
+                &n.policy_query_wake,
+                &n.policy_reply_wake,
+                wait,
+            )?,
             announcer,
-            wait,
             names: n.clone(),
             last_seq: 0,
             skipped: 0,
@@ -562,12 +564,15 @@ impl IpcNode {
             std::thread::sleep(Duration::from_millis(2));
         };
         Ok(PolicyClientPort {
-            boards: ClientBoards::open(&self.node, n, announced)?,
-            reply_listener: open_listener(&self.node, &n.policy_reply_wake, wait)?,
-            query_wake: Wake::open(&self.node, &n.policy_query_wake)?,
+            end: QueryEnd::new(
+                &self.node,
+                open_client_boards(&self.node, n, announced)?,
+                &n.policy_reply_wake,
+                &n.policy_query_wake,
+                wait,
+            )?,
             announcements,
             announced,
-            wait,
             names: n.clone(),
             next_seq: session_seq_start(),
             pending: None,

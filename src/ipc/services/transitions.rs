@@ -22,7 +22,14 @@ use crate::ipc::variant::Svc;
 use crate::ipc::wait::{wait_until, WaitStrategy};
 
 /// Subscriber queue of the episode-event service.
-pub(super) const EPISODE_BUFFER: usize = 256;
+const EPISODE_BUFFER: usize = 256;
+
+/// The transition service's port factory.
+type TransitionService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, TransitionMsg, ()>;
+/// The episode-event service's port factory.
+type EpisodeService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, EpisodeEvent, ()>;
 
 /// The plant's end of the transition stream to the learner.
 pub struct TransitionPublisher {
@@ -79,8 +86,7 @@ pub struct TransitionSubscriber {
     transition_sub: Subscriber<Svc, TransitionMsg, ()>,
     episode_sub: Subscriber<Svc, EpisodeEvent, ()>,
     listener: Option<Listener<Svc>>,
-    transitions:
-        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, TransitionMsg, ()>,
+    transitions: TransitionService,
     own_node: UniqueNodeId,
     wait: WaitStrategy,
     names: ServiceNames,
@@ -176,8 +182,9 @@ impl TransitionSubscriber {
 }
 
 impl IpcNode {
-    /// The plant's port to the learner: sends transitions and episode events.
-    pub fn transition_publisher(&self) -> Result<TransitionPublisher, IpcError> {
+    /// Opens (or creates) the transition and episode-event services, which both ends open
+    /// alike; returns them with the subscriber queue length of the transitions.
+    fn transition_services(&self) -> Result<(TransitionService, EpisodeService, usize), IpcError> {
         let n = &self.names;
         let buffer = self.config.transition_buffer.max(1);
         let transitions = open_pubsub!(
@@ -194,6 +201,13 @@ impl IpcNode {
             buffer = EPISODE_BUFFER,
             history = 0
         );
+        Ok((transitions, episodes, buffer))
+    }
+
+    /// The plant's port to the learner: sends transitions and episode events.
+    pub fn transition_publisher(&self) -> Result<TransitionPublisher, IpcError> {
+        let n = &self.names;
+        let (transitions, episodes, _) = self.transition_services()?;
         Ok(TransitionPublisher {
             transition_pub: transitions
                 .publisher_builder()
@@ -213,21 +227,7 @@ impl IpcNode {
     /// The learner's port from the plant: receives transitions and episode events.
     pub fn transition_subscriber(&self) -> Result<TransitionSubscriber, IpcError> {
         let n = &self.names;
-        let buffer = self.config.transition_buffer.max(1);
-        let transitions = open_pubsub!(
-            self.node,
-            &n.transitions,
-            TransitionMsg,
-            buffer = buffer,
-            history = 0
-        );
-        let episodes = open_pubsub!(
-            self.node,
-            &n.episodes,
-            EpisodeEvent,
-            buffer = EPISODE_BUFFER,
-            history = 0
-        );
+        let (transitions, episodes, buffer) = self.transition_services()?;
         Ok(TransitionSubscriber {
             own_node: *self.node.id(),
             transition_sub: transitions

@@ -12,7 +12,7 @@ use crate::ipc::variant::Svc;
 use crate::ipc::wait::WaitStrategy;
 
 /// Highest event id used on the wake services.
-pub(super) const WAKE_EVENT_ID_MAX: usize = 1;
+const WAKE_EVENT_ID_MAX: usize = 1;
 
 /// Sending half of a wake-up event service.
 pub(super) struct Wake {
@@ -38,7 +38,7 @@ impl Wake {
     }
 }
 
-pub(super) fn open_event(
+fn open_event(
     node: &Node<Svc>,
     name: &str,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
