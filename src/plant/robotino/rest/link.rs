@@ -207,6 +207,28 @@ impl Http {
         }
     }
 
+    /// The body of the answer to `method url` sent with `timeout`, or the failure: the
+    /// request's, or a status other than 200. The body is read in full either way, so that
+    /// the connection goes back to the pool.
+    fn answer_text(
+        &self,
+        method: &str,
+        url: &str,
+        timeout: Duration,
+        sent: Result<ureq::http::Response<ureq::Body>, ureq::Error>,
+    ) -> Result<String, Failure> {
+        let mut resp = sent.map_err(|e| self.describe(method, url, timeout, e))?;
+        let status = resp.status().as_u16();
+        let text = resp
+            .body_mut()
+            .read_to_string()
+            .map_err(|e| self.describe(method, url, timeout, e))?;
+        if status != 200 {
+            return Err(Self::status_error(method, url, status, &text));
+        }
+        Ok(text)
+    }
+
     /// POSTs `[vx, vy, ω]` to `/data/omnidrive` once, with this timeout.
     pub(super) fn post_once(&self, command: [f64; 3], timeout: Duration) -> Result<(), Failure> {
         let url = &self.omnidrive_url;
@@ -215,25 +237,15 @@ impl Http {
                 "robotino REST POST {url}: cannot encode command {command:?}: {e}"
             ))
         })?;
-        let mut resp = self
+        let sent = self
             .agent
             .post(url)
             .config()
             .timeout_global(Some(timeout))
             .build()
             .content_type("application/json")
-            .send(body.as_str())
-            .map_err(|e| self.describe("POST", url, timeout, e))?;
-        let status = resp.status().as_u16();
-        // Read the body so the connection goes back to the pool.
-        let text = resp
-            .body_mut()
-            .read_to_string()
-            .map_err(|e| self.describe("POST", url, timeout, e))?;
-        if status != 200 {
-            return Err(Self::status_error("POST", url, status, &text));
-        }
-        Ok(())
+            .send(body.as_str());
+        self.answer_text("POST", url, timeout, sent).map(|_| ())
     }
 
     /// POSTs `[vx, vy, ω]` to `/data/omnidrive`, retried within the budget.
@@ -247,22 +259,14 @@ impl Http {
         url: &str,
         timeout: Duration,
     ) -> Result<OdometryReading, Failure> {
-        let mut resp = self
+        let sent = self
             .agent
             .get(url)
             .config()
             .timeout_global(Some(timeout))
             .build()
-            .call()
-            .map_err(|e| self.describe("GET", url, timeout, e))?;
-        let status = resp.status().as_u16();
-        let text = resp
-            .body_mut()
-            .read_to_string()
-            .map_err(|e| self.describe("GET", url, timeout, e))?;
-        if status != 200 {
-            return Err(Self::status_error("GET", url, status, &text));
-        }
+            .call();
+        let text = self.answer_text("GET", url, timeout, sent)?;
         parse_odometry(&text).map_err(|e| Failure::answer(format!("robotino REST GET {url}: {e}")))
     }
 
