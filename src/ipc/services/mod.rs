@@ -8,7 +8,7 @@
 //! | `learner/transitions` | publish-subscribe, queue | [`TransitionMsg`] | plant → learner |
 //! | `learner/episodes` | publish-subscribe, queue | [`EpisodeEvent`] | plant → learner |
 //! | `learner/model` | publish-subscribe, history 1 | [`ModelHeader`] + `[u8]` | learner → policy |
-//! | `plant/telemetry` | publish-subscribe, queue (safe overflow) | [`super::messages::TelemetryTick`] | plant → recorder |
+//! | `plant/telemetry` | publish-subscribe, queue (safe overflow) | [`crate::ipc::messages::TelemetryTick`] | plant → recorder |
 //! | `…/wake` | event | – | wakes a blocked receiver of the service above |
 //!
 //! Queries and replies use blackboards because they are the only iceoryx2 0.10 pattern whose
@@ -32,10 +32,17 @@
 //! [`WaitStrategy`] blocks create a listener, so with busy-spinning receivers a notification
 //! costs no system call.
 //!
-//! One file a job, each depending only on the ones listed before it: [`common`] (names, nodes,
-//! errors, QoS), [`names`], [`node`], [`wake`], [`boards`], [`history`], then the channels
-//! [`query`], [`transitions`] and [`model`], each of which adds the constructors of its ports
-//! to [`IpcNode`].
+//! One file a job, each depending only on the ones listed before it: `common` (names, nodes,
+//! errors, QoS), `names`, `node`, `wake`, `boards`, `history`, then the channels `query`,
+//! `transitions` and `model`, each of which adds the constructors of its ports to [`IpcNode`].
+//!
+//! [`ActionQuery`]: crate::ipc::messages::ActionQuery
+//! [`ActionReply`]: crate::ipc::messages::ActionReply
+//! [`ServerAnnouncement`]: crate::ipc::messages::ServerAnnouncement
+//! [`TransitionMsg`]: crate::ipc::messages::TransitionMsg
+//! [`EpisodeEvent`]: crate::ipc::messages::EpisodeEvent
+//! [`ModelHeader`]: crate::ipc::messages::ModelHeader
+//! [`WaitStrategy`]: crate::ipc::wait::WaitStrategy
 
 mod boards;
 mod common;

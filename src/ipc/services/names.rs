@@ -34,7 +34,7 @@ pub struct ServiceNames {
     /// Wake-up of model subscribers (`<prefix>/learner/model/wake`).
     pub model_wake: String,
     /// The plant's control ticks, plant → recorder (`<prefix>/plant/telemetry`; see
-    /// [`super::telemetry`]).
+    /// [`crate::ipc::telemetry`]).
     pub telemetry: String,
 }
 
