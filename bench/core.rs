@@ -10,8 +10,8 @@
 //! sweep, and GP fits of 30 and 500 points.
 //!
 //! Run: `cargo bench --bench core` (add `-- --quick` for fewer samples, `-- --q-only` to loop
-//! on `Q` alone under a profiler, `-- --learned-only` for the first part). Latencies are
-//! printed as percentiles from an HDR histogram (ns).
+//! on `Q` alone under a profiler, `-- --learned-only` for the first part; `-- --help` lists
+//! every option). Latencies are printed as percentiles from an HDR histogram (ns).
 
 use hdrhistogram::Histogram;
 use pvi::gp::{fit, FitOptions};
@@ -22,7 +22,40 @@ use pvi::vi::{value_iteration, ViConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
+use std::path::PathBuf;
 use std::time::Instant;
+
+/// Benchmarks of the math core.
+#[derive(clap::Parser)]
+#[command(name = "core", bin_name = "core")]
+struct Args {
+    /// Fewer samples (2,000 instead of 20,000 per latency row, fewer sweeps and fits).
+    #[arg(long)]
+    quick: bool,
+    /// Just the synthetic model's Q + gradient loop, many times (for a profiler).
+    #[arg(long)]
+    q_only: bool,
+    /// Only the first part: the query path on the learned robot model.
+    #[arg(long)]
+    learned_only: bool,
+    /// The learned model to use (a run folder's model.json) instead of learning
+    /// config/robotino.toml's for seed 0.
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+    /// Overrides the config's query search gain tolerance (learned model part).
+    #[arg(long, value_name = "X")]
+    gain_tolerance: Option<f64>,
+    /// Overrides the config's query search initial step (learned model part).
+    #[arg(long, value_name = "X")]
+    query_initial_step: Option<f64>,
+    /// Overrides the first step of the synthetic model's warm-started search (the policy
+    /// server's default settings otherwise).
+    #[arg(long, value_name = "X")]
+    initial_step: Option<f64>,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
+}
 
 fn report(name: &str, h: &Histogram<u64>) {
     println!(
@@ -41,17 +74,17 @@ fn histogram() -> Histogram<u64> {
 }
 
 /// The robot config's model for seed 0 (in-process, no compute budget so it is the same on
-/// every machine), or the model in `--model FILE`; and the config's policy settings.
-fn learned_robot_model() -> (pvi::model::LearnedModel, pvi::controller::ControllerConfig) {
-    let args: Vec<String> = std::env::args().collect();
+/// every machine), or the model in `model` (`--model FILE`); and the config's policy settings.
+fn learned_robot_model(
+    model: Option<&std::path::Path>,
+) -> (pvi::model::LearnedModel, pvi::controller::ControllerConfig) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml");
     let mut config: pvi::learn::RunConfig =
         pvi::config::load(&path, &[]).unwrap_or_else(|e| panic!("{e}"));
     let policy = config.policy.clone();
-    if let Some(i) = args.iter().position(|a| a == "--model") {
-        let file = args.get(i + 1).unwrap_or_else(|| panic!("--model FILE"));
-        let model = pvi::model::LearnedModel::load_json(std::path::Path::new(file))
-            .unwrap_or_else(|e| panic!("{file}: {e}"));
+    if let Some(file) = model {
+        let model = pvi::model::LearnedModel::load_json(file)
+            .unwrap_or_else(|e| panic!("{}: {e}", file.display()));
         return (model, policy);
     }
     config.policy.budget_us = None;
@@ -99,20 +132,13 @@ enum Between {
     EvictWarm,
 }
 
-fn learned_model_part(samples: usize) {
-    let (model, mut policy_config) = learned_robot_model();
+fn learned_model_part(args: &Args, samples: usize) {
+    let (model, mut policy_config) = learned_robot_model(args.model.as_deref());
     // `--gain-tolerance X`, `--query-initial-step X`: override the config's query search.
-    let args: Vec<String> = std::env::args().collect();
-    let arg = |name: &str| {
-        args.iter()
-            .position(|a| a == name)
-            .and_then(|i| args.get(i + 1))
-            .map(|v| v.parse::<f64>().unwrap_or_else(|e| panic!("{name}: {e}")))
-    };
-    if let Some(x) = arg("--gain-tolerance") {
+    if let Some(x) = args.gain_tolerance {
         policy_config.search.gain_tolerance = x;
     }
-    if let Some(x) = arg("--query-initial-step") {
+    if let Some(x) = args.query_initial_step {
         policy_config.search.initial_step = x;
     }
     println!(
@@ -335,13 +361,12 @@ fn learned_model_part(samples: usize) {
 }
 
 fn main() {
-    let quick = std::env::args().any(|a| a == "--quick");
-    // `--q-only`: just the Q + gradient loop, many times (for a profiler).
-    let q_only = std::env::args().any(|a| a == "--q-only");
+    let args = <Args as clap::Parser>::parse();
+    let (quick, q_only) = (args.quick, args.q_only);
     let samples = if quick { 2_000 } else { 20_000 };
     if !q_only {
-        learned_model_part(samples);
-        if std::env::args().any(|a| a == "--learned-only") {
+        learned_model_part(&args, samples);
+        if args.learned_only {
             return;
         }
     }
@@ -405,12 +430,8 @@ fn main() {
     // The policy server's settings (`ControllerConfig::default().search`); `--initial-step X`
     // overrides the first step of the climb.
     let mut warm_config = pvi::controller::ControllerConfig::default().search;
-    let args: Vec<String> = std::env::args().collect();
-    if let Some(i) = args.iter().position(|a| a == "--initial-step") {
-        warm_config.initial_step = args
-            .get(i + 1)
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(warm_config.initial_step);
+    if let Some(x) = args.initial_step {
+        warm_config.initial_step = x;
     }
     println!(
         "warm search: initial step {}, gradient tolerance {}",

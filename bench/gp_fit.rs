@@ -20,6 +20,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 use serde_json::json;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// A data set and fit settings written by the comparison script.
@@ -33,11 +34,39 @@ struct Job {
     max_iterations: usize,
 }
 
-fn arg(name: &str) -> Option<String> {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1).cloned())
+/// GP hyperparameter fits, timed.
+///
+/// The first of --dynamics, --parts, --eval, --job given chooses the run; none of them: the
+/// synthetic fits.
+#[derive(clap::Parser)]
+#[command(name = "gp_fit", bin_name = "gp_fit")]
+struct Args {
+    /// Fits the data set in this JSON file (written by scripts/gp_fit_compare.py) and prints
+    /// one JSON line.
+    #[arg(long, value_name = "PATH")]
+    job: Option<PathBuf>,
+    /// How many times to fit (default 1 with --job, 5 with --dynamics).
+    #[arg(long, value_name = "N")]
+    repeats: Option<usize>,
+    /// Synthetic fits: one fit per size (otherwise 3 below 800 points).
+    #[arg(long)]
+    quick: bool,
+    /// Times the robot's whole dynamics fit (config/robotino.toml's settings) on N synthetic
+    /// transitions.
+    #[arg(long, value_name = "N")]
+    dynamics: Option<usize>,
+    /// Times faer's Cholesky factor and inverse alone on an N-point kernel matrix.
+    #[arg(long, value_name = "N")]
+    parts: Option<usize>,
+    /// Times one likelihood evaluation, with and without its gradient, at N points.
+    #[arg(long, value_name = "N")]
+    eval: Option<usize>,
+    /// Inputs of the --eval data.
+    #[arg(long, value_name = "D", default_value_t = 2)]
+    dim: usize,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
 }
 
 fn timed_fits(
@@ -60,9 +89,10 @@ fn timed_fits(
     (times, last.unwrap_or_else(|| unreachable!()))
 }
 
-fn run_job(path: &str, repeats: usize) {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
-    let job: Job = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{path}: {e}"));
+fn run_job(path: &Path, repeats: usize) {
+    let name = path.display();
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{name}: {e}"));
+    let job: Job = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
     let dim = job.x.first().map_or(0, Vec::len);
     let x: Vec<f64> = job.x.concat();
     let options = FitOptions {
@@ -279,20 +309,18 @@ fn dynamics(n: usize, repeats: usize) {
 }
 
 fn main() {
-    if let Some(n) = arg("--dynamics").and_then(|v| v.parse().ok()) {
-        let repeats = arg("--repeats").and_then(|v| v.parse().ok()).unwrap_or(5);
-        return dynamics(n, repeats);
+    let args = <Args as clap::Parser>::parse();
+    if let Some(n) = args.dynamics {
+        return dynamics(n, args.repeats.unwrap_or(5));
     }
-    if let Some(n) = arg("--parts").and_then(|v| v.parse().ok()) {
+    if let Some(n) = args.parts {
         return parts(n);
     }
-    let repeats = arg("--repeats").and_then(|v| v.parse().ok()).unwrap_or(1);
-    if let Some(n) = arg("--eval").and_then(|v| v.parse().ok()) {
-        let dim = arg("--dim").and_then(|v| v.parse().ok()).unwrap_or(2);
-        return evaluations(n, dim);
+    if let Some(n) = args.eval {
+        return evaluations(n, args.dim);
     }
-    match arg("--job") {
-        Some(path) => run_job(&path, repeats),
-        None => synthetic(std::env::args().any(|a| a == "--quick")),
+    match &args.job {
+        Some(path) => run_job(path, args.repeats.unwrap_or(1)),
+        None => synthetic(args.quick),
     }
 }

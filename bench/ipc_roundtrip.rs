@@ -69,29 +69,49 @@ use pvi::synthetic::WHEEL_RPM_LIMIT;
 
 type BoxError = Box<dyn std::error::Error>;
 
+/// The name of `value` on the command line.
+fn arg_name(value: impl clap::ValueEnum) -> String {
+    value
+        .to_possible_value()
+        .map_or_else(String::new, |v| v.get_name().to_string())
+}
+
 /// Transport under test.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum Transport {
+    /// The stack's own ports: two blackboards plus wake events.
     Board,
+    /// Two publish-subscribe services plus wake events.
+    #[value(name = "pubsub")]
     PubSub,
+    /// iceoryx2 request-response plus wake events.
+    #[value(name = "reqresp")]
     ReqResp,
 }
 
 impl Transport {
-    fn parse(s: &str) -> Result<Self, BoxError> {
-        match s {
-            "board" => Ok(Self::Board),
-            "pubsub" => Ok(Self::PubSub),
-            "reqresp" => Ok(Self::ReqResp),
-            other => Err(format!("unknown transport {other:?} (board, pubsub, reqresp)").into()),
-        }
+    fn name(self) -> String {
+        arg_name(self)
     }
+}
 
-    fn name(self) -> &'static str {
+/// A wait strategy of `--strategies`; `spinthenblock` spins `--spin-ns`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Strategy {
+    /// Poll in a tight loop.
+    Busyspin,
+    /// Spin `--spin-ns`, then block on the wake event.
+    Spinthenblock,
+    /// Block on the wake event.
+    Block,
+}
+
+impl Strategy {
+    fn wait(self, spin_ns: u64) -> WaitStrategy {
         match self {
-            Self::Board => "board",
-            Self::PubSub => "pubsub",
-            Self::ReqResp => "reqresp",
+            Self::Busyspin => WaitStrategy::BusySpin,
+            Self::Spinthenblock => WaitStrategy::SpinThenBlock { spin_ns },
+            Self::Block => WaitStrategy::Block,
         }
     }
 }
@@ -110,8 +130,21 @@ enum Work {
     },
 }
 
+/// The child's `--work` (a [`Work`] without its busy time, which is `--compute-ns`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum WorkKind {
+    /// [`Work::Echo`].
+    Echo,
+    /// [`Work::Busy`] for `--compute-ns`.
+    Busy,
+    /// [`Work::Policy`], single start.
+    Policy,
+    /// [`Work::Policy`] with multi-start.
+    PolicyMs,
+}
+
 impl Work {
-    /// Short name, also the child's `--work` argument.
+    /// Short name, as the tables print it.
     fn name(self) -> String {
         match self {
             Self::Echo => "echo".to_string(),
@@ -121,21 +154,24 @@ impl Work {
         }
     }
 
-    fn parse(s: &str) -> Result<Self, BoxError> {
-        Ok(match s {
-            "echo" => Self::Echo,
-            "policy" => Self::Policy { multi_start: false },
-            "policy-ms" => Self::Policy { multi_start: true },
-            other => match other.strip_prefix("busy:") {
-                Some(ns) => Self::Busy(ns.parse()?),
-                None => {
-                    return Err(format!(
-                        "unknown work {other:?} (echo, busy:NS, policy, policy-ms)"
-                    )
-                    .into())
-                }
-            },
-        })
+    /// The child's `--work` and, for [`Work::Busy`], its `--compute-ns`.
+    fn kind(self) -> (WorkKind, Option<u64>) {
+        match self {
+            Self::Echo => (WorkKind::Echo, None),
+            Self::Busy(ns) => (WorkKind::Busy, Some(ns)),
+            Self::Policy { multi_start: false } => (WorkKind::Policy, None),
+            Self::Policy { multi_start: true } => (WorkKind::PolicyMs, None),
+        }
+    }
+
+    /// The work of a `--work` and `--compute-ns`.
+    fn of_kind(kind: WorkKind, compute_ns: u64) -> Self {
+        match kind {
+            WorkKind::Echo => Self::Echo,
+            WorkKind::Busy => Self::Busy(compute_ns),
+            WorkKind::Policy => Self::Policy { multi_start: false },
+            WorkKind::PolicyMs => Self::Policy { multi_start: true },
+        }
     }
 }
 
@@ -502,7 +538,7 @@ fn run_server<F: FnMut(&ActionQuery) -> ActionReply>(
 
 /// Child mode: serve until the parent closes our stdin.
 fn child_main(args: &Args) -> Result<(), BoxError> {
-    let cfg = IpcConfig::with_prefix(args.prefix.clone()).with_wait(args.child_strategy);
+    let cfg = IpcConfig::with_prefix(args.prefix.clone()).with_wait(args.strategy);
     let node = IpcNode::new(&cfg, "bench-policy")?;
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -517,8 +553,8 @@ fn child_main(args: &Args) -> Result<(), BoxError> {
         println!("READY");
         let _ = std::io::stdout().flush();
     };
-    let (t, w) = (args.child_transport, args.child_strategy);
-    let served = match args.child_work {
+    let (t, w) = (args.transport, args.strategy);
+    let served = match Work::of_kind(args.work, args.compute_ns) {
         Work::Echo => run_server(&node, t, w, &stop, ready, bare_compute)?,
         Work::Busy(ns) => run_server(&node, t, w, &stop, ready, spinning_compute(ns))?,
         Work::Policy { multi_start } => {
@@ -535,31 +571,10 @@ fn child_main(args: &Args) -> Result<(), BoxError> {
 // ---------------------------------------------------------------------------------------------
 // Parent
 
-struct Args {
-    child: bool,
-    queries: u64,
-    warmup: u64,
-    rate_hz: f64,
-    transports: Vec<Transport>,
-    strategies: Vec<WaitStrategy>,
-    /// What the server does, in this order, for every transport and strategy.
-    works: Vec<Work>,
-    prefix: String,
-    verbose: bool,
-    /// Also time the policy computation in this process, without IPC.
-    in_process: bool,
-    child_transport: Transport,
-    child_strategy: WaitStrategy,
-    child_work: Work,
-}
-
-/// The command line (`cargo bench --bench ipc_roundtrip -- --help`).
+/// Round-trip latency of an action query between two processes over iceoryx2.
 #[derive(clap::Parser)]
-#[command(
-    name = "ipc_roundtrip",
-    about = "Round-trip latency of an action query between two processes over iceoryx2"
-)]
-struct Cli {
+#[command(name = "ipc_roundtrip", bin_name = "ipc_roundtrip")]
+struct Args {
     /// Queries per case.
     #[arg(long, default_value_t = 20_000)]
     queries: u64,
@@ -569,18 +584,18 @@ struct Cli {
     /// Query rate.
     #[arg(long, default_value_t = 1000.0)]
     rate_hz: f64,
-    /// Transports to compare, comma separated: board, pubsub, reqresp (default: all three;
-    /// with --policy: board).
-    #[arg(long, value_delimiter = ',')]
-    transports: Option<Vec<String>>,
-    /// Wait strategies, comma separated: busyspin, spinthenblock, block.
-    #[arg(long, value_delimiter = ',')]
-    strategies: Option<Vec<String>>,
+    /// Transports to compare, comma separated (default: all three; with --policy: board).
+    #[arg(long, value_delimiter = ',', ignore_case = true)]
+    transports: Option<Vec<Transport>>,
+    /// Wait strategies, comma separated (default: busyspin,spinthenblock,block; with
+    /// --policy: block,spinthenblock,busyspin).
+    #[arg(long, value_delimiter = ',', ignore_case = true)]
+    strategies: Option<Vec<Strategy>>,
     /// Spin time of spinthenblock, ns.
     #[arg(long, default_value_t = DEFAULT_SPIN_NS)]
     spin_ns: u64,
     /// The server busy-waits this long per query, then echoes.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, conflicts_with_all = ["policy", "multi_start"])]
     compute_ns: u64,
     /// Also run every case with the real policy computation.
     #[arg(long)]
@@ -602,91 +617,77 @@ struct Cli {
     child: bool,
     /// The child's transport.
     #[arg(long, hide = true, default_value = "board")]
-    transport: String,
-    /// The child's wait strategy.
+    transport: Transport,
+    /// The child's wait strategy (as `WaitStrategy` prints it).
     #[arg(long, hide = true, default_value = "block")]
-    strategy: String,
-    /// The child's work (echo, busy:NS, policy, policy-ms).
-    #[arg(long, hide = true)]
-    work: Option<String>,
-    /// Passed by `cargo bench`.
+    strategy: WaitStrategy,
+    /// The child's work (busy waits --compute-ns per query).
+    #[arg(long, hide = true, default_value = "echo")]
+    work: WorkKind,
+    /// Passed by `cargo bench`; ignored.
     #[arg(long, hide = true)]
     bench: bool,
 }
 
-fn parse_args() -> Result<Args, BoxError> {
-    use clap::Parser;
-    let cli = Cli::parse();
-    let mut a = Args {
-        child: cli.child,
-        queries: cli.queries,
-        warmup: cli.warmup,
-        rate_hz: cli.rate_hz,
-        transports: Vec::new(),
-        strategies: Vec::new(),
-        works: Vec::new(),
-        prefix: cli.prefix,
-        verbose: cli.verbose,
-        in_process: !cli.no_in_process,
-        child_transport: Transport::parse(&cli.transport)?,
-        child_strategy: cli.strategy.parse()?,
-        child_work: match &cli.work {
-            Some(w) => Work::parse(w)?,
-            None => Work::Echo,
-        },
-    };
-    let spin_ns = cli.spin_ns;
-    let compute_ns = cli.compute_ns;
-    let multi_start = cli.multi_start;
-    let policy = cli.policy || multi_start;
-    let transports: Option<Vec<Transport>> = match &cli.transports {
-        Some(names) => Some(
-            names
-                .iter()
-                .map(|n| Transport::parse(n))
-                .collect::<Result<_, _>>()?,
-        ),
-        None => None,
-    };
-    let strategy_names: Option<Vec<String>> = cli.strategies;
-    if policy && compute_ns > 0 {
-        return Err("--compute-ns and --policy/--multi-start exclude each other".into());
-    }
-    a.works = if policy {
-        vec![Work::Echo, Work::Policy { multi_start }]
-    } else if compute_ns > 0 {
-        vec![Work::Busy(compute_ns)]
-    } else {
-        vec![Work::Echo]
-    };
-    // The policy comparison concentrates on the stack's own transport.
-    a.transports = transports.unwrap_or_else(|| {
-        if policy {
-            vec![Transport::Board]
-        } else {
-            vec![Transport::Board, Transport::PubSub, Transport::ReqResp]
+impl Args {
+    /// The command line, with `--rate-hz` checked (exit status 2 otherwise, as clap's own
+    /// usage errors).
+    fn parse() -> Self {
+        use clap::{CommandFactory, Parser};
+        let args = <Self as Parser>::parse();
+        if !(args.rate_hz > 0.0 && args.rate_hz.is_finite()) {
+            Self::command()
+                .error(
+                    clap::error::ErrorKind::ValueValidation,
+                    format!(
+                        "--rate-hz must be positive and finite, got {}",
+                        args.rate_hz
+                    ),
+                )
+                .exit();
         }
-    });
-    let strategy_names = strategy_names.unwrap_or_else(|| {
-        let names: &[&str] = if policy {
-            &["block", "spinthenblock", "busyspin"]
-        } else {
-            &["busyspin", "spinthenblock", "block"]
-        };
-        names.iter().map(|s| s.to_string()).collect()
-    });
-    for s in strategy_names {
-        let parsed: WaitStrategy = if s == "spinthenblock" {
-            WaitStrategy::SpinThenBlock { spin_ns }
-        } else {
-            s.parse()?
-        };
-        a.strategies.push(parsed);
+        args
     }
-    if !(a.rate_hz > 0.0 && a.rate_hz.is_finite()) {
-        return Err("--rate-hz must be positive".into());
+
+    fn policy(&self) -> bool {
+        self.policy || self.multi_start
     }
-    Ok(a)
+
+    /// What the server does, in this order, for every transport and strategy.
+    fn works(&self) -> Vec<Work> {
+        if self.policy() {
+            vec![
+                Work::Echo,
+                Work::Policy {
+                    multi_start: self.multi_start,
+                },
+            ]
+        } else if self.compute_ns > 0 {
+            vec![Work::Busy(self.compute_ns)]
+        } else {
+            vec![Work::Echo]
+        }
+    }
+
+    /// The transports to compare: the policy comparison concentrates on the stack's own.
+    fn transports(&self) -> Vec<Transport> {
+        match (&self.transports, self.policy()) {
+            (Some(t), _) => t.clone(),
+            (None, true) => vec![Transport::Board],
+            (None, false) => vec![Transport::Board, Transport::PubSub, Transport::ReqResp],
+        }
+    }
+
+    /// The wait strategies to compare.
+    fn strategies(&self) -> Vec<WaitStrategy> {
+        use Strategy::{Block, Busyspin, Spinthenblock};
+        let names = match (&self.strategies, self.policy()) {
+            (Some(s), _) => s.clone(),
+            (None, true) => vec![Block, Spinthenblock, Busyspin],
+            (None, false) => vec![Busyspin, Spinthenblock, Block],
+        };
+        names.iter().map(|s| s.wait(self.spin_ns)).collect()
+    }
 }
 
 /// User + system CPU time of a process, from `/proc/<pid>/stat` (Linux), in clock ticks.
@@ -738,17 +739,21 @@ fn spawn_child(
         std::env::current_exe()?
     };
     let mut cmd = Command::new(exe);
+    let (kind, compute_ns) = work.kind();
     cmd.args([
         "--child",
         "--prefix",
         prefix,
         "--transport",
-        transport.name(),
+        &transport.name(),
         "--strategy",
         &wait.to_string(),
         "--work",
-        &work.name(),
+        &arg_name(kind),
     ]);
+    if let Some(ns) = compute_ns {
+        cmd.args(["--compute-ns", &ns.to_string()]);
+    }
     if verbose {
         cmd.arg("--verbose");
     }
@@ -1094,13 +1099,7 @@ fn print_in_process(work: Work, rate_hz: f64, results: &[InProcess]) {
 }
 
 fn main() {
-    let args = match parse_args() {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("ipc_roundtrip: {e}");
-            std::process::exit(2);
-        }
-    };
+    let args = Args::parse();
     if args.child {
         if let Err(e) = child_main(&args) {
             eprintln!("ipc_roundtrip child: {e}");
@@ -1113,7 +1112,8 @@ fn main() {
         Ok(_) => {}
         Err(e) => eprintln!("stale-node cleanup failed: {e}"),
     }
-    let work_names: Vec<String> = args.works.iter().map(|w| w.name()).collect();
+    let works = args.works();
+    let work_names: Vec<String> = works.iter().map(|w| w.name()).collect();
     println!(
         "ipc_roundtrip: {} queries at {} Hz (+{} warm-up) per case, server work {}, {} CPUs",
         args.queries,
@@ -1124,7 +1124,7 @@ fn main() {
             .map(|n| n.get())
             .unwrap_or(0)
     );
-    if args.works.iter().any(|w| matches!(w, Work::Policy { .. })) {
+    if works.iter().any(|w| matches!(w, Work::Policy { .. })) {
         println!(
             "policy: robot_model(30, 250, 1) (30 transitions, 6 GP inputs, 250 support points), \
              Controller::act, reset at step 0 of every {TRAJECTORY_STEPS}-query trajectory"
@@ -1153,9 +1153,10 @@ fn main() {
     let mut run = 0;
     let mut failed = false;
     let mut outcomes = Vec::new();
-    for &t in &args.transports {
-        for &w in &args.strategies {
-            for &work in &args.works {
+    let strategies = args.strategies();
+    for t in args.transports() {
+        for &w in &strategies {
+            for &work in &works {
                 run += 1;
                 match run_case(&args, run, t, w, work) {
                     Ok(o) => {
@@ -1184,11 +1185,11 @@ fn main() {
          cpu = CPU time / wall time of the plant and of the server process during the measured run;\n\
          load1 = 1-minute load average at the end of the case"
     );
-    if args.works.len() > 1 {
-        print_comparison(&outcomes, args.works[0]);
+    if works.len() > 1 {
+        print_comparison(&outcomes, works[0]);
     }
-    if args.in_process {
-        for &work in &args.works {
+    if !args.no_in_process {
+        for &work in &works {
             let Work::Policy { multi_start } = work else {
                 continue;
             };

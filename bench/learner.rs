@@ -8,7 +8,8 @@
 //! points and value-iteration sweeps of the models.
 //!
 //! Run: `cargo bench --bench learner` (`-- --seeds N` robot seeds, default 5;
-//! `-- --car-seeds N` mountain-car seeds, default 3). `RAYON_NUM_THREADS` sets the threads.
+//! `-- --car-seeds N` mountain-car seeds, default 3; `-- --help`). `RAYON_NUM_THREADS` sets the
+//! threads.
 
 use hdrhistogram::Histogram;
 use pvi::controller::Controller;
@@ -189,33 +190,34 @@ fn bench(title: &str, file: &str, overrides: &[String], seeds: u64) {
     );
 }
 
-fn arg(name: &str, default: u64) -> u64 {
-    // `cargo bench` passes `--bench`; unknown arguments are ignored.
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .map(|v| {
-            v.parse()
-                .unwrap_or_else(|e| panic!("{name} {v}: expected a count ({e})"))
-        })
-        .unwrap_or(default)
+/// The learner's work between two episodes, timed.
+#[derive(clap::Parser)]
+#[command(name = "learner", bin_name = "learner")]
+struct Args {
+    /// Learning runs (seeds 0..N) of the robot forward task.
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    seeds: u64,
+    /// Learning runs (seeds 0..N) of the mountain car.
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    car_seeds: u64,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
 }
 
 fn main() {
-    let robot_seeds = arg("--seeds", 5);
-    let car_seeds = arg("--car-seeds", 3);
+    let args = <Args as clap::Parser>::parse();
     println!("rayon threads: {}", rayon::current_num_threads());
     bench(
         "robot, 1 m forward (config/robotino.toml)",
         "robotino.toml",
         &["task.direction=forward".into()],
-        robot_seeds,
+        args.seeds,
     );
     bench(
         "mountain car (config/mountain-car.toml)",
         "mountain-car.toml",
         &[],
-        car_seeds,
+        args.car_seeds,
     );
 }
