@@ -250,14 +250,12 @@ fn parts(n: usize) {
 /// 6 inputs), `repeats` times.
 fn dynamics(n: usize, repeats: usize) {
     use pvi::data::transitions::Transitions;
-    use pvi::dynamics::{DynamicsFitConfig, DynamicsModel};
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/robotino.toml");
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
-    let table: toml::Table = text.parse().unwrap_or_else(|e| panic!("{path}: {e}"));
-    let config: DynamicsFitConfig = table["learner"]["dynamics"]
-        .clone()
-        .try_into()
-        .unwrap_or_else(|e| panic!("{path} [learner.dynamics]: {e}"));
+    use pvi::dynamics::DynamicsModel;
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml");
+    let run: pvi::learn::RunConfig =
+        pvi::config::load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    // As a run of seed 0 fits it: the named action map resolved from the robot's geometry.
+    let config = pvi::learn::run::learner_config_for_seed(&run, 0).dynamics;
     let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
     let mut data = Transitions::new(6, 3);
     let dt = 0.02;

@@ -12,7 +12,7 @@
 //! threads.
 
 use hdrhistogram::Histogram;
-use pvi::controller::Controller;
+use pvi::learn::run::learner_config_for_seed;
 use pvi::learn::{run_episode, Learner, RunConfig};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -117,15 +117,8 @@ fn bench(title: &str, file: &str, overrides: &[String], seeds: u64) {
         let mut plant = config
             .make_plant(seed)
             .unwrap_or_else(|e| panic!("plant: {e}"));
-        let mut controller = Controller::new(
-            task.state_dim(),
-            task.action_box.clone(),
-            config.policy.clone(),
-            seed ^ 0x5eed,
-        );
-        let mut learner_config = config.learner.clone();
-        learner_config.dynamics.seed = learner_config.dynamics.seed.wrapping_add(seed);
-        let mut learner = Learner::new(task.clone(), learner_config);
+        let mut controller = config.controller(&task, seed);
+        let mut learner = Learner::new(task.clone(), learner_config_for_seed(&config, seed));
         for episode in 0..count {
             let mut learned_at = None;
             if episode >= random {
