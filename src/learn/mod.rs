@@ -17,4 +17,4 @@ pub use experiment::{run_experiment, write_seed_folder, ExperimentError, Experim
 pub use learner::{LearnError, LearnStats, Learner, LearnerConfig};
 pub use record::EpisodeRecord;
 pub use run::{learn, RunConfig, RunError, RunEvent, RunOutcome};
-pub use task::{Direction, RobotState, Task, TaskConfig, TaskKind};
+pub use task::{foreign_key, Direction, RobotState, Task, TaskConfig, TaskKind};

@@ -22,6 +22,27 @@ pub enum TaskKind {
     Robotino,
 }
 
+impl TaskKind {
+    /// The kind as the config spells it (`task.kind`).
+    pub fn name(self) -> &'static str {
+        match self {
+            TaskKind::MountainCar => "mountain-car",
+            TaskKind::Robotino => "robotino",
+        }
+    }
+}
+
+/// The first of `keys` (a name, the task kind it belongs to, whether it is given) that is given
+/// but belongs to another kind than `kind`, with the kind it belongs to.
+pub fn foreign_key<'a>(
+    kind: TaskKind,
+    keys: &[(&'a str, TaskKind, bool)],
+) -> Option<(&'a str, TaskKind)> {
+    keys.iter()
+        .find(|(_, owner, given)| *given && *owner != kind)
+        .map(|(name, owner, _)| (*name, *owner))
+}
+
 /// Direction of the robot's translation, in the frame of its start pose.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -160,11 +181,6 @@ impl TaskConfig {
         self.robot().distance_m
     }
 
-    /// What the robot's learning state holds.
-    pub fn state(&self) -> RobotState {
-        self.robot().state
-    }
-
     /// The robot's keys, each given or its default.
     fn robot(&self) -> RobotKeys {
         let d = ROBOT_DEFAULTS;
@@ -184,34 +200,9 @@ impl TaskConfig {
         }
     }
 
-    /// The keys given that apply only to the other kind of task, by name.
-    fn foreign_keys(&self) -> Vec<&'static str> {
-        let robot = [
-            ("direction", self.direction.is_some()),
-            ("distance_m", self.distance_m.is_some()),
-            ("state", self.state.is_some()),
-            ("theta_weight", self.theta_weight.is_some()),
-            ("velocity_weight", self.velocity_weight.is_some()),
-            ("spread_speed_mps", self.spread_speed_mps.is_some()),
-            (
-                "spread_lateral_speed_mps",
-                self.spread_lateral_speed_mps.is_some(),
-            ),
-            (
-                "spread_turn_rate_radps",
-                self.spread_turn_rate_radps.is_some(),
-            ),
-        ];
-        let car = [("goal_x", self.goal_x.is_some())];
-        let foreign: &[(&'static str, bool)] = match self.kind {
-            TaskKind::MountainCar => &robot,
-            TaskKind::Robotino => &car,
-        };
-        foreign
-            .iter()
-            .filter(|(_, given)| *given)
-            .map(|(k, _)| *k)
-            .collect()
+    /// The car's goal position (its default when absent).
+    fn goal_x(&self) -> f64 {
+        self.goal_x.unwrap_or(MAX_POSITION)
     }
 
     /// The same config with every absent key of its kind set to its default: the resolved
@@ -219,7 +210,7 @@ impl TaskConfig {
     pub fn with_defaults(mut self) -> Self {
         match self.kind {
             TaskKind::MountainCar => {
-                self.goal_x.get_or_insert(MAX_POSITION);
+                self.goal_x = Some(self.goal_x());
             }
             TaskKind::Robotino => {
                 let r = self.robot();
@@ -240,14 +231,38 @@ impl TaskConfig {
     /// error.
     pub fn validate(&self) -> Result<(), ValidationError> {
         use std::ops::Bound::{Excluded, Included};
-        if let Some(key) = self.foreign_keys().first() {
-            let (kind, other) = match self.kind {
-                TaskKind::MountainCar => ("mountain-car", "robotino"),
-                TaskKind::Robotino => ("robotino", "mountain-car"),
-            };
+        use TaskKind::{MountainCar, Robotino};
+        let keys = [
+            ("direction", Robotino, self.direction.is_some()),
+            ("distance_m", Robotino, self.distance_m.is_some()),
+            ("state", Robotino, self.state.is_some()),
+            ("theta_weight", Robotino, self.theta_weight.is_some()),
+            ("velocity_weight", Robotino, self.velocity_weight.is_some()),
+            (
+                "spread_speed_mps",
+                Robotino,
+                self.spread_speed_mps.is_some(),
+            ),
+            (
+                "spread_lateral_speed_mps",
+                Robotino,
+                self.spread_lateral_speed_mps.is_some(),
+            ),
+            (
+                "spread_turn_rate_radps",
+                Robotino,
+                self.spread_turn_rate_radps.is_some(),
+            ),
+            ("goal_x", MountainCar, self.goal_x.is_some()),
+        ];
+        if let Some((key, owner)) = foreign_key(self.kind, &keys) {
             return Err(ValidationError::new(
-                *key,
-                format!("applies only to kind = \"{other}\", and this task is \"{kind}\""),
+                key,
+                format!(
+                    "applies only to kind = \"{}\", and this task is \"{}\"",
+                    owner.name(),
+                    self.kind.name()
+                ),
             ));
         }
         ensure(self.decisions > 0, "decisions", || {
@@ -257,11 +272,7 @@ impl TaskConfig {
             "must be positive".into()
         })?;
         if self.kind == TaskKind::MountainCar {
-            check_range(
-                "goal_x",
-                self.goal_x.unwrap_or(MAX_POSITION),
-                MIN_POSITION..=MAX_POSITION,
-            )?;
+            check_range("goal_x", self.goal_x(), MIN_POSITION..=MAX_POSITION)?;
         } else {
             let r = self.robot();
             check_range("distance_m", r.distance_m, 0.01..=10.0)?;
@@ -353,7 +364,7 @@ impl Task {
                     state_dims: vec![0, 1],
                     state_names: vec!["x".into(), "v".into()],
                     reward: RewardSpec {
-                        goal: vec![config.goal_x.unwrap_or(MAX_POSITION), 0.0],
+                        goal: vec![config.goal_x(), 0.0],
                         weights: vec![1.0, 0.0],
                         cost_width: c,
                         precision: config.precision_cost_width.map(|w| PrecisionTerm {

@@ -10,7 +10,7 @@
 
 use crate::config::{check_range, ensure, ConfigError, Validate, ValidationError};
 use crate::learn::run::PlantBackend;
-use crate::learn::{RunConfig, TaskKind};
+use crate::learn::{foreign_key, RunConfig, TaskKind};
 use crate::policy::SearchConfig;
 use std::ops::Bound::{Excluded, Included};
 use std::path::Path;
@@ -36,25 +36,28 @@ pub fn load_run_config(path: &Path, overrides: &[String]) -> Result<RunConfig, C
 /// it: it would be ignored. (Both robot tables are the robot's whatever the backend, so a
 /// config swaps `plant.backend` without removing one.)
 fn check_plant_tables_fit_the_task(c: &RunConfig) -> Result<(), ValidationError> {
+    use TaskKind::{MountainCar, Robotino};
     let p = &c.plant;
-    let car_given = p.mountain_car != Default::default();
-    let robot_given = [
-        ("plant.robotino", p.robotino != Default::default()),
-        ("plant.robotino_rest", p.robotino_rest != Default::default()),
-    ];
-    let (foreign, kind, other): (&[(&str, bool)], _, _) = match c.task.kind {
-        TaskKind::MountainCar => (&robot_given, "mountain-car", "robotino"),
-        TaskKind::Robotino => (
-            &[("plant.mountain_car", car_given)],
-            "robotino",
-            "mountain-car",
+    let tables = [
+        ("plant.robotino", Robotino, p.robotino != Default::default()),
+        (
+            "plant.robotino_rest",
+            Robotino,
+            p.robotino_rest != Default::default(),
         ),
-    };
-    match foreign.iter().find(|(_, given)| *given) {
-        Some((table, _)) => Err(ValidationError::new(
-            *table,
+        (
+            "plant.mountain_car",
+            MountainCar,
+            p.mountain_car != Default::default(),
+        ),
+    ];
+    match foreign_key(c.task.kind, &tables) {
+        Some((table, owner)) => Err(ValidationError::new(
+            table,
             format!(
-                "applies only to task.kind = \"{other}\", and this task is \"{kind}\" (remove the table)"
+                "applies only to task.kind = \"{}\", and this task is \"{}\" (remove the table)",
+                owner.name(),
+                c.task.kind.name()
             ),
         )),
         None => Ok(()),
