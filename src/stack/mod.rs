@@ -3,6 +3,7 @@
 //! `pvi run`. They talk over the iceoryx2 services of [`crate::ipc`].
 
 pub mod check;
+mod child_events;
 pub mod latency_probe;
 pub mod learner_service;
 pub mod plant_loop;
@@ -82,6 +83,9 @@ pub enum StackError {
         #[source]
         source: std::io::Error,
     },
+    /// The supervisor could not listen for stop signals.
+    #[error("cannot watch for stop signals: {0}")]
+    Signals(#[source] std::io::Error),
     /// The stack's binaries could not be found.
     #[error("{reason}")]
     Binaries {

@@ -8,6 +8,7 @@
 //! split the record); the run goes on and `summary.json` says what happened
 //! ([`RunSummary::recorder_failure`]).
 
+use super::child_events::{ChildEvent, ChildEvents};
 use super::learner_service::LearnerReport;
 use super::plant_loop::PlantReport;
 use super::{RestartPolicy, StackError};
@@ -133,7 +134,13 @@ impl Supervised {
     }
 }
 
-fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervised, StackError> {
+/// Starts `program` as the child `name`, its end watched by `events`.
+fn spawn(
+    name: &'static str,
+    program: &Path,
+    args: &[String],
+    events: &ChildEvents,
+) -> Result<Supervised, StackError> {
     let mut command = Command::new(program);
     command
         .args(args)
@@ -167,6 +174,7 @@ fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervis
             }
         }));
     }
+    events.watch(child.id());
     println!("pvi run: started {name} pid {}", child.id());
     Ok(Supervised {
         name,
@@ -181,22 +189,22 @@ fn spawn(name: &'static str, program: &Path, args: &[String]) -> Result<Supervis
     })
 }
 
-/// Sends SIGTERM, waits up to `grace`, then kills.
-fn stop_child(s: &mut Supervised, grace: Duration) {
+/// Sends SIGTERM, waits up to `grace` for the child to end, then kills it.
+fn stop_child(s: &mut Supervised, grace: Duration, events: &ChildEvents) {
     if let Ok(None) = s.child.try_wait() {
         if let Ok(pid) = i32::try_from(s.child.id()) {
-            // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions.
+            // SAFETY: kill(2) on our own child's pid has no memory-safety preconditions (the
+            // child is not reaped yet, so the pid is still its own).
             unsafe {
                 libc::kill(pid, libc::SIGTERM);
             }
         }
         let until = Instant::now() + grace;
-        while Instant::now() < until {
-            if let Ok(Some(_)) = s.child.try_wait() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        // Any event (this child's end, another's, a signal) is a reason to look again.
+        while matches!(s.child.try_wait(), Ok(None))
+            && Instant::now() < until
+            && events.next(Some(until)).is_some()
+        {}
         if let Ok(None) = s.child.try_wait() {
             eprintln!(
                 "pvi run: {} did not stop within {grace:?}; killing it",
@@ -230,8 +238,10 @@ fn write_pids(run_dir: &RunDir, children: &[Supervised]) -> Result<(), StackErro
     Ok(run_dir.write_json(RunFile::Pids, &pids)?)
 }
 
-/// Waits until the learner's summary counts every transition the plant published (or `limit`).
-fn wait_for_learner(run_dir: &RunDir, limit: Duration) {
+/// Waits until the learner's summary counts every transition the plant published (or `limit`,
+/// or a stop signal). The summary is a file the learner rewrites: it is read every 50 ms.
+fn wait_for_learner(run_dir: &RunDir, limit: Duration, events: &ChildEvents) {
+    const READ_EVERY: Duration = Duration::from_millis(50);
     let until = Instant::now() + limit;
     while Instant::now() < until {
         let plant: Option<PlantReport> = run_dir.read_json(RunFile::PlantSummary).ok().flatten();
@@ -242,7 +252,9 @@ fn wait_for_learner(run_dir: &RunDir, limit: Duration) {
                 return;
             }
         }
-        std::thread::sleep(Duration::from_millis(50));
+        if events.next(Some(Instant::now() + READ_EVERY)) == Some(ChildEvent::Stop) {
+            return;
+        }
     }
 }
 
@@ -310,15 +322,16 @@ pub fn run_stack(
                 source,
             }
         })?;
+    let events = ChildEvents::new().map_err(StackError::Signals)?;
     let mut children = Vec::new();
     for (name, program) in &programs {
-        children.push(spawn(name, program, &args)?);
+        children.push(spawn(name, program, &args, &events)?);
     }
     if config.record.enabled {
         let record_args: Vec<String> = std::iter::once("record".to_string())
             .chain(args.iter().cloned())
             .collect();
-        let mut recorder = spawn("recorder", &sibling("pvi")?, &record_args)?;
+        let mut recorder = spawn("recorder", &sibling("pvi")?, &record_args, &events)?;
         recorder.critical = false;
         children.push(recorder);
     }
@@ -349,7 +362,7 @@ pub fn run_stack(
                         .unwrap_or(&programs[0])
                         .1;
                     let in_a_row = c.in_a_row;
-                    *c = spawn(c.name, program, &args)?;
+                    *c = spawn(c.name, program, &args, &events)?;
                     c.in_a_row = in_a_row;
                     respawned = true;
                 }
@@ -407,17 +420,19 @@ pub fn run_stack(
         if plant_done || failure.is_some() {
             break;
         }
-        std::thread::sleep(Duration::from_millis(50));
+        // Sleep until a child ends, a signal comes, or the next restart is due.
+        let next_restart = children.iter().filter_map(|c| c.restart_at).min();
+        let _ = events.next(next_restart);
     }
     if failure.is_none() {
         // Let the learner take in the last episode before it is stopped.
-        wait_for_learner(run_dir, Duration::from_secs(10));
+        wait_for_learner(run_dir, Duration::from_secs(10), &events);
     }
     // The plant first (it stops the robot), then the others; the recorder last, so that it
     // takes in the last transitions and models.
     for name in ["plant", "learner", "policy", "recorder"] {
         if let Some(c) = children.iter_mut().find(|c| c.name == name) {
-            stop_child(c, Duration::from_secs(10));
+            stop_child(c, Duration::from_secs(10), &events);
         }
     }
     // The iceoryx2 resources of the children that were killed.
