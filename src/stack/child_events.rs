@@ -6,7 +6,7 @@
 //! reserved until the supervisor collects the status with [`std::process::Child::try_wait`],
 //! so a signal sent to that pid can never reach another process.
 
-use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
+use std::sync::mpsc::{channel, Receiver, Sender};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
@@ -69,13 +69,10 @@ impl ChildEvents {
     pub(super) fn next(&self, until: Option<Instant>) -> Option<ChildEvent> {
         match until {
             None => self.inbox.recv().ok(),
-            Some(t) => match self
+            Some(t) => self
                 .inbox
                 .recv_timeout(t.saturating_duration_since(Instant::now()))
-            {
-                Ok(event) => Some(event),
-                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => None,
-            },
+                .ok(),
         }
     }
 }
