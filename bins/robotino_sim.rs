@@ -200,16 +200,22 @@ fn lock(robot: &Mutex<Robot>) -> MutexGuard<'_, Robot> {
     robot.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Reads the simulator settings: a bare simulator table, or a run config's `[plant.robotino]`.
+/// Reads the simulator settings: a bare simulator table, or a run config's `[plant.robotino]`
+/// (with the run's `plant.control_hz`).
 fn load_config(path: &Path) -> Result<RobotinoSimConfig, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let table: toml::Table =
         toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    let sub = table
-        .get("plant")
+    let plant = table.get("plant");
+    let mut sub = plant
         .and_then(|p| p.get("robotino"))
         .and_then(|r| r.as_table())
         .cloned();
+    // A run config's one control rate, `plant.control_hz`, is the simulator's tick rate too
+    // (unless its own table sets one).
+    if let (Some(t), Some(hz)) = (sub.as_mut(), plant.and_then(|p| p.get("control_hz"))) {
+        t.entry("control_hz").or_insert_with(|| hz.clone());
+    }
     let config: RobotinoSimConfig = match sub {
         Some(t) => t
             .try_into()

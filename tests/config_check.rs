@@ -434,3 +434,37 @@ fn a_bad_config_exits_with_status_2_naming_the_key_and_a_failed_run_with_1() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_control_rate_has_one_key_and_the_older_ones_still_set_it() {
+    let load = |file: &PathBuf, set: &[&str]| {
+        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        pvi::stack::check::load_run_config(file, &set)
+    };
+    // An older key from the command line wins over the file's `plant.control_hz`, and reaches
+    // every table that reads a rate, and the task's decision length.
+    let c = load(&config(), &["plant.robotino.control_hz=100"]).unwrap();
+    assert_eq!(c.plant.control_hz, Some(100.0));
+    assert_eq!(c.plant.robotino.control_hz, 100.0);
+    assert_eq!(c.plant.robotino_rest.control_hz, 100.0);
+    let task = c.task();
+    let base = load(&config(), &[]).unwrap().task();
+    assert!((task.decision_seconds * 2.0 - base.decision_seconds).abs() < 1e-12);
+    let car = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("config/mountain-car.toml");
+    let c = load(&car, &["stack.control_hz=200"]).unwrap();
+    assert_eq!(c.plant.control_hz, Some(200.0));
+    // A file that gives two different rates is refused, naming both keys.
+    let dir = scratch("two-rates");
+    let text = std::fs::read_to_string(config()).unwrap().replace(
+        "[plant.robotino]\n",
+        "[plant.robotino]\ncontrol_hz = 20.0\n",
+    );
+    let file = dir.join("two-rates.toml");
+    std::fs::write(&file, text).unwrap();
+    let e = load(&file, &[]).unwrap_err().to_string();
+    assert!(
+        e.contains("plant.control_hz") && e.contains("plant.robotino.control_hz is 20"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

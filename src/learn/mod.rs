@@ -3,6 +3,7 @@
 //! learner's work between episodes, and the run that ties them together. The three-process
 //! stack reuses these pieces.
 
+pub mod control_rate;
 pub mod episode;
 pub mod experiment;
 pub mod learner;

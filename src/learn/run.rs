@@ -37,6 +37,10 @@ pub struct PlantConfig {
     /// `"sim"` or `"robotino-rest"`.
     #[serde(default)]
     pub backend: PlantBackend,
+    /// Control ticks per second, the one control-rate key (see [`super::control_rate`]): the
+    /// robot's tick under either backend, and the pace at which the stack runs any plant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control_hz: Option<f64>,
     /// Mountain-car simulator settings.
     #[serde(default)]
     pub mountain_car: MountainCarConfig,
@@ -151,10 +155,11 @@ impl RunConfig {
             ),
             TaskKind::Robotino => {
                 let limit = self.plant.robotino.motor_limit_rpm;
-                let control_hz = match self.plant.backend {
+                // `plant.control_hz` (the backend's own key as well once resolved).
+                let control_hz = self.plant.control_hz.unwrap_or(match self.plant.backend {
                     PlantBackend::Sim => self.plant.robotino.control_hz,
                     PlantBackend::RobotinoRest => self.plant.robotino_rest.control_hz,
-                };
+                });
                 Task::new(&self.task, &[-limit; 3], &[limit; 3], 1.0 / control_hz)
             }
         };

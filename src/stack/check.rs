@@ -9,6 +9,9 @@
 //! override, the dotted key and the range (see [`crate::config`]).
 
 use crate::config::{check_range, ensure, ConfigError, Validate, ValidationError};
+use crate::learn::control_rate::{
+    apply_control_rate, control_rate, with_control_rate_aliases, CONTROL_RATE_KEY,
+};
 use crate::learn::run::PlantBackend;
 use crate::learn::{foreign_key, RunConfig, TaskKind};
 use crate::policy::SearchConfig;
@@ -27,8 +30,18 @@ pub const MAX_LEARNER_TRANSITIONS: usize = 4000;
 /// documentation); the task's absent keys are set to their defaults, so the config a run
 /// records is the one it used.
 pub fn load_run_config(path: &Path, overrides: &[String]) -> Result<RunConfig, ConfigError> {
-    let mut config: RunConfig = crate::config::load_validated(path, overrides, check_run_config)?;
+    let overrides = with_control_rate_aliases(overrides);
+    let mut config: RunConfig = crate::config::load_validated(path, &overrides, check_run_config)?;
     config.task = config.task.with_defaults();
+    // Checked by check_run_config: one rate.
+    let hz = control_rate(&config).map_err(|e| ConfigError::Invalid {
+        file: path.display().to_string(),
+        line: None,
+        origin: None,
+        key: e.key,
+        reason: e.reason,
+    })?;
+    apply_control_rate(&mut config, hz);
     Ok(config)
 }
 
@@ -229,6 +242,18 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
     // keep-alive, polls, rest detection) are bounded by the bridge's own check.
     rest.validate()
         .map_err(|m| field_error("plant.robotino_rest", m))?;
+    // One control rate (each older key is range-checked above), within what the plant that
+    // runs at it can do.
+    if let Some(hz) = c.plant.control_hz {
+        check_range(CONTROL_RATE_KEY, hz, (Excluded(0.0), Included(1e5)))?;
+    }
+    let hz = control_rate(c)?;
+    let most_hz = match (c.task.kind, c.plant.backend) {
+        (TaskKind::MountainCar, _) => 1e5,
+        (TaskKind::Robotino, PlantBackend::Sim) => 1e4,
+        (TaskKind::Robotino, PlantBackend::RobotinoRest) => 1e3,
+    };
+    check_range(CONTROL_RATE_KEY, hz, (Excluded(0.0), Included(most_hz)))?;
 
     // [learner]: the numbers its own check leaves out.
     let l = &c.learner;

@@ -402,10 +402,13 @@ pub fn run_plant(
     let models = node.model_subscriber()?;
     let task = config.task();
     let (ds, da) = (task.state_dim(), task.action_dim());
+    // The run's one control rate (resolved at load; an unresolved config's stack key, else the
+    // plant's own tick).
     let period = Duration::from_secs_f64(
         1.0 / config
-            .stack
+            .plant
             .control_hz
+            .or(config.stack.control_hz)
             .unwrap_or(1.0 / plant.spec().tick_seconds),
     );
     let mut safe = vec![0.0; da];
