@@ -675,6 +675,8 @@ mod tests {
     #[test]
     fn every_file_has_its_own_name() {
         use RunFile::*;
+        // The variants written out again on purpose: the test reads the enum independently of
+        // any list the code keeps.
         let all = [
             Record,
             Model,

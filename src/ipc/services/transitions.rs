@@ -50,35 +50,34 @@ impl std::fmt::Debug for TransitionPublisher {
 impl TransitionPublisher {
     /// Sends one transition (re-validated first).
     pub fn send_transition(&self, msg: &TransitionMsg) -> Result<(), IpcError> {
-        msg.validate()
-            .map_err(|e| IpcError::payload(&self.names.transitions, e))?;
-        let sample = self
-            .transition_pub
-            .loan_uninit()
-            .map_err(|e| loan_err(&self.names.transitions, e))?;
-        sample
-            .write_payload(*msg)
-            .send()
-            .map_err(|e| send_err(&self.names.transitions, e))?;
+        let service = &self.names.transitions;
+        send_checked(&self.transition_pub, *msg, msg.validate(), service)?;
         self.wake.notify(&self.names.learner_wake)
     }
 
     /// Sends an episode start or end. Send the end only after the episode's last transition:
     /// the learner then finds all of them queued.
     pub fn send_episode_event(&self, event: &EpisodeEvent) -> Result<(), IpcError> {
-        event
-            .validate()
-            .map_err(|e| IpcError::payload(&self.names.episodes, e))?;
-        let sample = self
-            .episode_pub
-            .loan_uninit()
-            .map_err(|e| loan_err(&self.names.episodes, e))?;
-        sample
-            .write_payload(*event)
-            .send()
-            .map_err(|e| send_err(&self.names.episodes, e))?;
+        let service = &self.names.episodes;
+        send_checked(&self.episode_pub, *event, event.validate(), service)?;
         self.wake.notify(&self.names.learner_wake)
     }
+}
+
+/// Publishes `msg` on `service` if its check `valid` passed.
+fn send_checked<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    publisher: &Publisher<Svc, T, ()>,
+    msg: T,
+    valid: Result<(), crate::ipc::PayloadError>,
+    service: &str,
+) -> Result<(), IpcError> {
+    valid.map_err(|e| IpcError::payload(service, e))?;
+    let sample = publisher.loan_uninit().map_err(|e| loan_err(service, e))?;
+    sample
+        .write_payload(msg)
+        .send()
+        .map_err(|e| send_err(service, e))?;
+    Ok(())
 }
 
 /// The learner's end of the transition stream.
