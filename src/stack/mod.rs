@@ -6,6 +6,7 @@ pub mod check;
 mod child_events;
 pub mod latency_probe;
 pub mod learner_service;
+pub mod lifecycle;
 pub mod plant_loop;
 pub mod policy_server;
 pub mod process;

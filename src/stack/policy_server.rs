@@ -2,19 +2,20 @@
 //! model exists, then warm-started gradient ascent on `Q`), swaps in each new model between
 //! queries, and records the compute time of every query in an HDR histogram.
 
+use super::lifecycle::{drive, Flow, StackTask};
 use super::StackError;
 use crate::controller::{ActionSource, Controller, MAX_WARM_UP_US};
 use crate::ipc::{
-    cleanup_stale_nodes, ActionQuery, ActionReply, IpcNode, PeerEvent, PeerWatch, PolicyServerPort,
-    ReplyStatus,
+    cleanup_stale_nodes, ActionQuery, ActionReply, IpcNode, ModelSubscriber, PeerEvent, PeerWatch,
+    PolicyServerPort, ReplyStatus,
 };
 use crate::latency::{LatencyRecorder, LatencySummary};
-use crate::learn::RunConfig;
+use crate::learn::{RunConfig, Task};
 use crate::model::{LearnedModel, ModelError};
 use crate::policy::search::SearchError;
 use crate::run_dir::{RunDir, RunFile};
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 /// How long the server waits for a query before it looks after other things (models, the plant).
@@ -245,177 +246,223 @@ impl Counts {
 }
 
 /// Serves queries until `stop` is set; writes `policy-compute.hgrm`, `policy-compute.hlog`
-/// and `policy-summary.json` into `run_dir`.
+/// and `policy-summary.json` into `run_dir`. ([`PolicyServer`] driven by [`drive`].)
 pub fn run_policy_server(
     config: &RunConfig,
     seed: u64,
     run_dir: &RunDir,
     stop: &AtomicBool,
 ) -> Result<PolicyReport, StackError> {
-    let ipc = &config.stack.ipc;
-    let removed = cleanup_stale_nodes(ipc)?;
-    if removed > 0 {
-        eprintln!("policy: removed the resources of {removed} dead iceoryx2 node(s)");
+    drive(PolicyServer::start(config, seed, run_dir)?, stop)
+}
+
+/// The policy process as a [`StackTask`]: [`PolicyServer::start`] opens its services and
+/// loads the model on disk, each step answers one query (or looks after the models and the
+/// plant while none comes), and stopping writes its reports.
+pub struct PolicyServer<'a> {
+    run_dir: &'a RunDir,
+    node: IpcNode,
+    port: PolicyServerPort,
+    models: ModelSubscriber,
+    task: Task,
+    plant: PlantTracker,
+    controller: Controller,
+    report: PolicyReport,
+    evaluations: Counts,
+    /// The installed model's version (0: none).
+    version: u64,
+    recorder: LatencyRecorder,
+    action: Vec<f64>,
+    report_every: Duration,
+    last_report: Instant,
+    last_check: Instant,
+    /// How long before a due decision the model is brought into the cache, if at all.
+    warm_up: Option<Duration>,
+    clock: QueryClock,
+}
+
+impl<'a> PolicyServer<'a> {
+    /// Configures and activates the server: removes dead nodes' resources, opens the query
+    /// and model services, and installs the model in `run_dir` if there is one (a restarted
+    /// server serves it until the learner publishes).
+    pub fn start(
+        config: &'a RunConfig,
+        seed: u64,
+        run_dir: &'a RunDir,
+    ) -> Result<Self, StackError> {
+        let ipc = &config.stack.ipc;
+        let removed = cleanup_stale_nodes(ipc)?;
+        if removed > 0 {
+            eprintln!("policy: removed the resources of {removed} dead iceoryx2 node(s)");
+        }
+        let node = IpcNode::new(ipc, "policy")?;
+        let port = node.policy_server()?;
+        let models = node.model_subscriber()?;
+        let task = config.task();
+        let last_decision = (
+            u32::try_from(config.episodes.count.saturating_sub(1)).unwrap_or(u32::MAX),
+            u32::try_from(task.decisions.saturating_sub(1)).unwrap_or(u32::MAX),
+        );
+        let controller = Controller::new(
+            task.state_dim(),
+            task.action_box.clone(),
+            config.policy.clone(),
+            crate::learn::run::exploration_seed(seed),
+        );
+        let report = PolicyReport {
+            queries: 0,
+            exploring: 0,
+            safe_fallbacks: 0,
+            skipped_queries: 0,
+            invalid_queries: 0,
+            models_installed: 0,
+            models_refused: 0,
+            plant_losses: 0,
+            out_of_time: 0,
+            warm_ups: 0,
+            polled_queries: 0,
+            evaluations_p50: 0,
+            evaluations_max: 0,
+            compute: LatencySummary::default(),
+        };
+        let warm_up = config
+            .policy
+            .warm_up_us
+            .map(|us| Duration::from_secs_f64(us.clamp(0.0, MAX_WARM_UP_US) * 1e-6));
+        let clock = QueryClock::new(
+            u32::try_from(task.decisions).unwrap_or(u32::MAX),
+            task.state_dim(),
+        );
+        let mut server = Self {
+            run_dir,
+            plant: PlantTracker::new(last_decision),
+            action: vec![0.0; task.action_dim()],
+            node,
+            port,
+            models,
+            task,
+            controller,
+            report,
+            evaluations: Counts([0; 64]),
+            version: 0,
+            recorder: LatencyRecorder::new(),
+            report_every: Duration::from_secs_f64(config.stack.report_every_s),
+            last_report: Instant::now(),
+            last_check: Instant::now(),
+            warm_up,
+            clock,
+        };
+        let on_disk = run_dir.file(RunFile::Model);
+        if on_disk.exists() {
+            let model = LearnedModel::load_json(&on_disk);
+            let claimed = model.as_ref().map_or(0, |m| m.version);
+            server.install(model, claimed, &on_disk.display().to_string());
+        }
+        println!(
+            "policy: serving on `{}` ({:?} wait)",
+            server.port.query_service(),
+            ipc.wait
+        );
+        if let Some(lead) = warm_up {
+            println!("policy: warming up {lead:?} before each due decision");
+        }
+        Ok(server)
     }
-    let node = IpcNode::new(ipc, "policy")?;
-    let mut port = node.policy_server()?;
-    let mut last_check = Instant::now();
-    let models = node.model_subscriber()?;
-    let task = config.task();
-    let last_decision = (
-        u32::try_from(config.episodes.count.saturating_sub(1)).unwrap_or(u32::MAX),
-        u32::try_from(task.decisions.saturating_sub(1)).unwrap_or(u32::MAX),
-    );
-    let mut plant = PlantTracker::new(last_decision);
-    let mut controller = Controller::new(
-        task.state_dim(),
-        task.action_box.clone(),
-        config.policy.clone(),
-        crate::learn::run::exploration_seed(seed),
-    );
-    let mut report = PolicyReport {
-        queries: 0,
-        exploring: 0,
-        safe_fallbacks: 0,
-        skipped_queries: 0,
-        invalid_queries: 0,
-        models_installed: 0,
-        models_refused: 0,
-        plant_losses: 0,
-        out_of_time: 0,
-        warm_ups: 0,
-        polled_queries: 0,
-        evaluations_p50: 0,
-        evaluations_max: 0,
-        compute: LatencySummary::default(),
-    };
-    let mut evaluations = Counts([0; 64]);
-    let mut version = 0u64;
-    // A restarted server picks up the latest model from disk until the learner publishes.
-    let on_disk = run_dir.file(RunFile::Model);
-    if on_disk.exists() {
-        let model = LearnedModel::load_json(&on_disk);
-        let claimed = model.as_ref().map_or(0, |m| m.version);
-        let source = on_disk.display().to_string();
+
+    /// Installs `model` (claimed version `claimed`, from `source`) or says why not.
+    fn install(&mut self, model: Result<LearnedModel, ModelError>, claimed: u64, source: &str) {
         install_model(
-            &mut controller,
+            &mut self.controller,
             model,
             claimed,
-            &source,
-            &mut version,
-            &mut report,
+            source,
+            &mut self.version,
+            &mut self.report,
         );
     }
-    println!(
-        "policy: serving on `{}` ({:?} wait)",
-        port.query_service(),
-        ipc.wait
-    );
-    let mut recorder = LatencyRecorder::new();
-    let mut action = vec![0.0; task.action_dim()];
-    let report_every = Duration::from_secs_f64(config.stack.report_every_s);
-    let mut last_report = Instant::now();
-    let install = |controller: &mut Controller,
-                   version: &mut u64,
-                   report: &mut PolicyReport|
-     -> Result<(), StackError> {
-        let Some(sample) = models.try_receive_latest()? else {
+
+    /// Installs the learner's latest model if it is newer than the installed one.
+    fn install_published(&mut self) -> Result<(), StackError> {
+        let Some(sample) = self.models.try_receive_latest()? else {
             return Ok(());
         };
         let header = *sample.header();
-        if header.version <= *version {
+        if header.version <= self.version {
             return Ok(());
         }
-        let model = LearnedModel::from_json_bytes(sample.body(), &node.names().model);
-        install_model(
-            controller,
-            model,
-            header.version,
-            "the learner",
-            version,
-            report,
-        );
+        let model = LearnedModel::from_json_bytes(sample.body(), &self.node.names().model);
+        drop(sample);
+        self.install(model, header.version, "the learner");
         Ok(())
-    };
-    let warm_up = config
-        .policy
-        .warm_up_us
-        .map(|us| Duration::from_secs_f64(us.clamp(0.0, MAX_WARM_UP_US) * 1e-6));
-    let mut clock = QueryClock::new(
-        u32::try_from(task.decisions).unwrap_or(u32::MAX),
-        task.state_dim(),
-    );
-    if let Some(lead) = warm_up {
-        println!("policy: warming up {lead:?} before each due decision");
     }
-    while !stop.load(Ordering::Relaxed) {
-        install(&mut controller, &mut version, &mut report)?;
+
+    /// The next query: waits for it up to [`IDLE_WAIT`], warming the model up and polling
+    /// when a decision is due; `None` when none came.
+    fn next_query(&mut self) -> Result<Option<ActionQuery>, crate::ipc::IpcError> {
         let now = Instant::now();
-        let due =
-            warm_up.and_then(|lead| clock.warm_up_at(lead).map(|(at, step)| (at, step, lead)));
+        let due = self.warm_up.and_then(|lead| {
+            self.clock
+                .warm_up_at(lead)
+                .map(|(at, step)| (at, step, lead))
+        });
         let wait_end = match due {
             Some((at, _, _)) if at < now + IDLE_WAIT => at.max(now),
             _ => now + IDLE_WAIT,
         };
-        let mut received = port.wait_query(Some(wait_end));
+        let mut received = self.port.wait_query(Some(wait_end));
         if let (Ok(None), Some((at, step, lead))) = (&received, due) {
             if Instant::now() >= at {
                 // A query is due: bring the model into the cache, then poll for the query
                 // instead of sleeping through the wake-up.
-                clock.warmed = true;
-                report.warm_ups += 1;
-                controller.warm_up(&clock.state, step);
+                self.clock.warmed = true;
+                self.report.warm_ups += 1;
+                self.controller.warm_up(&self.clock.state, step);
                 let end = Instant::now() + 2 * lead;
                 received = loop {
-                    match port.try_receive_query() {
+                    match self.port.try_receive_query() {
                         Ok(None) if Instant::now() < end => std::hint::spin_loop(),
                         other => break other,
                     }
                 };
-                report.polled_queries += u64::from(matches!(received, Ok(Some(_))));
+                self.report.polled_queries += u64::from(matches!(received, Ok(Some(_))));
             }
         }
-        let query = match received {
-            Ok(Some(query)) => {
-                plant.saw_query(&query);
-                clock.saw(Instant::now(), &query);
-                query
+        received
+    }
+
+    /// No query came: every [`PLANT_CHECK_EVERY`], checks that the plant is alive, and after
+    /// it died renews the boards (the model and the controller are kept).
+    fn look_after_the_plant(&mut self) -> Result<(), StackError> {
+        if self.last_check.elapsed() >= PLANT_CHECK_EVERY {
+            self.last_check = Instant::now();
+            if self.plant.lost(&self.port, &mut self.report) {
+                // Remove the dead plant's node (all of its resources), then announce new boards.
+                self.port.clean_up_dead_clients(CLEANUP_WAIT);
+                self.port.renew(&self.node)?;
+                println!("policy: serving on `{}`", self.port.query_service());
             }
-            Ok(None) => {
-                if last_check.elapsed() >= PLANT_CHECK_EVERY {
-                    last_check = Instant::now();
-                    if plant.lost(&port, &mut report) {
-                        // Remove the dead plant's node (all of its resources), then announce
-                        // new boards; the model and the controller are kept.
-                        port.clean_up_dead_clients(CLEANUP_WAIT);
-                        port.renew(&node)?;
-                        println!("policy: serving on `{}`", port.query_service());
-                    }
-                }
-                continue;
-            }
-            Err(crate::ipc::IpcError::Payload { .. }) => {
-                report.invalid_queries += 1;
-                continue;
-            }
-            Err(e) => return Err(e.into()),
-        };
-        // A model published while we waited is installed before it could be missed.
-        if models.has_pending()? {
-            install(&mut controller, &mut version, &mut report)?;
         }
+        Ok(())
+    }
+
+    /// Answers `query` with the controller's action and records its compute time.
+    fn answer(&mut self, query: &ActionQuery) -> Result<(), StackError> {
+        let version = self.version;
         if query.step == super::PROBE_STEP {
-            task.action_box.safe_action(&mut action);
-            let reply = ActionReply::new(query.seq, &action, ReplyStatus::FallbackSafe, version)
-                .unwrap_or(ActionReply::EMPTY);
-            port.send_reply(&reply)?;
-            continue;
+            self.task.action_box.safe_action(&mut self.action);
+            let reply =
+                ActionReply::new(query.seq, &self.action, ReplyStatus::FallbackSafe, version)
+                    .unwrap_or(ActionReply::EMPTY);
+            self.port.send_reply(&reply)?;
+            return Ok(());
         }
         let t0 = Instant::now();
         if query.step == 0 {
-            controller.reset_episode();
+            self.controller.reset_episode();
         }
-        let decision = controller.act(query.state(), query.step as usize, &mut action);
+        let decision = self
+            .controller
+            .act(query.state(), query.step as usize, &mut self.action);
         let status = match decision.source {
             ActionSource::Policy => ReplyStatus::Ok,
             ActionSource::Exploration => ReplyStatus::Exploring,
@@ -423,39 +470,75 @@ pub fn run_policy_server(
         };
         // The controller never returns a non-finite action; should it, the empty reply makes
         // the plant apply its safe action.
-        let mut reply =
-            ActionReply::new(query.seq, &action, status, version).unwrap_or(ActionReply::EMPTY);
+        let mut reply = ActionReply::new(query.seq, &self.action, status, version)
+            .unwrap_or(ActionReply::EMPTY);
         reply.seq = query.seq;
         let compute_ns = t0.elapsed().as_nanos() as u64;
         reply.compute_ns = compute_ns;
-        port.send_reply(&reply)?;
-        recorder.record(compute_ns);
+        self.port.send_reply(&reply)?;
+        self.recorder.record(compute_ns);
+        let report = &mut self.report;
         report.queries += 1;
         report.out_of_time += u64::from(decision.out_of_time);
         match decision.source {
             ActionSource::Exploration => report.exploring += 1,
             ActionSource::Safe => report.safe_fallbacks += 1,
-            ActionSource::Policy => evaluations.record(decision.evaluations),
+            ActionSource::Policy => self.evaluations.record(decision.evaluations),
         }
-        if last_report.elapsed() >= report_every {
-            if recorder.interval_summary().count > 0 {
-                println!("policy: compute {}", recorder.interval_summary());
+        if self.last_report.elapsed() >= self.report_every {
+            if self.recorder.interval_summary().count > 0 {
+                println!("policy: compute {}", self.recorder.interval_summary());
             }
-            recorder.rotate_interval();
-            last_report = Instant::now();
+            self.recorder.rotate_interval();
+            self.last_report = Instant::now();
         }
+        Ok(())
     }
-    report.skipped_queries = port.skipped_queries();
-    report.compute = recorder.summary();
-    (report.evaluations_p50, report.evaluations_max) = evaluations.p50_max();
-    println!("policy: compute over the run: {}", report.compute);
-    run_dir.write_histogram(
-        &mut recorder,
-        RunFile::PolicyComputeHgrm,
-        Some((RunFile::PolicyComputeHlog, "policy-compute")),
-    )?;
-    run_dir.write_json(RunFile::PolicySummary, &report)?;
-    Ok(report)
+}
+
+impl StackTask for PolicyServer<'_> {
+    type Report = PolicyReport;
+
+    fn step(&mut self) -> Result<Flow, StackError> {
+        self.install_published()?;
+        let query = match self.next_query() {
+            Ok(Some(query)) => {
+                self.plant.saw_query(&query);
+                self.clock.saw(Instant::now(), &query);
+                query
+            }
+            Ok(None) => {
+                self.look_after_the_plant()?;
+                return Ok(Flow::Continue);
+            }
+            Err(crate::ipc::IpcError::Payload { .. }) => {
+                self.report.invalid_queries += 1;
+                return Ok(Flow::Continue);
+            }
+            Err(e) => return Err(e.into()),
+        };
+        // A model published while we waited is installed before it could be missed.
+        if self.models.has_pending()? {
+            self.install_published()?;
+        }
+        self.answer(&query)?;
+        Ok(Flow::Continue)
+    }
+
+    fn stop(mut self) -> Result<PolicyReport, StackError> {
+        self.report.skipped_queries = self.port.skipped_queries();
+        self.report.compute = self.recorder.summary();
+        (self.report.evaluations_p50, self.report.evaluations_max) = self.evaluations.p50_max();
+        println!("policy: compute over the run: {}", self.report.compute);
+        self.run_dir.write_histogram(
+            &mut self.recorder,
+            RunFile::PolicyComputeHgrm,
+            Some((RunFile::PolicyComputeHlog, "policy-compute")),
+        )?;
+        self.run_dir
+            .write_json(RunFile::PolicySummary, &self.report)?;
+        Ok(self.report)
+    }
 }
 
 #[cfg(test)]
