@@ -11,6 +11,7 @@ use crate::data::transitions::Transitions;
 use crate::gp::fit::RelativeBounds;
 use crate::gp::{fit, greedy_variance_subset, FitOptions, Gp, GpError, GpWorkspace};
 use crate::kernels;
+use crate::plant::robotino::wrap_angle;
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -1106,9 +1107,12 @@ fn rotate_to_world([px, py, pt]: [usize; 3], s: &[f64], mean: &mut [f64], var: &
 }
 
 /// The change of state entry `j` from `s` to `next`; with a planar pose, the position change
-/// is expressed in the frame of the heading at `s`.
+/// is expressed in the frame of the heading at `s`, and the heading change is wrapped to
+/// `(−π, π]`: a plant reports its heading wrapped, so a robot turning past ±π would otherwise
+/// show a change of about ∓2π, which the heading's GP fits as an outlier of several radians.
 pub fn local_delta(planar_pose: Option<[usize; 3]>, s: &[f64], next: &[f64], j: usize) -> f64 {
     match planar_pose {
+        Some([_, _, pt]) if j == pt => wrap_angle(next[j] - s[j]),
         Some([px, py, pt]) if j == px || j == py => {
             let (sin, cos) = s[pt].sin_cos();
             let (dx, dy) = (next[px] - s[px], next[py] - s[py]);

@@ -48,13 +48,18 @@ fn random_action(rng: &mut ChaCha8Rng) -> [f64; 3] {
 /// Headings cover the whole circle. (Noise-free data let the likelihood pick noise levels of
 /// 1e-5 under signal deviations of 1e3, where round-off swamps any finite difference.)
 fn robot_data(n: usize, seed: u64) -> Transitions {
+    robot_data_with_headings(n, seed, -PI..PI)
+}
+
+/// [`robot_data`] with the starting headings drawn from `headings` (not wrapped).
+fn robot_data_with_headings(n: usize, seed: u64, headings: std::ops::Range<f64>) -> Transitions {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut data = Transitions::new(6, 3);
     for _ in 0..n {
         let s = [
             rng.random_range(-0.2..1.2),
             rng.random_range(-0.3..0.3),
-            rng.random_range(-PI..PI),
+            rng.random_range(headings.clone()),
             rng.random_range(-0.8..0.8),
             rng.random_range(-0.8..0.8),
             rng.random_range(-1.0..1.0),
@@ -448,6 +453,53 @@ fn planar_pose_predictions_rotate_with_the_heading() {
         eprintln!(
             "linear_mean={linear_mean}: worst position error vs truth {worst_truth_error:.4} m"
         );
+    }
+}
+
+#[test]
+fn a_heading_reported_wrapped_fits_as_the_true_turn() {
+    // A plant reports its heading wrapped to (−π, π]: a robot turning past ±π shows a change
+    // of about ∓2π. The heading-frame model must see the true turn, so the same transitions with
+    // their headings wrapped (oracle: the unwrapped ones, whose changes are the true turns) fit
+    // the same model.
+    let unwrapped = robot_data_with_headings(30, 23, PI - 0.6..PI + 0.6);
+    let mut wrapped = Transitions::new(6, 3);
+    let wrap = |a: f64| a.sin().atan2(a.cos());
+    let mut crossings = 0;
+    for i in 0..unwrapped.len() {
+        let (mut s, a) = (unwrapped.state(i).to_vec(), unwrapped.action(i));
+        let mut next = unwrapped.next_state(i).to_vec();
+        if (s[2] > PI) != (next[2] > PI) {
+            crossings += 1;
+        }
+        s[2] = wrap(s[2]);
+        next[2] = wrap(next[2]);
+        wrapped.push(&s, a, &next).unwrap();
+    }
+    assert!(crossings >= 5, "only {crossings} transitions turn past ±π");
+    let config = DynamicsFitConfig {
+        restarts: 1,
+        max_iterations: 100,
+        state_inputs: Some(vec![3, 4, 5]),
+        linear_mean: true,
+        intercept: false,
+        planar_pose: Some([0, 1, 2]),
+        ..Default::default()
+    };
+    let truth = DynamicsModel::fit(&unwrapped, &config).unwrap();
+    let model = DynamicsModel::fit(&wrapped, &config).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(24);
+    for _ in 0..8 {
+        let (s, a) = (random_state(&mut rng), random_action(&mut rng));
+        let (m1, v1) = predict(&truth, &s, &a);
+        let (m2, v2) = predict(&model, &s, &a);
+        for j in 0..6 {
+            assert!(close(m1[j], m2[j], 1e-6, 1e-9), "dim {j}: {m1:?} vs {m2:?}");
+            assert!(
+                close(v1[j], v2[j], 1e-6, 1e-12),
+                "dim {j}: {v1:?} vs {v2:?}"
+            );
+        }
     }
 }
 
