@@ -461,7 +461,8 @@ fn a_heading_reported_wrapped_fits_as_the_true_turn() {
     // A plant reports its heading wrapped to (−π, π]: a robot turning past ±π shows a change
     // of about ∓2π. The heading-frame model must see the true turn, so the same transitions with
     // their headings wrapped (oracle: the unwrapped ones, whose changes are the true turns) fit
-    // the same model.
+    // the same model (to the rounding of the changes, which moves the fitted hyperparameters a
+    // little; without the wrap the heading is off by about a radian).
     let unwrapped = robot_data_with_headings(30, 23, PI - 0.6..PI + 0.6);
     let mut wrapped = Transitions::new(6, 3);
     let wrap = |a: f64| a.sin().atan2(a.cos());
@@ -477,28 +478,29 @@ fn a_heading_reported_wrapped_fits_as_the_true_turn() {
         wrapped.push(&s, a, &next).unwrap();
     }
     assert!(crossings >= 5, "only {crossings} transitions turn past ±π");
-    let config = DynamicsFitConfig {
-        restarts: 1,
-        max_iterations: 100,
-        state_inputs: Some(vec![3, 4, 5]),
-        linear_mean: true,
-        intercept: false,
-        planar_pose: Some([0, 1, 2]),
-        ..Default::default()
-    };
-    let truth = DynamicsModel::fit(&unwrapped, &config).unwrap();
-    let model = DynamicsModel::fit(&wrapped, &config).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(24);
-    for _ in 0..8 {
-        let (s, a) = (random_state(&mut rng), random_action(&mut rng));
-        let (m1, v1) = predict(&truth, &s, &a);
-        let (m2, v2) = predict(&model, &s, &a);
-        for j in 0..6 {
-            assert!(close(m1[j], m2[j], 1e-6, 1e-9), "dim {j}: {m1:?} vs {m2:?}");
-            assert!(
-                close(v1[j], v2[j], 1e-6, 1e-12),
-                "dim {j}: {v1:?} vs {v2:?}"
-            );
+    // Every heading-frame combination whose GP inputs leave the heading out (as a heading in
+    // the inputs is wrapped too, the two fits would differ there by design).
+    let planar = combinations().into_iter().filter(|(_, c)| {
+        c.planar_pose.is_some() && c.state_inputs.as_ref().is_some_and(|i| !i.contains(&2))
+    });
+    for (name, config) in planar {
+        let truth = DynamicsModel::fit(&unwrapped, &config).unwrap();
+        let model = DynamicsModel::fit(&wrapped, &config).unwrap();
+        for _ in 0..4 {
+            let (s, a) = (random_state(&mut rng), random_action(&mut rng));
+            let (m1, v1) = predict(&truth, &s, &a);
+            let (m2, v2) = predict(&model, &s, &a);
+            for j in 0..6 {
+                assert!(
+                    close(m1[j], m2[j], 1e-4, 1e-9),
+                    "{name} dim {j}: {m1:?} vs {m2:?}"
+                );
+                assert!(
+                    close(v1[j], v2[j], 1e-3, 1e-12),
+                    "{name} dim {j}: {v1:?} vs {v2:?}"
+                );
+            }
         }
     }
 }
