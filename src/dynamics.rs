@@ -187,17 +187,77 @@ impl LinearMean {
     /// saturating ones.
     #[inline]
     pub fn eval(&self, x: &[f64]) -> f64 {
+        self.eval_from(self.partial(x, 0), 0, x)
+    }
+
+    /// `Σ w_d x_d` over the linear inputs among the first `k` (those a fixed state sets): the
+    /// part of [`Self::eval`] that [`Self::eval_from`] continues.
+    #[inline]
+    pub fn partial(&self, x: &[f64], k: usize) -> f64 {
+        let end = k.min(self.first_saturating());
+        self.weights[..end]
+            .iter()
+            .zip(x)
+            .map(|(w, v)| w * v)
+            .sum::<f64>()
+    }
+
+    /// [`Self::eval`] from `partial = self.partial(x, k)`: the same sums in the same order, so
+    /// the same value to the bit.
+    #[inline]
+    pub fn eval_from(&self, partial: f64, k: usize, x: &[f64]) -> f64 {
+        self.eval_with(partial, k, x, |_, _| {})
+    }
+
+    /// [`Self::eval_from`], adding `∂m/∂x_d` ([`Self::slope`]) to `slopes[d − first]` for the
+    /// inputs `first..first + slopes.len()`; each `tanh` is evaluated once for both.
+    #[inline]
+    pub fn eval_and_slopes(
+        &self,
+        partial: f64,
+        k: usize,
+        x: &[f64],
+        first: usize,
+        slopes: &mut [f64],
+    ) -> f64 {
         let lin = self.first_saturating();
-        let mut m = self.bias
-            + self.weights[..lin]
-                .iter()
-                .zip(x)
-                .map(|(w, v)| w * v)
-                .sum::<f64>();
+        for (c, g) in slopes.iter_mut().enumerate() {
+            if first + c < lin {
+                *g += self.weights[first + c];
+            }
+        }
+        let end = first + slopes.len();
+        self.eval_with(partial, k, x, |d, t| {
+            if (first..end).contains(&d) {
+                slopes[d - first] += self.weights[d] * (1.0 - t * t);
+            }
+        })
+    }
+
+    /// [`Self::eval_from`], calling `saturated(d, t)` with each saturating input `d`'s
+    /// `t = tanh(w_d x_d / s_d)`.
+    #[inline(always)]
+    fn eval_with(
+        &self,
+        partial: f64,
+        k: usize,
+        x: &[f64],
+        mut saturated: impl FnMut(usize, f64),
+    ) -> f64 {
+        let lin = self.first_saturating();
+        let end = k.min(lin);
+        let sum = self.weights[end..lin]
+            .iter()
+            .zip(&x[end..])
+            .map(|(w, v)| w * v)
+            .fold(partial, |a, b| a + b);
+        let mut m = self.bias + sum;
         if let Some(sat) = &self.saturation {
             for (c, level) in sat.iter().enumerate() {
                 let d = lin + c;
-                m += level * (self.weights[d] * x[d] / level).tanh();
+                let t = (self.weights[d] * x[d] / level).tanh();
+                m += level * t;
+                saturated(d, t);
             }
         }
         m
@@ -514,13 +574,22 @@ impl QueryGroup {
     }
 
     /// Means `k·α` and latent variances `σf² − |L⁻¹k|²` (not clamped; `k` cut to the variance
-    /// subset) of the group's GPs, leaving `k` and `v = L⁻¹k` in the workspace.
+    /// subset) of the group's GPs, leaving `k` and `v = L⁻¹k` in the workspace; the distances
+    /// over the first `from` inputs are `partial`'s (the state part of a prepared workspace).
     #[inline]
-    fn mean_and_variance(&self, ws: &mut DynamicsWorkspace) -> (kernels::Lanes, kernels::Lanes) {
+    fn mean_and_variance(
+        &self,
+        ws: &mut DynamicsWorkspace,
+        from: usize,
+        group: usize,
+    ) -> (kernels::Lanes, kernels::Lanes) {
+        let n = self.n;
         let mu = kernels::lanes_kernel_vectors(
             &self.columns,
-            self.n,
+            n,
             &ws.x,
+            from,
+            &ws.partial[group * n..(group + 1) * n],
             &self.inv_len2,
             &self.signal_var,
             &self.alpha,
@@ -571,10 +640,21 @@ fn query_groups(dims: &[DimensionModel], variance: Option<&VarianceSubset>) -> V
     query
 }
 
-/// Scratch buffers for allocation-free predictions from one [`DynamicsModel`].
+/// Scratch buffers for allocation-free predictions from one [`DynamicsModel`], and what
+/// predictions at one state share whatever the action ([`DynamicsModel::prepare_state`]).
 #[derive(Debug, Clone)]
 pub struct DynamicsWorkspace {
     x: Vec<f64>,
+    /// The state the parts below were computed for (when `is_prepared`).
+    prepared_for: Vec<f64>,
+    is_prepared: bool,
+    /// Per query group and training point, the squared distances over the state inputs.
+    partial: Vec<kernels::Lanes>,
+    /// Per state dimension, the linear mean's sum over the state inputs
+    /// ([`LinearMean::partial`]).
+    prior_partial: Vec<f64>,
+    /// `sin θ, cos θ` of the planar pose's heading.
+    heading: (f64, f64),
     gp: GpWorkspace,
     /// For the scalar predictions of the variance subset's GPs.
     gp_variance: GpWorkspace,
@@ -849,6 +929,11 @@ impl DynamicsModel {
         let block = kernels::Lanes::default();
         DynamicsWorkspace {
             x: vec![0.0; self.state_inputs.len() + self.action_dim],
+            prepared_for: vec![0.0; self.state_dim],
+            is_prepared: false,
+            partial: vec![block; self.query.len() * n],
+            prior_partial: vec![0.0; self.state_dim],
+            heading: (0.0, 1.0),
             gp: GpWorkspace::new(n, self.action_dim),
             gp_variance: GpWorkspace::new(n_var, self.action_dim),
             k: vec![block; n],
@@ -858,20 +943,75 @@ impl DynamicsModel {
         }
     }
 
-    fn fill_input(&self, s: &[f64], a: &[f64], x: &mut [f64]) {
+    /// The GP input `[s_I; M a − s[rel]]` into the workspace, for the scalar code (which
+    /// overwrites the prepared state's inputs, so the workspace is no longer prepared).
+    fn fill_input(&self, s: &[f64], a: &[f64], ws: &mut DynamicsWorkspace) {
         let k = self.state_inputs.len();
-        for (o, d) in x[..k].iter_mut().zip(&self.state_inputs) {
+        for (o, d) in ws.x[..k].iter_mut().zip(&self.state_inputs) {
             *o = s[*d];
         }
-        x[k..].copy_from_slice(a);
+        self.fill_action_input(s, a, &mut ws.x[k..]);
+        ws.is_prepared = false;
+    }
+
+    /// The action's GP inputs `M a − s[rel]` into `x` (the inputs after the state's).
+    fn fill_action_input(&self, s: &[f64], a: &[f64], x: &mut [f64]) {
+        x.copy_from_slice(a);
         if let Some(map) = &self.action_map {
-            map_action(map, &mut x[k..]);
+            map_action(map, x);
         }
         if let Some(rel) = &self.action_relative_to {
-            for (o, d) in x[k..].iter_mut().zip(rel) {
+            for (o, d) in x.iter_mut().zip(rel) {
                 *o -= s[*d];
             }
         }
+    }
+
+    /// Computes into `ws` what every prediction at the state `s` shares whatever the action:
+    /// the GP inputs the state sets, the kernels' squared distances over them, the linear
+    /// means' sums over them and the heading's sine and cosine. [`Self::predict_prepared`] and
+    /// [`Self::predict_with_action_gradient_prepared`] then compute only the action's part,
+    /// to the same bits as [`Self::predict`] (which prepares at every call).
+    pub fn prepare_state(&self, s: &[f64], ws: &mut DynamicsWorkspace) {
+        let k = self.state_inputs.len();
+        for (o, d) in ws.x[..k].iter_mut().zip(&self.state_inputs) {
+            *o = s[*d];
+        }
+        let n = self.len();
+        for (group, g) in self.query.iter().enumerate() {
+            kernels::lanes_partial_distances(
+                &g.columns,
+                g.n,
+                &ws.x[..k],
+                &g.inv_len2,
+                &mut ws.partial[group * n..(group + 1) * n],
+            );
+        }
+        for (p, m) in ws.prior_partial.iter_mut().zip(&self.dims) {
+            *p = m.mean.as_ref().map_or(0.0, |l| l.partial(&ws.x, k));
+        }
+        if let Some([_, _, pt]) = self.planar_pose {
+            ws.heading = s[pt].sin_cos();
+        }
+        ws.prepared_for.copy_from_slice(s);
+        ws.is_prepared = true;
+    }
+
+    /// Prepares `ws` for `s` unless it already is (the same state to the bit), and fills the
+    /// action's GP inputs.
+    #[inline]
+    fn prepare_input(&self, s: &[f64], a: &[f64], ws: &mut DynamicsWorkspace) {
+        let same = ws.is_prepared
+            && ws
+                .prepared_for
+                .iter()
+                .zip(s)
+                .all(|(p, v)| p.to_bits() == v.to_bits());
+        if !same {
+            self.prepare_state(s, ws);
+        }
+        let k = self.state_inputs.len();
+        self.fill_action_input(s, a, &mut ws.x[k..]);
     }
 
     /// Mean and variance of the next state for state `s` and action `a` (vectorised,
@@ -884,18 +1024,37 @@ impl DynamicsModel {
         mean: &mut [f64],
         var: &mut [f64],
     ) {
-        self.fill_input(s, a, &mut ws.x);
-        for g in &self.query {
-            let (mu, raw_var) = g.mean_and_variance(ws);
+        self.prepare_state(s, ws);
+        self.predict_prepared(s, a, ws, mean, var);
+    }
+
+    /// [`Self::predict`] through a workspace this model prepared ([`Self::prepare_state`];
+    /// prepared again here if `s` is not the state it was prepared for). A workspace last
+    /// prepared by another model gives wrong predictions.
+    pub fn predict_prepared(
+        &self,
+        s: &[f64],
+        a: &[f64],
+        ws: &mut DynamicsWorkspace,
+        mean: &mut [f64],
+        var: &mut [f64],
+    ) {
+        self.prepare_input(s, a, ws);
+        let k = self.state_inputs.len();
+        for (group, g) in self.query.iter().enumerate() {
+            let (mu, raw_var) = g.mean_and_variance(ws, k, group);
             for lane in 0..g.count {
                 let j = g.first + lane;
-                let prior = self.dims[j].mean.as_ref().map_or(0.0, |l| l.eval(&ws.x));
+                let prior = self.dims[j]
+                    .mean
+                    .as_ref()
+                    .map_or(0.0, |l| l.eval_from(ws.prior_partial[j], k, &ws.x));
                 mean[j] = s[j] + prior + mu.0[lane];
                 var[j] = raw_var.0[lane].max(0.0);
             }
         }
         if let Some(pose) = self.planar_pose {
-            rotate_to_world(pose, s, mean, var);
+            rotate_to_world(pose, ws.heading, s, mean, var);
         }
     }
 
@@ -913,11 +1072,28 @@ impl DynamicsModel {
         d_mean: &mut [f64],
         d_var: &mut [f64],
     ) {
+        self.prepare_state(s, ws);
+        self.predict_with_action_gradient_prepared(s, a, ws, mean, var, d_mean, d_var);
+    }
+
+    /// [`Self::predict_with_action_gradient`] through a prepared workspace, as
+    /// [`Self::predict_prepared`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn predict_with_action_gradient_prepared(
+        &self,
+        s: &[f64],
+        a: &[f64],
+        ws: &mut DynamicsWorkspace,
+        mean: &mut [f64],
+        var: &mut [f64],
+        d_mean: &mut [f64],
+        d_var: &mut [f64],
+    ) {
         let da = self.action_dim;
         let first = self.state_inputs.len();
-        self.fill_input(s, a, &mut ws.x);
-        for g in &self.query {
-            let (mu, raw_var) = g.mean_and_variance(ws);
+        self.prepare_input(s, a, ws);
+        for (group, g) in self.query.iter().enumerate() {
+            let (mu, raw_var) = g.mean_and_variance(ws, first, group);
             // w = K_y⁻¹ k = L⁻ᵀ v over the variance subset (the first n_var points).
             kernels::lanes_lower_transposed_solve(
                 &g.factor,
@@ -955,12 +1131,7 @@ impl DynamicsModel {
                 let j = g.first + lane;
                 let dm = &mut d_mean[j * da..(j + 1) * da];
                 let prior = match &self.dims[j].mean {
-                    Some(l) => {
-                        for (c, gr) in dm.iter_mut().enumerate() {
-                            *gr += l.slope(first + c, &ws.x);
-                        }
-                        l.eval(&ws.x)
-                    }
+                    Some(l) => l.eval_and_slopes(ws.prior_partial[j], first, &ws.x, first, dm),
                     None => 0.0,
                 };
                 mean[j] = s[j] + prior + mu.0[lane];
@@ -973,8 +1144,8 @@ impl DynamicsModel {
             }
         }
         if let Some(pose) = self.planar_pose {
-            rotate_gradients(pose, s, da, d_mean, d_var);
-            rotate_to_world(pose, s, mean, var);
+            rotate_gradients(pose, ws.heading, da, d_mean, d_var);
+            rotate_to_world(pose, ws.heading, s, mean, var);
         }
     }
 
@@ -988,7 +1159,7 @@ impl DynamicsModel {
         mean: &mut [f64],
         var: &mut [f64],
     ) {
-        self.fill_input(s, a, &mut ws.x);
+        self.fill_input(s, a, ws);
         for (j, m) in self.dims.iter().enumerate() {
             let (mu, mut v) = m.gp.predict(&ws.x, &mut ws.gp);
             if let Some(subset) = &self.variance {
@@ -999,7 +1170,7 @@ impl DynamicsModel {
             var[j] = v;
         }
         if let Some(pose) = self.planar_pose {
-            rotate_to_world(pose, s, mean, var);
+            rotate_to_world(pose, s[pose[2]].sin_cos(), s, mean, var);
         }
     }
 
@@ -1018,7 +1189,7 @@ impl DynamicsModel {
     ) {
         let da = self.action_dim;
         let first = self.state_inputs.len();
-        self.fill_input(s, a, &mut ws.x);
+        self.fill_input(s, a, ws);
         for (j, m) in self.dims.iter().enumerate() {
             let dm = &mut d_mean[j * da..(j + 1) * da];
             let dv = &mut d_var[j * da..(j + 1) * da];
@@ -1048,21 +1219,21 @@ impl DynamicsModel {
             }
         }
         if let Some(pose) = self.planar_pose {
-            rotate_to_world(pose, s, mean, var);
-            rotate_gradients(pose, s, da, d_mean, d_var);
+            let heading = s[pose[2]].sin_cos();
+            rotate_to_world(pose, heading, s, mean, var);
+            rotate_gradients(pose, heading, da, d_mean, d_var);
         }
     }
 }
 
 /// The action gradients of a heading-frame prediction, rotated like the mean and the variance.
 fn rotate_gradients(
-    [px, py, pt]: [usize; 3],
-    s: &[f64],
+    [px, py, _]: [usize; 3],
+    (sin, cos): (f64, f64),
     da: usize,
     d_mean: &mut [f64],
     d_var: &mut [f64],
 ) {
-    let (sin, cos) = s[pt].sin_cos();
     for c in 0..da {
         let (gx, gy) = (d_mean[px * da + c], d_mean[py * da + c]);
         d_mean[px * da + c] = cos * gx - sin * gy;
@@ -1093,10 +1264,15 @@ fn pull_back(map: &[f64], g: &mut [f64]) {
     g.copy_from_slice(&out[..da]);
 }
 
-/// Rotates a heading-frame prediction of the position change to the world frame; the variance
-/// keeps the diagonal of the rotated covariance.
-fn rotate_to_world([px, py, pt]: [usize; 3], s: &[f64], mean: &mut [f64], var: &mut [f64]) {
-    let (sin, cos) = s[pt].sin_cos();
+/// Rotates a heading-frame prediction of the position change to the world frame (`sin θ`,
+/// `cos θ` of the heading at `s`); the variance keeps the diagonal of the rotated covariance.
+fn rotate_to_world(
+    [px, py, _]: [usize; 3],
+    (sin, cos): (f64, f64),
+    s: &[f64],
+    mean: &mut [f64],
+    var: &mut [f64],
+) {
     let (dx, dy) = (mean[px] - s[px], mean[py] - s[py]);
     mean[px] = s[px] + cos * dx - sin * dy;
     mean[py] = s[py] + sin * dx + cos * dy;
@@ -1247,6 +1423,19 @@ mod tests {
                 );
             }
         }
+        // The value and the slopes together, from a partial sum over the first input: the
+        // same bits as each alone.
+        let x = [0.1, -0.3, 0.25];
+        let mut slopes = [0.5; 2];
+        let m_x = m.eval_and_slopes(m.partial(&x, 1), 1, &x, 1, &mut slopes);
+        assert_eq!(m_x.to_bits(), m.eval(&x).to_bits());
+        for (c, g) in slopes.iter().enumerate() {
+            assert_eq!(
+                g.to_bits(),
+                (0.5 + m.slope(c + 1, &x)).to_bits(),
+                "slope {c}"
+            );
+        }
         // The saturating terms are bounded by their levels.
         assert!(m.eval(&[0.0, 100.0, 0.0]) - 0.01 >= -0.05 - 1e-12);
         assert!(!LinearMean {
@@ -1352,6 +1541,17 @@ mod tests {
             close(&format!("{w} dmean"), gdm, dm, big(dm));
             close(&format!("{w} dvar"), gdv, dv, big(dv).max(signal / scale));
             let (pm, pv) = (m.clone(), v.clone());
+            // Prepared for this state (after the scalar code overwrote the inputs): the same
+            // bits as from scratch, for this action and another.
+            let mut fresh = model.workspace();
+            let (mut fm, mut fv) = (vec![0.0; ds], vec![0.0; ds]);
+            let b: Vec<f64> = a.iter().map(|x| -0.5 * x).collect();
+            model.prepare_state(&s, &mut ws);
+            for act in [&b, &a] {
+                model.predict_prepared(&s, act, &mut ws, gm, gv);
+                model.predict(&s, act, &mut fresh, &mut fm, &mut fv);
+                assert_eq!((&*gm, &*gv), (&fm, &fv), "{w}: prepared vs from scratch");
+            }
             model.predict(&s, &a, &mut ws, gm, gv);
             model.predict_scalar(&s, &a, &mut ws, m, v);
             close(&format!("{w} mean (no gradient)"), gm, m, mean_scale);

@@ -47,7 +47,10 @@ pub struct SeSum {
 /// past the largest buffer (the scalar code then serves).
 #[inline(always)]
 fn with_buffer<R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> Option<R> {
-    if len <= 512 {
+    // A small tier for the reward's single bumps: zeroing a buffer costs as much as its size.
+    if len <= 64 {
+        Some(f(&mut [0.0; 64][..len]))
+    } else if len <= 512 {
         Some(f(&mut [0.0; 512][..len]))
     } else if len <= 6144 {
         Some(f(&mut [0.0; 6144][..len]))
@@ -245,6 +248,52 @@ impl SeSum {
         value
     }
 
+    /// The value of [`Self::expect`] alone, the same to the bit, without the work of the
+    /// gradients (the kernel pass only; the scalar code past the largest buffer, as there).
+    pub fn expect_value(&self, mean: &[f64], var: &[f64]) -> f64 {
+        let k = self.dims.len();
+        let n = self.weights.len();
+        let (p, m, lambda) = self.gaussian(mean, var);
+        let scale = self.signal_var * lambda;
+        let done = with_buffer(kernels::padded_len(n), |q| {
+            let [tb, _, _] = kernels::se_kernel_pass(
+                &self.columns,
+                n,
+                &m[..k],
+                &p[..k],
+                &self.padded_weights,
+                &[],
+                q,
+            );
+            scale * tb
+        });
+        done.unwrap_or_else(|| {
+            let (mut acc_m, mut acc_s) = ([0.0; MAX_DIMS], [0.0; MAX_DIMS]);
+            scale * self.scalar_sum(&m, &p, &mut acc_m, &mut acc_s)
+        })
+    }
+
+    /// `Σ_i β_i q_i` and its moments ([`accumulate`]) in plain scalar code.
+    fn scalar_sum(
+        &self,
+        m: &[f64; MAX_DIMS],
+        p: &[f64; MAX_DIMS],
+        acc_m: &mut [f64; MAX_DIMS],
+        acc_s: &mut [f64; MAX_DIMS],
+    ) -> f64 {
+        let (c, w) = (&self.centres, &self.weights);
+        // Fixed-size kernels for the usual state sizes let the compiler unroll the dimensions.
+        match self.dims.len() {
+            1 => accumulate::<1>(c, w, m, p, acc_m, acc_s),
+            2 => accumulate::<2>(c, w, m, p, acc_m, acc_s),
+            3 => accumulate::<3>(c, w, m, p, acc_m, acc_s),
+            4 => accumulate::<4>(c, w, m, p, acc_m, acc_s),
+            5 => accumulate::<5>(c, w, m, p, acc_m, acc_s),
+            6 => accumulate::<6>(c, w, m, p, acc_m, acc_s),
+            k => accumulate_any(k, c, w, m, p, acc_m, acc_s),
+        }
+    }
+
     /// [`Self::expect`] in plain scalar code (the oracle the vectorised version is tested
     /// against).
     pub fn expect_scalar(
@@ -254,36 +303,10 @@ impl SeSum {
         d_mean: &mut [f64],
         d_var: &mut [f64],
     ) -> f64 {
-        let k = self.dims.len();
-        let mut p = [0.0; MAX_DIMS];
-        let mut m = [0.0; MAX_DIMS];
-        let mut lambda = 1.0;
-        for (j, d) in self.dims.iter().enumerate() {
-            let s = var[*d].max(0.0);
-            p[j] = 1.0 / (self.len2[j] + s);
-            lambda *= (self.len2[j] * p[j]).sqrt();
-            m[j] = mean[*d];
-        }
+        let (p, m, lambda) = self.gaussian(mean, var);
         let mut acc_m = [0.0; MAX_DIMS];
         let mut acc_s = [0.0; MAX_DIMS];
-        // Fixed-size kernels for the usual state sizes let the compiler unroll the dimensions.
-        let sum = match k {
-            1 => accumulate::<1>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
-            2 => accumulate::<2>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
-            3 => accumulate::<3>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
-            4 => accumulate::<4>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
-            5 => accumulate::<5>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
-            6 => accumulate::<6>(&self.centres, &self.weights, &m, &p, &mut acc_m, &mut acc_s),
-            _ => accumulate_any(
-                k,
-                &self.centres,
-                &self.weights,
-                &m,
-                &p,
-                &mut acc_m,
-                &mut acc_s,
-            ),
-        };
+        let sum = self.scalar_sum(&m, &p, &mut acc_m, &mut acc_s);
         let scale = self.signal_var * lambda;
         let value = scale * sum;
         d_mean.iter_mut().for_each(|v| *v = 0.0);
@@ -372,6 +395,59 @@ impl SeSum {
         sum + avg
     }
 
+    /// The value of [`Self::expect_with_average`] alone, the same to the bit, without the work
+    /// of the gradients (the kernel pass only; the scalar code past the largest buffer, as
+    /// there).
+    pub fn expect_with_average_value(
+        &self,
+        average: Average<'_>,
+        mean: &[f64],
+        var: &[f64],
+    ) -> f64 {
+        let k = self.dims.len();
+        let n = self.weights.len();
+        debug_assert!(average.weights.len() == n && average.mass > 0.0);
+        let (p, m, lambda) = self.gaussian(mean, var);
+        let scale = self.signal_var * lambda;
+        let done = with_buffer(kernels::padded_len(n), |q| {
+            let [tb, tv, tq] = kernels::se_kernel_pass(
+                &self.columns,
+                n,
+                &m[..k],
+                &p[..k],
+                &self.padded_weights,
+                average.weights,
+                q,
+            );
+            scale * tb + lambda * tv / (lambda * tq + average.mass)
+        });
+        done.unwrap_or_else(|| {
+            let [gp, num, den] = self.scalar_average(average.weights, &m, &p);
+            scale * gp.total + lambda * num.total / (lambda * den.total + average.mass)
+        })
+    }
+
+    /// The moments of the sum, the average's numerator and its denominator ([`accumulate3`])
+    /// in plain scalar code.
+    fn scalar_average(
+        &self,
+        weights: &[f64],
+        m: &[f64; MAX_DIMS],
+        p: &[f64; MAX_DIMS],
+    ) -> [Moments; 3] {
+        let mut acc = [Moments::default(); 3];
+        match self.dims.len() {
+            1 => accumulate3::<1>(self, weights, m, p, &mut acc),
+            2 => accumulate3::<2>(self, weights, m, p, &mut acc),
+            3 => accumulate3::<3>(self, weights, m, p, &mut acc),
+            4 => accumulate3::<4>(self, weights, m, p, &mut acc),
+            5 => accumulate3::<5>(self, weights, m, p, &mut acc),
+            6 => accumulate3::<6>(self, weights, m, p, &mut acc),
+            k => accumulate3_any(k, self, weights, m, p, &mut acc),
+        }
+        acc
+    }
+
     /// [`Self::expect_with_average`] in plain scalar code, one pass (the oracle the vectorised
     /// version is tested against).
     pub fn expect_with_average_scalar(
@@ -382,28 +458,9 @@ impl SeSum {
         d_mean: &mut [f64],
         d_var: &mut [f64],
     ) -> f64 {
-        let k = self.dims.len();
         debug_assert!(average.weights.len() == self.weights.len() && average.mass > 0.0);
-        let mut p = [0.0; MAX_DIMS];
-        let mut m = [0.0; MAX_DIMS];
-        let mut lambda = 1.0;
-        for (j, d) in self.dims.iter().enumerate() {
-            let s = var[*d].max(0.0);
-            p[j] = 1.0 / (self.len2[j] + s);
-            lambda *= (self.len2[j] * p[j]).sqrt();
-            m[j] = mean[*d];
-        }
-        let mut acc = [Moments::default(); 3];
-        match k {
-            1 => accumulate3::<1>(self, average.weights, &m, &p, &mut acc),
-            2 => accumulate3::<2>(self, average.weights, &m, &p, &mut acc),
-            3 => accumulate3::<3>(self, average.weights, &m, &p, &mut acc),
-            4 => accumulate3::<4>(self, average.weights, &m, &p, &mut acc),
-            5 => accumulate3::<5>(self, average.weights, &m, &p, &mut acc),
-            6 => accumulate3::<6>(self, average.weights, &m, &p, &mut acc),
-            _ => accumulate3_any(k, self, average.weights, &m, &p, &mut acc),
-        }
-        let [gp, num, den] = acc;
+        let (p, m, lambda) = self.gaussian(mean, var);
+        let [gp, num, den] = self.scalar_average(average.weights, &m, &p);
         let scale = self.signal_var * lambda;
         let sum = scale * gp.total;
         let total = lambda * den.total + average.mass;

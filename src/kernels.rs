@@ -368,14 +368,53 @@ pub fn packed_row(i: usize) -> usize {
     i * (i + 1) / 2
 }
 
+/// The part of the squared distances behind [`lanes_kernel_vectors`] that the first
+/// `x.len()` inputs make (a query's fixed state): writes `r_i = Σ_{d < x.len()} (x_d − X_id)² /
+/// ℓ_d²` lane by lane into `partial[i]`, by the same operations in the same order as that
+/// function, which continues from it over the other inputs to the same bits.
+pub fn lanes_partial_distances(
+    cols: &[f64],
+    n: usize,
+    x: &[f64],
+    inv_len2: &[Lanes],
+    partial: &mut [Lanes],
+) {
+    let np = padded_len(n);
+    assert!(
+        cols.len() >= x.len() * np && inv_len2.len() >= x.len() && partial.len() >= n,
+        "lanes_partial_distances: buffers shorter than the training set"
+    );
+    dispatch(
+        #[inline(always)]
+        || {
+            for (i, p) in partial[..n].iter_mut().enumerate() {
+                let mut r = [0.0; LANES];
+                for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+                    let d = xj - cols[j * np + i];
+                    let dd = d * d;
+                    for l in 0..LANES {
+                        r[l] = dd.mul_add(w.0[l], r[l]);
+                    }
+                }
+                *p = Lanes(r);
+            }
+        },
+    )
+}
+
 /// The kernel vectors of a group of GPs with the same `n` training inputs (column layout
 /// `cols`, `x.len()` columns of `padded_len(n)`): writes
 /// `k_i = σf² exp(−½ Σ_d (x_d − X_id)² / ℓ_d²)` lane by lane into `kv[i]` and returns
 /// `Σ_i k_i α_i` per lane (`inv_len2[d]`, `signal_var`, `alpha[i]` hold one value per GP).
+/// With `from > 0` the sums start from `partial[i]`, the first `from` inputs' part as
+/// [`lanes_partial_distances`] wrote it, and run over the inputs `from..` only.
+#[allow(clippy::too_many_arguments)]
 pub fn lanes_kernel_vectors(
     cols: &[f64],
     n: usize,
     x: &[f64],
+    from: usize,
+    partial: &[Lanes],
     inv_len2: &[Lanes],
     signal_var: &Lanes,
     alpha: &[Lanes],
@@ -386,28 +425,32 @@ pub fn lanes_kernel_vectors(
         cols.len() >= x.len() * np
             && inv_len2.len() >= x.len()
             && alpha.len() >= n
-            && kv.len() >= n,
+            && kv.len() >= n
+            && from <= x.len()
+            && (from == 0 || partial.len() >= n),
         "lanes_kernel_vectors: buffers shorter than the training set"
     );
     #[cfg(target_arch = "x86_64")]
     if has_avx512() {
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
         return unsafe {
-            avx512::lanes_kernel_vectors(cols, n, x, inv_len2, signal_var, alpha, kv)
+            avx512::lanes_kernel_vectors(cols, n, x, from, partial, inv_len2, signal_var, alpha, kv)
         };
     }
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
-        return unsafe { avx2::lanes_kernel_vectors(cols, n, x, inv_len2, signal_var, alpha, kv) };
+        return unsafe {
+            avx2::lanes_kernel_vectors(cols, n, x, from, partial, inv_len2, signal_var, alpha, kv)
+        };
     }
     dispatch(
         #[inline(always)]
         || {
             let mut mean = [0.0; LANES];
             for i in 0..n {
-                let mut r = [0.0; LANES];
-                for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+                let mut r = if from > 0 { partial[i].0 } else { [0.0; LANES] };
+                for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate().skip(from) {
                     let d = xj - cols[j * np + i];
                     let dd = d * d;
                     for l in 0..LANES {
@@ -1030,11 +1073,14 @@ mod avx2 {
     /// [`super::lanes_kernel_vectors`], one block as two halves of four lanes. Safety: AVX2
     /// and FMA present; `cols` holds `x.len()` columns of `padded_len(n)`, `inv_len2` `x.len()`
     /// blocks, `alpha` and `kv` at least `n`.
+    #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn lanes_kernel_vectors(
         cols: &[f64],
         n: usize,
         x: &[f64],
+        from: usize,
+        partial: &[Lanes],
         inv_len2: &[Lanes],
         signal_var: &Lanes,
         alpha: &[Lanes],
@@ -1055,7 +1101,11 @@ mod avx2 {
             1
         } else if upper[2] == 0.0 && upper[3] == 0.0 {
             // SAFETY: as the caller's; lanes 4 and 5 of every block are read and written.
-            unsafe { lanes_four_and_five(cols, n, x, inv_len2, signal_var, alpha, kv, &mut out) };
+            unsafe {
+                lanes_four_and_five(
+                    cols, n, x, from, partial, inv_len2, signal_var, alpha, kv, &mut out,
+                )
+            };
             1
         } else {
             2
@@ -1066,8 +1116,13 @@ mod avx2 {
             let sv = unsafe { _mm256_loadu_pd(signal_var.0.as_ptr().add(o)) };
             let mut mean = _mm256_setzero_pd();
             for i in 0..n {
-                let mut r = _mm256_setzero_pd();
-                for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+                let mut r = if from > 0 {
+                    // SAFETY: i < n <= partial.len() (checked by the caller); o + 4 <= 8.
+                    unsafe { _mm256_loadu_pd(partial[i].0.as_ptr().add(o)) }
+                } else {
+                    _mm256_setzero_pd()
+                };
+                for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate().skip(from) {
                     let d = xj - cols[j * np + i];
                     let w = unsafe { _mm256_loadu_pd(w.0.as_ptr().add(o)) };
                     r = _mm256_fmadd_pd(_mm256_set1_pd(d * d), w, r);
@@ -1091,6 +1146,8 @@ mod avx2 {
         cols: &[f64],
         n: usize,
         x: &[f64],
+        from: usize,
+        partial: &[Lanes],
         inv_len2: &[Lanes],
         signal_var: &Lanes,
         alpha: &[Lanes],
@@ -1104,8 +1161,13 @@ mod avx2 {
         let sv = pair(signal_var);
         for i in (0..n).step_by(2) {
             let next = (i + 1).min(n - 1);
-            let mut r = _mm256_setzero_pd();
-            for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+            let mut r = if from > 0 {
+                let (p0, p1) = (&partial[i].0, &partial[next].0);
+                _mm256_setr_pd(p0[4], p0[5], p1[4], p1[5])
+            } else {
+                _mm256_setzero_pd()
+            };
+            for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate().skip(from) {
                 let (d0, d1) = (xj - cols[j * np + i], xj - cols[j * np + next]);
                 let dd = _mm256_setr_pd(d0 * d0, d0 * d0, d1 * d1, d1 * d1);
                 r = _mm256_fmadd_pd(dd, pair(w), r);
@@ -1449,11 +1511,14 @@ mod avx512 {
     /// [`super::lanes_kernel_vectors`]. Safety: AVX-512F and FMA present; `cols` holds
     /// `x.len()` columns of `padded_len(n)`, `inv_len2` `x.len()` blocks, `alpha` and `kv` at
     /// least `n`.
+    #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn lanes_kernel_vectors(
         cols: &[f64],
         n: usize,
         x: &[f64],
+        from: usize,
+        partial: &[Lanes],
         inv_len2: &[Lanes],
         signal_var: &Lanes,
         alpha: &[Lanes],
@@ -1465,8 +1530,12 @@ mod avx512 {
         let sv = unsafe { _mm512_load_pd(signal_var.0.as_ptr()) };
         let mut mean = _mm512_setzero_pd();
         for i in 0..n {
-            let mut r = _mm512_setzero_pd();
-            for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate() {
+            let mut r = if from > 0 {
+                unsafe { _mm512_load_pd(partial[i].0.as_ptr()) }
+            } else {
+                _mm512_setzero_pd()
+            };
+            for (j, (xj, w)) in x.iter().zip(inv_len2).enumerate().skip(from) {
                 let d = xj - cols[j * np + i];
                 let w = unsafe { _mm512_load_pd(w.0.as_ptr()) };
                 r = _mm512_fmadd_pd(_mm512_set1_pd(d * d), w, r);
@@ -1592,11 +1661,35 @@ mod tests {
                     |l| if l < used { sv.0[l] } else { 0.0 },
                 ));
                 let mut kv = vec![Lanes::splat(f64::NAN); n];
-                let mean = lanes_kernel_vectors(&cols, n, &m, &inv_len2, &sv_used, &alpha, &mut kv);
+                let mean = lanes_kernel_vectors(
+                    &cols,
+                    n,
+                    &m,
+                    0,
+                    &[],
+                    &inv_len2,
+                    &sv_used,
+                    &alpha,
+                    &mut kv,
+                );
                 narrow.extend(kv.iter().chain([&mean]).flat_map(|b| b.0));
+                // From the first three inputs' partial distances: the same bits.
+                let mut partial = vec![Lanes::default(); n];
+                lanes_partial_distances(&cols, n, &m[..3], &inv_len2, &mut partial);
+                let mut from = vec![Lanes::splat(f64::NAN); n];
+                let continued = lanes_kernel_vectors(
+                    &cols, n, &m, 3, &partial, &inv_len2, &sv_used, &alpha, &mut from,
+                );
+                assert_eq!((&from, continued), (&kv, mean), "n = {n}, {used} lanes");
             }
             let mut kv = vec![Lanes::default(); n];
-            let mean = lanes_kernel_vectors(&cols, n, &m, &inv_len2, &sv, &alpha, &mut kv);
+            let mean = lanes_kernel_vectors(&cols, n, &m, 0, &[], &inv_len2, &sv, &alpha, &mut kv);
+            let mut partial = vec![Lanes::default(); n];
+            lanes_partial_distances(&cols, n, &m[..2], &inv_len2, &mut partial);
+            let mut from = vec![Lanes::default(); n];
+            let continued =
+                lanes_kernel_vectors(&cols, n, &m, 2, &partial, &inv_len2, &sv, &alpha, &mut from);
+            assert_eq!((&from, continued), (&kv, mean), "n = {n}, every lane");
             let (mut lo, mut up) = (vec![Lanes::default(); n], vec![Lanes::default(); n]);
             let mut acc = vec![Lanes::default(); n];
             let sq = lanes_lower_solve(&tri, &inv_diag, n, &kv, &mut acc, &mut lo);

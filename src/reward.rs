@@ -71,6 +71,16 @@ impl Reward {
         self.combine(d_mean, d_var, |t, dm, dv| t.expect(mean, var, dm, dv))
     }
 
+    /// The value of [`Self::expect`] alone (the same to the bit, without the gradients' work).
+    pub fn expect_value(&self, mean: &[f64], var: &[f64]) -> f64 {
+        let (w0, first) = &self.terms[0];
+        let mut total = w0 * first.expect_value(mean, var);
+        for (w, term) in &self.terms[1..] {
+            total += w * term.expect_value(mean, var);
+        }
+        total
+    }
+
     /// [`Self::expect`] through the plain scalar code (the oracle).
     pub fn expect_scalar(
         &self,

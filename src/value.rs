@@ -356,6 +356,21 @@ impl ValueFunction {
         }
     }
 
+    /// The value of [`Self::expect`] alone (the same to the bit, without the gradients' work).
+    pub fn expect_value(&self, mean: &[f64], var: &[f64]) -> f64 {
+        match self.basis.prior {
+            ValuePrior::Zero => self.sum.expect_value(mean, var),
+            ValuePrior::Average { mass } => self.sum.expect_with_average_value(
+                Average {
+                    weights: &self.values,
+                    mass,
+                },
+                mean,
+                var,
+            ),
+        }
+    }
+
     /// [`Self::expect`] in plain scalar code (the reference of tests and benchmarks).
     pub fn expect_scalar(
         &self,

@@ -484,15 +484,21 @@ fn an_exhausted_budget_answers_with_the_best_action_found_so_far() {
     }
 }
 
-#[test]
-fn the_vectorised_q_matches_the_scalar_code_on_a_learned_robot_model() {
+/// The robot config's model (`config/robotino.toml`: action map, velocity-relative action
+/// inputs, saturating linear means, heading-frame pose), learned in-process from 2 episodes.
+fn learned_robot_model(seed: u64) -> LearnedModel {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/robotino.toml");
     let config: pvi::learn::RunConfig =
         pvi::config::load(&path, &["episodes.count=2".into()]).unwrap();
-    let model = pvi::learn::learn(&config, 3, |_| {})
+    pvi::learn::learn(&config, seed, |_| {})
         .unwrap()
         .model
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn the_vectorised_q_matches_the_scalar_code_on_a_learned_robot_model() {
+    let model = learned_robot_model(3);
     let stages = model.policy.as_ref().unwrap().plan.stage_count();
     let mut ws = QWorkspace::new(&model.dynamics);
     let (mut g, mut h) = ([0.0; 3], [0.0; 3]);
@@ -517,6 +523,74 @@ fn the_vectorised_q_matches_the_scalar_code_on_a_learned_robot_model() {
             }
         }
     }
+}
+
+/// `Q` at one state through [`ActionValue::at_state`] (the state's share computed once, then
+/// many actions, states taking turns on one workspace): within 1e-9 of the scalar code (which
+/// recomputes everything), value and gradient, and to the bit what an evaluation from scratch
+/// and the value-only evaluation give.
+#[test]
+fn q_at_a_fixed_state_matches_the_scalar_code_on_a_learned_robot_model() {
+    let model = learned_robot_model(4);
+    let stages = model.policy.as_ref().unwrap().plan.stage_count();
+    let (mut ws, mut fresh, mut scalar) = (
+        QWorkspace::new(&model.dynamics),
+        QWorkspace::new(&model.dynamics),
+        QWorkspace::new(&model.dynamics),
+    );
+    let (mut g, mut h, mut f) = ([0.0; 3], [0.0; 3], [0.0; 3]);
+    let mut checked = 0;
+    for step in [0, stages / 2, stages - 1] {
+        let q = model.action_value(step).unwrap();
+        for i in 0..12 {
+            let t = i as f64 / 12.0;
+            let s = [
+                t,
+                0.02 - 0.03 * t,
+                0.3 * (t - 0.5),
+                0.5 * t - 0.1,
+                0.05 - 0.1 * t,
+                0.4 * (0.5 - t),
+            ];
+            // Another state on the same workspace first: its share must not leak into `s`'s.
+            let other = [s[1], s[0], -s[2], s[4], s[3], -s[5]];
+            q.eval(&other, &[100.0, 200.0, 300.0], &mut ws);
+            let mut at = q.at_state(&s, &mut ws);
+            for j in 0..15 {
+                let u = j as f64 / 15.0;
+                let a = [
+                    3000.0 * (2.0 * u - 1.0),
+                    2500.0 * (t - u),
+                    -1800.0 * (u * t - 0.3),
+                ];
+                let got = at.eval_with_gradient(&a, &mut h);
+                let value_only = at.eval(&a);
+                let want = q.eval_with_gradient_scalar(&s, &a, &mut scalar, &mut g);
+                let again = q.eval_with_gradient(&s, &a, &mut fresh, &mut f);
+                let w = format!("step {step}, state {i}, action {j}");
+                assert!(got.is_finite(), "{w}: Q {got}");
+                assert!(
+                    (got - want).abs() <= 1e-9 * want.abs().max(1e-6),
+                    "{w}: Q {got} vs scalar {want}"
+                );
+                let big = g.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
+                for c in 0..3 {
+                    assert!(
+                        (h[c] - g[c]).abs() <= 1e-9 * big,
+                        "{w}: dQ/da {h:?} vs scalar {g:?}"
+                    );
+                }
+                assert_eq!(
+                    (got.to_bits(), h.map(f64::to_bits)),
+                    (again.to_bits(), f.map(f64::to_bits)),
+                    "{w}: from the state's share vs from scratch"
+                );
+                assert_eq!(value_only.to_bits(), got.to_bits(), "{w}: value only");
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 3 * 12 * 15);
 }
 
 /// The query's climb from the better of two evaluated warm starts: no worse than either start

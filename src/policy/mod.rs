@@ -5,5 +5,5 @@
 pub mod q;
 pub mod search;
 
-pub use q::{ActionValue, QWorkspace};
+pub use q::{ActionValue, QWorkspace, StateValue};
 pub use search::{ActionBox, ActionSearch, SearchConfig};

@@ -1,5 +1,6 @@
 //! `Q(s,a) = E[R(s')] + γ E[V(s')]` with `s' ~ N(m(s,a), diag(σ²(s,a)))` from the dynamics GPs,
-//! and `∂Q/∂a` by the chain rule through `m(a)` and `σ²(a)`.
+//! and `∂Q/∂a` by the chain rule through `m(a)` and `σ²(a)`. A search evaluates `Q` at one
+//! state for many actions: [`ActionValue::at_state`] computes the state's share once.
 
 use crate::dynamics::{DynamicsModel, DynamicsWorkspace};
 use crate::reward::Reward;
@@ -61,18 +62,66 @@ impl QWorkspace {
     }
 }
 
-impl ActionValue<'_> {
+/// `Q(s, ·)` at one state `s`: [`ActionValue::at_state`] computes once what the evaluations
+/// at `s` share whatever the action (the dynamics' state part,
+/// [`DynamicsModel::prepare_state`]), and each evaluation only the action's part, to the same
+/// bits as [`ActionValue::eval`] and [`ActionValue::eval_with_gradient`].
+#[derive(Debug)]
+pub struct StateValue<'a, 'w> {
+    q: ActionValue<'a>,
+    s: &'w [f64],
+    ws: &'w mut QWorkspace,
+}
+
+impl StateValue<'_, '_> {
+    /// `Q(s, a)` (its value alone: the expectations' gradient passes are skipped).
+    pub fn eval(&mut self, a: &[f64]) -> f64 {
+        let (q, ws) = (&self.q, &mut *self.ws);
+        q.dynamics
+            .predict_prepared(self.s, a, &mut ws.dynamics, &mut ws.mean, &mut ws.var);
+        let mut v = q.reward.expect_value(&ws.mean, &ws.var);
+        if let Some(value) = q.value {
+            v += q.gamma * value.expect_value(&ws.mean, &ws.var);
+        }
+        v
+    }
+
+    /// `Q(s, a)`, with `∂Q/∂a` written into `grad` (length `action_dim`).
+    pub fn eval_with_gradient(&mut self, a: &[f64], grad: &mut [f64]) -> f64 {
+        let (q, ws) = (&self.q, &mut *self.ws);
+        q.dynamics.predict_with_action_gradient_prepared(
+            self.s,
+            a,
+            &mut ws.dynamics,
+            &mut ws.mean,
+            &mut ws.var,
+            &mut ws.d_mean,
+            &mut ws.d_var,
+        );
+        q.chain(
+            ws,
+            grad,
+            |r, m, v, dm, dv| r.expect(m, v, dm, dv),
+            |f, m, v, dm, dv| f.expect(m, v, dm, dv),
+        )
+    }
+
+    /// The workspace (the next state's prediction of the last evaluation).
+    pub fn workspace(&self) -> &QWorkspace {
+        self.ws
+    }
+}
+
+impl<'a> ActionValue<'a> {
+    /// `Q(s, ·)` at the state `s`, its state part computed now into `ws`.
+    pub fn at_state<'w>(&self, s: &'w [f64], ws: &'w mut QWorkspace) -> StateValue<'a, 'w> {
+        self.dynamics.prepare_state(s, &mut ws.dynamics);
+        StateValue { q: *self, s, ws }
+    }
+
     /// `Q(s, a)`.
     pub fn eval(&self, s: &[f64], a: &[f64], ws: &mut QWorkspace) -> f64 {
-        self.dynamics
-            .predict(s, a, &mut ws.dynamics, &mut ws.mean, &mut ws.var);
-        let mut q = self
-            .reward
-            .expect(&ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
-        if let Some(value) = self.value {
-            q += self.gamma * value.expect(&ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
-        }
-        q
+        self.at_state(s, ws).eval(a)
     }
 
     /// `Q(s, a)`, with `∂Q/∂a` written into `grad` (length `action_dim`).
@@ -83,21 +132,30 @@ impl ActionValue<'_> {
         ws: &mut QWorkspace,
         grad: &mut [f64],
     ) -> f64 {
+        self.at_state(s, ws).eval_with_gradient(a, grad)
+    }
+
+    /// `Q` from the next state's prediction in `ws` (`mean`, `var` and their action gradients)
+    /// through the reward's and the value's expectations (`reward`, `value`: with or without
+    /// the vectorised code), and `∂Q/∂a` into `grad` by the chain rule.
+    #[inline(always)]
+    fn chain(
+        &self,
+        ws: &mut QWorkspace,
+        grad: &mut [f64],
+        reward: impl FnOnce(&Reward, &[f64], &[f64], &mut [f64], &mut [f64]) -> f64,
+        value: impl FnOnce(&ValueFunction, &[f64], &[f64], &mut [f64], &mut [f64]) -> f64,
+    ) -> f64 {
         let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
-        self.dynamics.predict_with_action_gradient(
-            s,
-            a,
-            &mut ws.dynamics,
-            &mut ws.mean,
-            &mut ws.var,
-            &mut ws.d_mean,
-            &mut ws.d_var,
+        let mut q = reward(
+            self.reward,
+            &ws.mean,
+            &ws.var,
+            &mut ws.dq_dmean,
+            &mut ws.dq_dvar,
         );
-        let mut q = self
-            .reward
-            .expect(&ws.mean, &ws.var, &mut ws.dq_dmean, &mut ws.dq_dvar);
-        if let Some(value) = self.value {
-            q += self.gamma * value.expect(&ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
+        if let Some(f) = self.value {
+            q += self.gamma * value(f, &ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
             for j in 0..ds {
                 ws.dq_dmean[j] += self.gamma * ws.tmp_mean[j];
                 ws.dq_dvar[j] += self.gamma * ws.tmp_var[j];
@@ -124,7 +182,6 @@ impl ActionValue<'_> {
         ws: &mut QWorkspace,
         grad: &mut [f64],
     ) -> f64 {
-        let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
         self.dynamics.predict_with_action_gradient_scalar(
             s,
             a,
@@ -134,25 +191,11 @@ impl ActionValue<'_> {
             &mut ws.d_mean,
             &mut ws.d_var,
         );
-        let mut q = self
-            .reward
-            .expect_scalar(&ws.mean, &ws.var, &mut ws.dq_dmean, &mut ws.dq_dvar);
-        if let Some(value) = self.value {
-            q += self.gamma
-                * value.expect_scalar(&ws.mean, &ws.var, &mut ws.tmp_mean, &mut ws.tmp_var);
-            for j in 0..ds {
-                ws.dq_dmean[j] += self.gamma * ws.tmp_mean[j];
-                ws.dq_dvar[j] += self.gamma * ws.tmp_var[j];
-            }
-        }
-        for (c, g) in grad.iter_mut().enumerate().take(da) {
-            let mut acc = 0.0;
-            for j in 0..ds {
-                acc +=
-                    ws.dq_dmean[j] * ws.d_mean[j * da + c] + ws.dq_dvar[j] * ws.d_var[j * da + c];
-            }
-            *g = acc;
-        }
-        q
+        self.chain(
+            ws,
+            grad,
+            |r, m, v, dm, dv| r.expect_scalar(m, v, dm, dv),
+            |f, m, v, dm, dv| f.expect_scalar(m, v, dm, dv),
+        )
     }
 }

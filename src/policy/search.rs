@@ -299,13 +299,14 @@ impl ActionSearch {
             (f64::NEG_INFINITY, usize::MAX),
             (f64::NEG_INFINITY, usize::MAX),
         );
+        let mut at_s = q.at_state(s, &mut self.workspace);
         for (w, start) in starts.iter().take(count).enumerate() {
             for i in 0..da {
                 let u = ((start[i] - self.centre[i]) / self.half[i]).clamp(-1.0, 1.0);
                 self.candidates[w * da + i] = u;
                 self.a[i] = self.centre[i] + self.half[i] * u;
             }
-            let v = q.eval_with_gradient(s, &self.a, &mut self.workspace, &mut self.grad);
+            let v = at_s.eval_with_gradient(&self.a, &mut self.grad);
             let g = &mut self.start_grads[w * da..(w + 1) * da];
             for i in 0..da {
                 g[i] = -self.grad[i] * self.half[i];
@@ -384,6 +385,7 @@ impl ActionSearch {
         let mut evaluations = 0;
         let mut out_of_time = false;
         self.screened.clear();
+        let mut at_s = q.at_state(s, &mut self.workspace);
         for c in 0..count {
             if c > 0 && expired(deadline) {
                 out_of_time = true;
@@ -392,7 +394,7 @@ impl ActionSearch {
             for i in 0..da {
                 self.a[i] = self.centre[i] + self.half[i] * self.candidates[c * da + i];
             }
-            let v = q.eval(s, &self.a, &mut self.workspace);
+            let v = at_s.eval(&self.a);
             evaluations += 1;
             self.screened
                 .push((if v.is_finite() { v } else { f64::NEG_INFINITY }, c));
@@ -452,12 +454,13 @@ impl ActionSearch {
             ..
         } = self;
         let stop = || expired(deadline);
+        let mut at_s = q.at_state(s, workspace);
         // −Q and its gradient in the box's unit coordinates.
         let objective = |u: &[f64], g: &mut [f64]| {
             for i in 0..u.len() {
                 a[i] = centre[i] + half[i] * u[i];
             }
-            let v = q.eval_with_gradient(s, a, workspace, grad);
+            let v = at_s.eval_with_gradient(a, grad);
             for i in 0..u.len() {
                 g[i] = -grad[i] * half[i];
             }
