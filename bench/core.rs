@@ -3,9 +3,10 @@
 //! First on the learned robot model (`config/robotino.toml`, seed 0, learned in-process: 32
 //! transitions, 400 support points, 6-D state; or `--model FILE`, a run folder's model.json):
 //! `Q(s,a)` + gradient through the vectorised kernels and through the plain scalar code,
-//! alternating in blocks; the nearest-support lookup likewise; and the query as the policy
-//! server answers it (`Controller::act`) with the config's policy settings and with
-//! multi-start. Then a synthetic robot-sized model (30 transitions, 6 GP inputs, 250 support
+//! alternating in blocks; the search's evaluations at a prepared state (`Q` + gradient, `Q`
+//! alone, and the state's share itself); the nearest-support lookup, vectorised and scalar;
+//! and the query as the policy server answers it (`Controller::act`) with the config's policy
+//! settings and with multi-start. Then a synthetic robot-sized model (30 transitions, 6 GP inputs, 250 support
 //! points): `Q` + gradient, warm-started and multi-start action searches, one value-iteration
 //! sweep, and GP fits of 30 and 500 points.
 //!
@@ -188,6 +189,35 @@ fn learned_model_part(args: &Args, samples: usize) {
         scalar_h.value_at_quantile(0.5) as f64 / vec_h.value_at_quantile(0.5) as f64,
         scalar_h.value_at_quantile(0.9) as f64 / vec_h.value_at_quantile(0.9) as f64
     );
+    // The search's evaluations: the state's share computed once (`at_state`, its own row),
+    // then Q + gradient or Q alone per action; from scratch (as above) in the third block.
+    let (mut share_h, mut prepared_h, mut value_h, mut fresh_h) =
+        (histogram(), histogram(), histogram(), histogram());
+    for block in 0..(3 * samples).div_ceil(500) {
+        for i in block * 500..(block + 1) * 500 {
+            let (s, a) = (&states[(i / 8) % 1024], &actions[i % 1024]);
+            let t = Instant::now();
+            if block % 3 == 2 {
+                black_box(q.eval_with_gradient(s, a, &mut ws, &mut grad));
+                fresh_h.record(t.elapsed().as_nanos() as u64).ok();
+                continue;
+            }
+            let mut at = q.at_state(s, &mut ws);
+            share_h.record(t.elapsed().as_nanos() as u64).ok();
+            let t = Instant::now();
+            if block % 3 == 0 {
+                black_box(at.eval_with_gradient(a, &mut grad));
+                prepared_h.record(t.elapsed().as_nanos() as u64).ok();
+            } else {
+                black_box(at.eval(a));
+                value_h.record(t.elapsed().as_nanos() as u64).ok();
+            }
+        }
+    }
+    report("learned: state share of Q (at_state)", &share_h);
+    report("learned: Q + dQ/da, state prepared", &prepared_h);
+    report("learned: Q alone, state prepared", &value_h);
+    report("learned: Q + dQ/da, from scratch", &fresh_h);
     let basis = stages[0].basis();
     let (mut vec_h, mut scalar_h) = (histogram(), histogram());
     for block in 0..(2 * samples).div_ceil(500) {

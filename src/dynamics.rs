@@ -946,12 +946,18 @@ impl DynamicsModel {
     /// The GP input `[s_I; M a − s[rel]]` into the workspace, for the scalar code (which
     /// overwrites the prepared state's inputs, so the workspace is no longer prepared).
     fn fill_input(&self, s: &[f64], a: &[f64], ws: &mut DynamicsWorkspace) {
+        let k = self.fill_state_input(s, ws);
+        self.fill_action_input(s, a, &mut ws.x[k..]);
+        ws.is_prepared = false;
+    }
+
+    /// The state's GP inputs `s_I` into the workspace; returns how many there are.
+    fn fill_state_input(&self, s: &[f64], ws: &mut DynamicsWorkspace) -> usize {
         let k = self.state_inputs.len();
         for (o, d) in ws.x[..k].iter_mut().zip(&self.state_inputs) {
             *o = s[*d];
         }
-        self.fill_action_input(s, a, &mut ws.x[k..]);
-        ws.is_prepared = false;
+        k
     }
 
     /// The action's GP inputs `M a − s[rel]` into `x` (the inputs after the state's).
@@ -973,10 +979,7 @@ impl DynamicsModel {
     /// [`Self::predict_with_action_gradient_prepared`] then compute only the action's part,
     /// to the same bits as [`Self::predict`] (which prepares at every call).
     pub fn prepare_state(&self, s: &[f64], ws: &mut DynamicsWorkspace) {
-        let k = self.state_inputs.len();
-        for (o, d) in ws.x[..k].iter_mut().zip(&self.state_inputs) {
-            *o = s[*d];
-        }
+        let k = self.fill_state_input(s, ws);
         let n = self.len();
         for (group, g) in self.query.iter().enumerate() {
             kernels::lanes_partial_distances(

@@ -204,6 +204,30 @@ impl SeSum {
         (p, m, lambda)
     }
 
+    /// The vectorised kernel pass ([`kernels::se_kernel_pass`]) over the centres for the
+    /// Gaussian's mean `m` and precision factors `p` ([`Self::gaussian`]), with the average's
+    /// weights `v` (or none): the kernel values into `q`, and `[Σ β_i q_i, Σ v_i q_i, Σ q_i]`.
+    #[inline(always)]
+    fn kernel_pass(
+        &self,
+        m: &[f64; MAX_DIMS],
+        p: &[f64; MAX_DIMS],
+        v: &[f64],
+        q: &mut [f64],
+    ) -> [f64; 3] {
+        let k = self.dims.len();
+        let n = self.weights.len();
+        kernels::se_kernel_pass(
+            &self.columns,
+            n,
+            &m[..k],
+            &p[..k],
+            &self.padded_weights,
+            v,
+            q,
+        )
+    }
+
     /// `E[f(s)]` for `s ~ N(mean, diag(var))`; writes `∂E/∂mean` and `∂E/∂var` (length
     /// `state_dim`, zero on the dimensions the sum does not depend on). Vectorised
     /// ([`crate::kernels`]); [`Self::expect_scalar`] is the plain version.
@@ -214,15 +238,7 @@ impl SeSum {
         let scale = self.signal_var * lambda;
         let (mut first, mut second) = ([0.0; MAX_DIMS], [0.0; MAX_DIMS]);
         let done = with_buffer(kernels::padded_len(n), |q| {
-            let [tb, _, _] = kernels::se_kernel_pass(
-                &self.columns,
-                n,
-                &m[..k],
-                &p[..k],
-                &self.padded_weights,
-                &[],
-                q,
-            );
+            let [tb, _, _] = self.kernel_pass(&m, &p, &[], q);
             kernels::se_moment_pass(
                 &self.columns,
                 n,
@@ -251,20 +267,11 @@ impl SeSum {
     /// The value of [`Self::expect`] alone, the same to the bit, without the work of the
     /// gradients (the kernel pass only; the scalar code past the largest buffer, as there).
     pub fn expect_value(&self, mean: &[f64], var: &[f64]) -> f64 {
-        let k = self.dims.len();
         let n = self.weights.len();
         let (p, m, lambda) = self.gaussian(mean, var);
         let scale = self.signal_var * lambda;
         let done = with_buffer(kernels::padded_len(n), |q| {
-            let [tb, _, _] = kernels::se_kernel_pass(
-                &self.columns,
-                n,
-                &m[..k],
-                &p[..k],
-                &self.padded_weights,
-                &[],
-                q,
-            );
+            let [tb, _, _] = self.kernel_pass(&m, &p, &[], q);
             scale * tb
         });
         done.unwrap_or_else(|| {
@@ -355,15 +362,7 @@ impl SeSum {
         let scale = self.signal_var * lambda;
         let (mut first, mut second) = ([0.0; MAX_DIMS], [0.0; MAX_DIMS]);
         let done = with_buffer(kernels::padded_len(n), |q| {
-            let [tb, tv, tq] = kernels::se_kernel_pass(
-                &self.columns,
-                n,
-                &m[..k],
-                &p[..k],
-                &self.padded_weights,
-                average.weights,
-                q,
-            );
+            let [tb, tv, tq] = self.kernel_pass(&m, &p, average.weights, q);
             let sum = scale * tb;
             let total = lambda * tq + average.mass;
             let avg = lambda * tv / total;
@@ -404,21 +403,12 @@ impl SeSum {
         mean: &[f64],
         var: &[f64],
     ) -> f64 {
-        let k = self.dims.len();
         let n = self.weights.len();
         debug_assert!(average.weights.len() == n && average.mass > 0.0);
         let (p, m, lambda) = self.gaussian(mean, var);
         let scale = self.signal_var * lambda;
         let done = with_buffer(kernels::padded_len(n), |q| {
-            let [tb, tv, tq] = kernels::se_kernel_pass(
-                &self.columns,
-                n,
-                &m[..k],
-                &p[..k],
-                &self.padded_weights,
-                average.weights,
-                q,
-            );
+            let [tb, tv, tq] = self.kernel_pass(&m, &p, average.weights, q);
             scale * tb + lambda * tv / (lambda * tq + average.mass)
         });
         done.unwrap_or_else(|| {

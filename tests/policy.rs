@@ -496,6 +496,22 @@ fn learned_robot_model(seed: u64) -> LearnedModel {
         .unwrap()
 }
 
+/// `Q` within 1e-9 of the scalar code's (relative, floor 1e-6), and each `∂Q/∂a_c` within 1e-9
+/// of the scalar gradient's largest entry.
+fn assert_close_to_scalar(what: &str, (got, h): (f64, &[f64]), (want, g): (f64, &[f64])) {
+    assert!(
+        (got - want).abs() <= 1e-9 * want.abs().max(1e-6),
+        "{what}: Q {got} vs scalar {want}"
+    );
+    let big = g.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
+    for (c, (x, y)) in h.iter().zip(g).enumerate() {
+        assert!(
+            (x - y).abs() <= 1e-9 * big,
+            "{what}: dQ/da{c} {h:?} vs scalar {g:?}"
+        );
+    }
+}
+
 #[test]
 fn the_vectorised_q_matches_the_scalar_code_on_a_learned_robot_model() {
     let model = learned_robot_model(3);
@@ -510,17 +526,7 @@ fn the_vectorised_q_matches_the_scalar_code_on_a_learned_robot_model() {
             let a = [3000.0 * (t - 0.5), 1500.0 * t, -800.0];
             let want = q.eval_with_gradient_scalar(&s, &a, &mut ws, &mut g);
             let got = q.eval_with_gradient(&s, &a, &mut ws, &mut h);
-            assert!(
-                (got - want).abs() <= 1e-9 * want.abs().max(1e-6),
-                "step {step}: Q {got} vs {want}"
-            );
-            let big = g.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
-            for c in 0..3 {
-                assert!(
-                    (h[c] - g[c]).abs() <= 1e-9 * big,
-                    "step {step}: dQ/da {h:?} vs {g:?}"
-                );
-            }
+            assert_close_to_scalar(&format!("step {step}"), (got, &h), (want, &g));
         }
     }
 }
@@ -569,17 +575,7 @@ fn q_at_a_fixed_state_matches_the_scalar_code_on_a_learned_robot_model() {
                 let again = q.eval_with_gradient(&s, &a, &mut fresh, &mut f);
                 let w = format!("step {step}, state {i}, action {j}");
                 assert!(got.is_finite(), "{w}: Q {got}");
-                assert!(
-                    (got - want).abs() <= 1e-9 * want.abs().max(1e-6),
-                    "{w}: Q {got} vs scalar {want}"
-                );
-                let big = g.iter().fold(1e-300f64, |m, x| m.max(x.abs()));
-                for c in 0..3 {
-                    assert!(
-                        (h[c] - g[c]).abs() <= 1e-9 * big,
-                        "{w}: dQ/da {h:?} vs scalar {g:?}"
-                    );
-                }
+                assert_close_to_scalar(&w, (got, &h), (want, &g));
                 assert_eq!(
                     (got.to_bits(), h.map(f64::to_bits)),
                     (again.to_bits(), f.map(f64::to_bits)),

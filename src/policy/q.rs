@@ -88,19 +88,14 @@ impl StateValue<'_, '_> {
 
     /// `Q(s, a)`, with `∂Q/∂a` written into `grad` (length `action_dim`).
     pub fn eval_with_gradient(&mut self, a: &[f64], grad: &mut [f64]) -> f64 {
-        let (q, ws) = (&self.q, &mut *self.ws);
-        q.dynamics.predict_with_action_gradient_prepared(
-            self.s,
-            a,
-            &mut ws.dynamics,
-            &mut ws.mean,
-            &mut ws.var,
-            &mut ws.d_mean,
-            &mut ws.d_var,
-        );
+        let (q, s) = (&self.q, self.s);
         q.chain(
-            ws,
+            self.ws,
             grad,
+            |dws, m, v, dm, dv| {
+                q.dynamics
+                    .predict_with_action_gradient_prepared(s, a, dws, m, v, dm, dv)
+            },
             |r, m, v, dm, dv| r.expect(m, v, dm, dv),
             |f, m, v, dm, dv| f.expect(m, v, dm, dv),
         )
@@ -135,18 +130,26 @@ impl<'a> ActionValue<'a> {
         self.at_state(s, ws).eval_with_gradient(a, grad)
     }
 
-    /// `Q` from the next state's prediction in `ws` (`mean`, `var` and their action gradients)
-    /// through the reward's and the value's expectations (`reward`, `value`: with or without
-    /// the vectorised code), and `∂Q/∂a` into `grad` by the chain rule.
+    /// `Q` and `∂Q/∂a` (into `grad`, by the chain rule): `predict` writes the next state's
+    /// mean, variance and their action gradients into `ws`, then the reward's and the value's
+    /// expectations (`reward`, `value`) take them; each with or without the vectorised code.
     #[inline(always)]
     fn chain(
         &self,
         ws: &mut QWorkspace,
         grad: &mut [f64],
+        predict: impl FnOnce(&mut DynamicsWorkspace, &mut [f64], &mut [f64], &mut [f64], &mut [f64]),
         reward: impl FnOnce(&Reward, &[f64], &[f64], &mut [f64], &mut [f64]) -> f64,
         value: impl FnOnce(&ValueFunction, &[f64], &[f64], &mut [f64], &mut [f64]) -> f64,
     ) -> f64 {
         let (ds, da) = (self.dynamics.state_dim(), self.dynamics.action_dim());
+        predict(
+            &mut ws.dynamics,
+            &mut ws.mean,
+            &mut ws.var,
+            &mut ws.d_mean,
+            &mut ws.d_var,
+        );
         let mut q = reward(
             self.reward,
             &ws.mean,
@@ -182,18 +185,13 @@ impl<'a> ActionValue<'a> {
         ws: &mut QWorkspace,
         grad: &mut [f64],
     ) -> f64 {
-        self.dynamics.predict_with_action_gradient_scalar(
-            s,
-            a,
-            &mut ws.dynamics,
-            &mut ws.mean,
-            &mut ws.var,
-            &mut ws.d_mean,
-            &mut ws.d_var,
-        );
         self.chain(
             ws,
             grad,
+            |dws, m, v, dm, dv| {
+                self.dynamics
+                    .predict_with_action_gradient_scalar(s, a, dws, m, v, dm, dv)
+            },
             |r, m, v, dm, dv| r.expect_scalar(m, v, dm, dv),
             |f, m, v, dm, dv| f.expect_scalar(m, v, dm, dv),
         )
