@@ -1555,6 +1555,11 @@ mod tests {
                 model.predict(&s, act, &mut fresh, &mut fm, &mut fv);
                 assert_eq!((&*gm, &*gv), (&fm, &fv), "{w}: prepared vs from scratch");
             }
+            // Prepared for another state: prepared again for this one.
+            let other: Vec<f64> = s.iter().map(|x| 0.5 - x).collect();
+            model.prepare_state(&other, &mut ws);
+            model.predict_prepared(&s, &a, &mut ws, gm, gv);
+            assert_eq!((&*gm, &*gv), (&fm, &fv), "{w}: prepared for another state");
             model.predict(&s, &a, &mut ws, gm, gv);
             model.predict_scalar(&s, &a, &mut ws, m, v);
             close(&format!("{w} mean (no gradient)"), gm, m, mean_scale);
