@@ -4,11 +4,12 @@
 //! service as its sink; between episodes it waits for the learner's model, and a restarted
 //! plant carries its run on from its log.
 
+use super::lifecycle::{drive, Flow, StackTask};
 use super::{read_json, write_json, PeerPolicy, StackError};
 use crate::data::log::TransitionLog;
 use crate::ipc::{
-    cleanup_stale_nodes, EpisodeEvent, IpcNode, PolicyClientPort, ReplyStatus, TelemetryPublisher,
-    TelemetryTick, TickSource, TransitionMsg, TransitionPublisher,
+    cleanup_stale_nodes, EpisodeEvent, IpcNode, ModelSubscriber, PolicyClientPort, ReplyStatus,
+    TelemetryPublisher, TelemetryTick, TickSource, TransitionMsg, TransitionPublisher,
 };
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::episode::{
@@ -383,6 +384,7 @@ fn connect_policy(
 
 /// Runs every episode of `config` on `plant`, publishing transitions; writes
 /// `plant-roundtrip.hgrm`, `plant-roundtrip.hlog` and `plant-summary.json` into `run_dir`.
+/// ([`PlantTask`] driven by [`drive`], on services opened here: the task borrows them.)
 pub fn run_plant(
     config: &RunConfig,
     plant: &mut dyn Plant,
@@ -400,111 +402,212 @@ pub fn run_plant(
     let mut telemetry =
         TelemetryPublisher::new(ipc, "plant-telemetry", config.record.buffer_ticks)?;
     let models = node.model_subscriber()?;
-    let task = config.task();
-    let (ds, da) = (task.state_dim(), task.action_dim());
-    // The run's one control rate (resolved at load; an unresolved config's stack key, else the
-    // plant's own tick).
-    let period = Duration::from_secs_f64(
-        1.0 / config
-            .plant
-            .control_hz
-            .or(config.stack.control_hz)
-            .unwrap_or(1.0 / plant.spec().tick_seconds),
-    );
-    let mut safe = vec![0.0; da];
-    plant.safe_action(&mut safe);
-    let mut policy = PolicyDecisions {
+    let ports = PlantPorts {
         node: &node,
-        client,
-        deadline: Duration::from_secs_f64(config.stack.action_deadline_ms / 1000.0),
-        safe,
-        model_version: 0,
-        roundtrip: LatencyRecorder::new(),
-        compute: LatencyRecorder::new(),
-        queries: 0,
-        answered: 0,
-        last_query: None,
-        peer_timeout_s: config.stack.peer_timeout_s,
-        stop,
-        report_every: Duration::from_secs_f64(config.stack.report_every_s),
-        last_report: Instant::now(),
-    };
-    let mut report = PlantReport {
-        episodes: Vec::new(),
-        queries: 0,
-        deadline_misses: 0,
-        answered: 0,
-        roundtrip: LatencySummary::default(),
-        compute: LatencySummary::default(),
-        cut_episodes: Vec::new(),
-        roundtrip_histogram: Vec::new(),
-        compute_histogram: Vec::new(),
-        overruns: 0,
-        completed: false,
-        transitions_published: 0,
-        resumed: 0,
-        telemetry_ticks: 0,
-        telemetry_dropped: 0,
-        tick_lateness: LatencySummary::default(),
-    };
-    let log_path = run_dir.join(RunFile::PlantLog.name());
-    let (first_episode, published) = if log_path.exists() {
-        resume(run_dir, ds, da, &mut report, &mut policy, &transitions)?
-    } else {
-        (0, 0)
-    };
-    let mut sink = Published {
-        log: TransitionLog::create_or_append(&log_path, ds, da)?,
-        publisher: &transitions,
+        transitions: &transitions,
         telemetry: &telemetry,
-        ticks: 0,
-        lateness: LatencyRecorder::new(),
-        published,
-        decision_seconds: period.as_secs_f64() * task.decision_every as f64,
+        models: &models,
     };
-    let pacing = Pacing {
-        period: Some(period),
-        label: "plant",
-    };
-    let mut stopped = false;
+    let task = PlantTask::start(config, plant, run_dir, ports, client, stop)?;
+    let end = drive(task, stop)?;
+    // The last ticks go out before the reports are written (and the process ends).
+    telemetry.finish()?;
+    end.write(run_dir)
+}
 
-    for episode in first_episode..config.episodes.count {
+/// The services the plant's task works on, opened by [`run_plant`].
+#[derive(Clone, Copy)]
+struct PlantPorts<'a> {
+    node: &'a IpcNode,
+    transitions: &'a TransitionPublisher,
+    telemetry: &'a TelemetryPublisher,
+    models: &'a ModelSubscriber,
+}
+
+/// The plant process as a [`StackTask`]: [`PlantTask::start`] resumes from the run folder's
+/// log, each step runs one episode (after waiting for the model that drives it), and
+/// stopping settles the report.
+struct PlantTask<'a> {
+    config: &'a RunConfig,
+    plant: &'a mut dyn Plant,
+    run_dir: &'a Path,
+    models: &'a ModelSubscriber,
+    stop: &'a AtomicBool,
+    task: crate::learn::Task,
+    policy: PolicyDecisions<'a>,
+    sink: Published<'a>,
+    pacing: Pacing,
+    report: PlantReport,
+    /// The next episode to run (from 0).
+    next_episode: usize,
+    /// The run was stopped before its end.
+    stopped: bool,
+}
+
+/// What the plant's task leaves when it stops: the report and the latency histograms, written
+/// by [`PlantEnd::write`] once the telemetry is flushed.
+struct PlantEnd {
+    report: PlantReport,
+    roundtrip: LatencyRecorder,
+    compute: LatencyRecorder,
+}
+
+impl<'a> PlantTask<'a> {
+    /// Configures the task: the policy client as its source of decisions, the transition log
+    /// and services as its sink, and (a restart) the report and log of the earlier incarnation.
+    fn start(
+        config: &'a RunConfig,
+        plant: &'a mut dyn Plant,
+        run_dir: &'a Path,
+        ports: PlantPorts<'a>,
+        client: PolicyClientPort,
+        stop: &'a AtomicBool,
+    ) -> Result<Self, StackError> {
+        let node = ports.node;
+        let transitions = ports.transitions;
+        let telemetry = ports.telemetry;
+        let task = config.task();
+        let (ds, da) = (task.state_dim(), task.action_dim());
+        // The run's one control rate (resolved at load; an unresolved config's stack key, else the
+        // plant's own tick).
+        let period = Duration::from_secs_f64(
+            1.0 / config
+                .plant
+                .control_hz
+                .or(config.stack.control_hz)
+                .unwrap_or(1.0 / plant.spec().tick_seconds),
+        );
+        let mut safe = vec![0.0; da];
+        plant.safe_action(&mut safe);
+        let mut policy = PolicyDecisions {
+            node,
+            client,
+            deadline: Duration::from_secs_f64(config.stack.action_deadline_ms / 1000.0),
+            safe,
+            model_version: 0,
+            roundtrip: LatencyRecorder::new(),
+            compute: LatencyRecorder::new(),
+            queries: 0,
+            answered: 0,
+            last_query: None,
+            peer_timeout_s: config.stack.peer_timeout_s,
+            stop,
+            report_every: Duration::from_secs_f64(config.stack.report_every_s),
+            last_report: Instant::now(),
+        };
+        let mut report = PlantReport {
+            episodes: Vec::new(),
+            queries: 0,
+            deadline_misses: 0,
+            answered: 0,
+            roundtrip: LatencySummary::default(),
+            compute: LatencySummary::default(),
+            cut_episodes: Vec::new(),
+            roundtrip_histogram: Vec::new(),
+            compute_histogram: Vec::new(),
+            overruns: 0,
+            completed: false,
+            transitions_published: 0,
+            resumed: 0,
+            telemetry_ticks: 0,
+            telemetry_dropped: 0,
+            tick_lateness: LatencySummary::default(),
+        };
+        let log_path = run_dir.join(RunFile::PlantLog.name());
+        let (first_episode, published) = if log_path.exists() {
+            resume(run_dir, ds, da, &mut report, &mut policy, transitions)?
+        } else {
+            (0, 0)
+        };
+        let sink = Published {
+            log: TransitionLog::create_or_append(&log_path, ds, da)?,
+            publisher: transitions,
+            telemetry,
+            ticks: 0,
+            lateness: LatencyRecorder::new(),
+            published,
+            decision_seconds: period.as_secs_f64() * task.decision_every as f64,
+        };
+        let pacing = Pacing {
+            period: Some(period),
+            label: "plant",
+        };
+        Ok(Self {
+            config,
+            plant,
+            run_dir,
+            models: ports.models,
+            stop,
+            task,
+            policy,
+            sink,
+            pacing,
+            report,
+            next_episode: first_episode,
+            stopped: false,
+        })
+    }
+
+    fn summary_path(&self) -> std::path::PathBuf {
+        self.run_dir.join(RunFile::PlantSummary.name())
+    }
+}
+
+impl<'a> StackTask for PlantTask<'a> {
+    type Report = PlantEnd;
+
+    /// Runs the next episode; done after the last one, or when the run was stopped.
+    fn step(&mut self) -> Result<Flow, StackError> {
+        let config = self.config;
+        let episode = self.next_episode;
+        if episode >= config.episodes.count {
+            return Ok(Flow::Done);
+        }
+        self.next_episode += 1;
         if episode >= config.episodes.random {
             let wanted = (episode - config.episodes.random + 1) as u64;
-            policy.model_version =
-                wait_for_model(&models, wanted, config.stack.peer_timeout_s, stop)?;
+            self.policy.model_version =
+                wait_for_model(self.models, wanted, config.stack.peer_timeout_s, self.stop)?;
         }
         let e = episode as u32;
-        let outcome = episode::run(plant, &task, &mut policy, &mut sink, e, pacing, stop)?;
-        report.overruns += outcome.overruns;
-        let row = outcome.record(e, sink.published);
+        let outcome = episode::run(
+            &mut *self.plant,
+            &self.task,
+            &mut self.policy,
+            &mut self.sink,
+            e,
+            self.pacing,
+            self.stop,
+        )?;
+        self.report.overruns += outcome.overruns;
+        let row = outcome.record(e, self.sink.published);
         match &outcome.end {
             EpisodeEnd::Stopped => {
-                stopped = true;
-                break;
+                self.stopped = true;
+                return Ok(Flow::Done);
             }
             EpisodeEnd::Cut(reason) => {
                 // The robot stopped on its own watchdog (the bridge retried within it, and
                 // sent zero velocity where it could): end the episode where it got, and wait.
-                report.deadline_misses += outcome.deadline_misses;
-                announce_cut("plant", e, outcome.steps, task.decisions, reason);
-                sink.end_episode(
+                self.report.deadline_misses += outcome.deadline_misses;
+                announce_cut("plant", e, outcome.steps, self.task.decisions, reason);
+                self.sink.end_episode(
                     e,
                     outcome.steps,
                     outcome.deadline_misses,
                     outcome.episode_return,
                 )?;
-                report.cut_episodes.push(episode + 1);
-                report.episodes.push(row);
-                settle(&mut report, &policy, &sink);
-                write_json(&run_dir.join(RunFile::PlantSummary.name()), &report)?;
-                if !await_robot(plant, stop, "plant")? {
-                    stopped = true;
-                    break;
+                self.report.cut_episodes.push(episode + 1);
+                self.report.episodes.push(row);
+                settle(&mut self.report, &self.policy, &self.sink);
+                write_json(&self.summary_path(), &self.report)?;
+                if !await_robot(&mut *self.plant, self.stop, "plant")? {
+                    self.stopped = true;
+                    return Ok(Flow::Done);
                 }
             }
             EpisodeEnd::Completed => {
-                report.deadline_misses += outcome.deadline_misses;
+                self.report.deadline_misses += outcome.deadline_misses;
                 println!(
                     "plant: episode {} done: return {:.3}, final error {}, deadline misses {}",
                     row.episode,
@@ -513,13 +616,13 @@ pub fn run_plant(
                         .map_or("-".into(), |e| format!("{e:.4} m")),
                     row.deadline_misses
                 );
-                report.episodes.push(row);
-                settle(&mut report, &policy, &sink);
+                self.report.episodes.push(row);
+                settle(&mut self.report, &self.policy, &self.sink);
                 // Kept current, so a restarted plant carries the earlier episodes on; written
                 // before the log's episode end, so a crash between the two loses neither (see
                 // the resume).
-                write_json(&run_dir.join(RunFile::PlantSummary.name()), &report)?;
-                sink.end_episode(
+                write_json(&self.summary_path(), &self.report)?;
+                self.sink.end_episode(
                     e,
                     outcome.steps,
                     outcome.deadline_misses,
@@ -527,34 +630,50 @@ pub fn run_plant(
                 )?;
             }
         }
+        Ok(Flow::Continue)
     }
-    report.completed = !stopped;
-    settle(&mut report, &policy, &sink);
-    drop(sink);
-    // The last ticks go out before the reports are written (and the process ends).
-    telemetry.finish()?;
-    println!("plant: round trip over the run: {}", report.roundtrip);
-    println!(
-        "plant: tick lateness over the run: {}",
-        report.tick_lateness
-    );
-    let hgrm = run_dir.join(RunFile::PlantRoundtripHgrm.name());
-    policy
-        .roundtrip
-        .write_hgrm(&hgrm)
-        .map_err(|e| StackError::io(&hgrm, e))?;
-    let hgrm = run_dir.join(RunFile::PlantComputeHgrm.name());
-    policy
-        .compute
-        .write_hgrm(&hgrm)
-        .map_err(|e| StackError::io(&hgrm, e))?;
-    let hlog = run_dir.join(RunFile::PlantRoundtripHlog.name());
-    policy
-        .roundtrip
-        .write_interval_log(&hlog, "plant-roundtrip")
-        .map_err(|e| StackError::io(&hlog, e))?;
-    write_json(&run_dir.join(RunFile::PlantSummary.name()), &report)?;
-    Ok(report)
+
+    /// Settles the report (completed: every episode ran); the files are written by
+    /// [`PlantEnd::write`] after the telemetry is flushed.
+    fn stop(mut self) -> Result<PlantEnd, StackError> {
+        self.report.completed = !self.stopped && self.next_episode >= self.config.episodes.count;
+        settle(&mut self.report, &self.policy, &self.sink);
+        Ok(PlantEnd {
+            report: self.report,
+            roundtrip: self.policy.roundtrip,
+            compute: self.policy.compute,
+        })
+    }
+}
+
+impl PlantEnd {
+    /// Writes the round-trip and compute histograms and `plant-summary.json` into `run_dir`.
+    fn write(self, run_dir: &Path) -> Result<PlantReport, StackError> {
+        let Self {
+            report,
+            mut roundtrip,
+            compute,
+        } = self;
+        println!("plant: round trip over the run: {}", report.roundtrip);
+        println!(
+            "plant: tick lateness over the run: {}",
+            report.tick_lateness
+        );
+        let hgrm = run_dir.join(RunFile::PlantRoundtripHgrm.name());
+        roundtrip
+            .write_hgrm(&hgrm)
+            .map_err(|e| StackError::io(&hgrm, e))?;
+        let hgrm = run_dir.join(RunFile::PlantComputeHgrm.name());
+        compute
+            .write_hgrm(&hgrm)
+            .map_err(|e| StackError::io(&hgrm, e))?;
+        let hlog = run_dir.join(RunFile::PlantRoundtripHlog.name());
+        roundtrip
+            .write_interval_log(&hlog, "plant-roundtrip")
+            .map_err(|e| StackError::io(&hlog, e))?;
+        write_json(&run_dir.join(RunFile::PlantSummary.name()), &report)?;
+        Ok(report)
+    }
 }
 
 /// A restarted plant resumes after the last episode of its log: the earlier report and
