@@ -12,6 +12,7 @@ use crate::gp::fit::RelativeBounds;
 use crate::gp::{fit, greedy_variance_subset, FitOptions, Gp, GpError, GpWorkspace};
 use crate::kernels;
 use crate::plant::robotino::wrap_angle;
+use glam::{DMat2, DVec2};
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -1268,6 +1269,11 @@ fn pull_back(map: &[f64], g: &mut [f64]) {
     g.copy_from_slice(&out[..da]);
 }
 
+/// The rotation from the frame of a heading θ (given as `(sin θ, cos θ)`) to the world frame.
+fn heading_to_world((sin, cos): (f64, f64)) -> DMat2 {
+    DMat2::from_cols(DVec2::new(cos, sin), DVec2::new(-sin, cos))
+}
+
 /// Rotates a heading-frame prediction of the position change to the world frame (`sin θ`,
 /// `cos θ` of the heading at `s`); the variance keeps the diagonal of the rotated covariance.
 fn rotate_to_world(
@@ -1277,9 +1283,13 @@ fn rotate_to_world(
     mean: &mut [f64],
     var: &mut [f64],
 ) {
+    // Written out, not as `s + R·d` with glam: this order of the additions is the one the
+    // results in bench/RESULTS.md were measured with, and the ramp variant of the robot task is
+    // sensitive to its last bit (issue 10 note: ramp left 9/10 → 6/10 under the other order).
     let (dx, dy) = (mean[px] - s[px], mean[py] - s[py]);
     mean[px] = s[px] + cos * dx - sin * dy;
     mean[py] = s[py] + sin * dx + cos * dy;
+    // The variances of a diagonal covariance, rotated (its off-diagonal term is dropped).
     let (vx, vy) = (var[px], var[py]);
     var[px] = cos * cos * vx + sin * sin * vy;
     var[py] = sin * sin * vx + cos * cos * vy;
@@ -1293,12 +1303,12 @@ pub fn local_delta(planar_pose: Option<[usize; 3]>, s: &[f64], next: &[f64], j: 
     match planar_pose {
         Some([_, _, pt]) if j == pt => wrap_angle(next[j] - s[j]),
         Some([px, py, pt]) if j == px || j == py => {
-            let (sin, cos) = s[pt].sin_cos();
-            let (dx, dy) = (next[px] - s[px], next[py] - s[py]);
+            let world = DVec2::new(next[px] - s[px], next[py] - s[py]);
+            let local = heading_to_world(s[pt].sin_cos()).transpose() * world;
             if j == px {
-                cos * dx + sin * dy
+                local.x
             } else {
-                -sin * dx + cos * dy
+                local.y
             }
         }
         _ => next[j] - s[j],
