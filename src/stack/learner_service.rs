@@ -2,13 +2,13 @@
 //! dynamics, picks support points, runs value iteration, writes the model to disk and
 //! publishes it (the policy server and the plant pick it up; a late subscriber gets the latest).
 
-use super::lifecycle::{drive, Flow, StackTask};
+use super::lifecycle::{drive, open_process_node, Flow, StackTask};
 use super::{read_json, write_json, StackError};
 use crate::data::log::{read_log_with_dims, LogReadReport, TransitionLog};
 use crate::data::transitions::Transitions;
 use crate::ipc::{
-    cleanup_stale_nodes, EpisodeKind, IpcNode, ModelHeader, ModelPublisher, PeerEvent, PeerWatch,
-    TransitionMsg, TransitionSubscriber,
+    EpisodeKind, IpcNode, ModelHeader, ModelPublisher, PeerEvent, PeerWatch, TransitionMsg,
+    TransitionSubscriber,
 };
 use crate::learn::{LearnStats, Learner, RunConfig, Task};
 use crate::model::LearnedModel;
@@ -146,8 +146,7 @@ impl<'a> LearnerService<'a> {
         run_dir: &'a RunDir,
     ) -> Result<Self, StackError> {
         let ipc = &config.stack.ipc;
-        cleanup_stale_nodes(ipc)?;
-        let node = IpcNode::new(ipc, "learner")?;
+        let node = open_process_node(ipc, "learner")?;
         let subscriber = node.transition_subscriber()?;
         let publisher = ModelPublisher::new(ipc, "learner-model")?;
         let task = config.task();

@@ -46,6 +46,19 @@ pub trait StackTask {
     fn stop(self) -> Result<Self::Report, StackError>;
 }
 
+/// The node of the stack process `name` ("plant", "learner", "policy"), opened after the
+/// resources of dead nodes (a crashed earlier incarnation's) are removed; says how many were.
+pub fn open_process_node(
+    ipc: &crate::ipc::IpcConfig,
+    name: &str,
+) -> Result<crate::ipc::IpcNode, StackError> {
+    let removed = crate::ipc::cleanup_stale_nodes(ipc)?;
+    if removed > 0 {
+        eprintln!("{name}: removed the resources of {removed} dead iceoryx2 node(s)");
+    }
+    Ok(crate::ipc::IpcNode::new(ipc, name)?)
+}
+
 /// Steps `task` until it is done or `stop` is set, then stops it. A step error the task does
 /// not recover from is returned after the task was stopped (its reports written); an error
 /// while stopping is returned when no step error came first.

@@ -4,12 +4,12 @@
 //! service as its sink; between episodes it waits for the learner's model, and a restarted
 //! plant carries its run on from its log.
 
-use super::lifecycle::{drive, Flow, StackTask};
+use super::lifecycle::{drive, open_process_node, Flow, StackTask};
 use super::{read_json, write_json, PeerPolicy, StackError};
 use crate::data::log::TransitionLog;
 use crate::ipc::{
-    cleanup_stale_nodes, EpisodeEvent, IpcNode, ModelSubscriber, PolicyClientPort, ReplyStatus,
-    TelemetryPublisher, TelemetryTick, TickSource, TransitionMsg, TransitionPublisher,
+    EpisodeEvent, IpcNode, ModelSubscriber, PolicyClientPort, ReplyStatus, TelemetryPublisher,
+    TelemetryTick, TickSource, TransitionMsg, TransitionPublisher,
 };
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::episode::{
@@ -392,11 +392,7 @@ pub fn run_plant(
     stop: &AtomicBool,
 ) -> Result<PlantReport, StackError> {
     let ipc = &config.stack.ipc;
-    let removed = cleanup_stale_nodes(ipc)?;
-    if removed > 0 {
-        eprintln!("plant: removed the resources of {removed} dead iceoryx2 node(s)");
-    }
-    let node = IpcNode::new(ipc, "plant")?;
+    let node = open_process_node(ipc, "plant")?;
     let client = connect_policy(&node, config, stop)?;
     let transitions = node.transition_publisher()?;
     let mut telemetry =

@@ -2,12 +2,12 @@
 //! model exists, then warm-started gradient ascent on `Q`), swaps in each new model between
 //! queries, and records the compute time of every query in an HDR histogram.
 
-use super::lifecycle::{drive, Flow, StackTask};
+use super::lifecycle::{drive, open_process_node, Flow, StackTask};
 use super::StackError;
 use crate::controller::{ActionSource, Controller, MAX_WARM_UP_US};
 use crate::ipc::{
-    cleanup_stale_nodes, ActionQuery, ActionReply, IpcNode, ModelSubscriber, PeerEvent, PeerWatch,
-    PolicyServerPort, ReplyStatus,
+    ActionQuery, ActionReply, IpcNode, ModelSubscriber, PeerEvent, PeerWatch, PolicyServerPort,
+    ReplyStatus,
 };
 use crate::latency::{LatencyRecorder, LatencySummary};
 use crate::learn::{RunConfig, Task};
@@ -291,11 +291,7 @@ impl<'a> PolicyServer<'a> {
         run_dir: &'a RunDir,
     ) -> Result<Self, StackError> {
         let ipc = &config.stack.ipc;
-        let removed = cleanup_stale_nodes(ipc)?;
-        if removed > 0 {
-            eprintln!("policy: removed the resources of {removed} dead iceoryx2 node(s)");
-        }
-        let node = IpcNode::new(ipc, "policy")?;
+        let node = open_process_node(ipc, "policy")?;
         let port = node.policy_server()?;
         let models = node.model_subscriber()?;
         let task = config.task();
