@@ -243,17 +243,20 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
     rest.validate()
         .map_err(|m| field_error("plant.robotino_rest", m))?;
     // One control rate (each older key is range-checked above), within what the plant that
-    // runs at it can do.
+    // runs at it can do; the key itself first, so that a NaN is named as such rather than as a
+    // disagreement with an older key.
+    let rate_range = (
+        Excluded(0.0),
+        Included(match (c.task.kind, c.plant.backend) {
+            (TaskKind::MountainCar, _) => 1e5,
+            (TaskKind::Robotino, PlantBackend::Sim) => 1e4,
+            (TaskKind::Robotino, PlantBackend::RobotinoRest) => 1e3,
+        }),
+    );
     if let Some(hz) = c.plant.control_hz {
-        check_range(CONTROL_RATE_KEY, hz, (Excluded(0.0), Included(1e5)))?;
+        check_range(CONTROL_RATE_KEY, hz, rate_range)?;
     }
-    let hz = control_rate(c)?;
-    let most_hz = match (c.task.kind, c.plant.backend) {
-        (TaskKind::MountainCar, _) => 1e5,
-        (TaskKind::Robotino, PlantBackend::Sim) => 1e4,
-        (TaskKind::Robotino, PlantBackend::RobotinoRest) => 1e3,
-    };
-    check_range(CONTROL_RATE_KEY, hz, (Excluded(0.0), Included(most_hz)))?;
+    check_range(CONTROL_RATE_KEY, control_rate(c)?, rate_range)?;
 
     // [learner]: the numbers its own check leaves out.
     let l = &c.learner;

@@ -153,33 +153,6 @@ enum RefusedModel {
     Unfit(#[from] SearchError),
 }
 
-fn install_model(
-    controller: &mut Controller,
-    model: Result<LearnedModel, ModelError>,
-    claimed: u64,
-    source: &str,
-    version: &mut u64,
-    report: &mut PolicyReport,
-) {
-    let result = model.map_err(RefusedModel::from).and_then(|model| {
-        if model.policy.is_none() {
-            return Err(RefusedModel::NoPolicy);
-        }
-        Ok(controller.set_model(model)?)
-    });
-    match result {
-        Ok(()) => {
-            *version = claimed;
-            report.models_installed += 1;
-            println!("policy: installed model version {claimed} from {source}");
-        }
-        Err(e) => {
-            report.models_refused += 1;
-            eprintln!("policy: refused model version {claimed} from {source}: {e}");
-        }
-    }
-}
-
 /// What the policy server reports when it stops (`policy-summary.json`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PolicyReport {
@@ -367,14 +340,23 @@ impl<'a> PolicyServer<'a> {
 
     /// Installs `model` (claimed version `claimed`, from `source`) or says why not.
     fn install(&mut self, model: Result<LearnedModel, ModelError>, claimed: u64, source: &str) {
-        install_model(
-            &mut self.controller,
-            model,
-            claimed,
-            source,
-            &mut self.version,
-            &mut self.report,
-        );
+        let result = model.map_err(RefusedModel::from).and_then(|model| {
+            if model.policy.is_none() {
+                return Err(RefusedModel::NoPolicy);
+            }
+            Ok(self.controller.set_model(model)?)
+        });
+        match result {
+            Ok(()) => {
+                self.version = claimed;
+                self.report.models_installed += 1;
+                println!("policy: installed model version {claimed} from {source}");
+            }
+            Err(e) => {
+                self.report.models_refused += 1;
+                eprintln!("policy: refused model version {claimed} from {source}: {e}");
+            }
+        }
     }
 
     /// Installs the learner's latest model if it is newer than the installed one.
