@@ -142,7 +142,7 @@ fn bench(title: &str, file: &str, overrides: &[String], seeds: u64) {
                 .add(&result.transitions)
                 .unwrap_or_else(|e| panic!("add: {e}"));
             if let Some(i) = learned_at {
-                let success = task.judge(result.reached_goal, result.final_error_m);
+                let success = result.outcome.success;
                 for s in [&mut by_episode[i], &mut overall] {
                     s.errors_m.extend(result.final_error_m);
                     s.successes += usize::from(success);

@@ -209,6 +209,9 @@ struct LatencyArgs {
 }
 
 fn main() -> ExitCode {
+    // Every command that opens an iceoryx2 node (the stack, the latency probe, a Gymnasium
+    // plant): quiet the default-config warning, as the stack's processes do.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fit {
@@ -617,9 +620,6 @@ fn report_after(what: &str, dir: &Path) -> Result<(), Failure> {
 }
 
 fn run(args: &ProcessArgs, resume: bool, report: bool) -> Result<(), Failure> {
-    // The supervisor opens iceoryx2 nodes too (to clean a killed child's resources): quiet the
-    // default-config warning as the children do.
-    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     // Validate here so a bad config fails once, not three times.
     let (config, seed) = args.load()?;
     let run_dir = match &args.run_dir {
@@ -755,7 +755,6 @@ fn latency_setup(
 
 fn latency(probe: &LatencyArgs, queries: u64, rate_hz: f64, json: bool) -> Result<(), Failure> {
     use pvi::stack::latency_probe::{format_report, probe_model, run_probe, ProbeOptions};
-    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let (config, wait) = latency_setup(probe)?;
     if let Some(dir) = &probe.run_dir {
         let model = dir.join("model.json");
@@ -811,7 +810,6 @@ fn latency(probe: &LatencyArgs, queries: u64, rate_hz: f64, json: bool) -> Resul
 }
 
 fn latency_server(probe: &LatencyArgs, prefix: &str) -> Result<(), Failure> {
-    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let (config, wait) = latency_setup(probe)?;
     pvi::stack::latency_probe::serve(&config, probe.run_dir.as_deref(), prefix, wait)
         .map_err(Failure::runtime)

@@ -526,6 +526,22 @@ pub fn from_str_validated<T>(
 where
     T: DeserializeOwned,
 {
+    from_str_prepared(text, source_name, overrides, |_| Ok(()), validate)
+}
+
+/// [`from_str_validated`] with `prepare` run on the deserialised value before `validate`: it
+/// fills in what the file leaves to be discovered (a Gymnasium environment's spaces), and its
+/// errors are located like `validate`'s.
+pub fn from_str_prepared<T>(
+    text: &str,
+    source_name: &str,
+    overrides: &[String],
+    prepare: impl FnOnce(&mut T) -> Result<(), ValidationError>,
+    validate: impl FnOnce(&T) -> Result<(), ValidationError>,
+) -> Result<T, ConfigError>
+where
+    T: DeserializeOwned,
+{
     let parsed = overrides
         .iter()
         .map(|o| parse_override(o))
@@ -541,7 +557,8 @@ where
         name: source_name,
         overrides: paths,
     };
-    let value = T::deserialize(table).map_err(|e| source.de_error(e))?;
+    let mut value = T::deserialize(table).map_err(|e| source.de_error(e))?;
+    prepare(&mut value).map_err(|e| source.invalid(e))?;
     validate(&value).map_err(|e| source.invalid(e))?;
     Ok(value)
 }
@@ -564,6 +581,19 @@ pub fn load_validated<T>(
 where
     T: DeserializeOwned,
 {
+    load_prepared(path, overrides, |_| Ok(()), validate)
+}
+
+/// [`load_validated`] with `prepare` run before `validate` ([`from_str_prepared`]).
+pub fn load_prepared<T>(
+    path: &Path,
+    overrides: &[String],
+    prepare: impl FnOnce(&mut T) -> Result<(), ValidationError>,
+    validate: impl FnOnce(&T) -> Result<(), ValidationError>,
+) -> Result<T, ConfigError>
+where
+    T: DeserializeOwned,
+{
     // Check the command line before touching the file.
     for o in overrides {
         parse_override(o)?;
@@ -573,7 +603,7 @@ where
         file: name.clone(),
         source,
     })?;
-    from_str_validated(&text, &name, overrides, validate)
+    from_str_prepared(&text, &name, overrides, prepare, validate)
 }
 
 /// The file at `path` as an untyped table with `overrides` applied: the effective config, e.g.

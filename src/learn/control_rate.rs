@@ -42,7 +42,8 @@ pub fn with_control_rate_aliases(overrides: &[String]) -> Vec<String> {
 }
 
 /// The control rate `config` asks for, Hz: the one value its control-rate keys give, or the
-/// plant's default (the robot's 50 Hz; mountain car one tick per second, real time). Two keys
+/// plant's default (the robot's 50 Hz; mountain car one tick per second, real time; a
+/// Gymnasium environment its own time step, else one tick per second). Two keys
 /// that disagree are an error on the first, naming the second.
 pub fn control_rate(config: &RunConfig) -> Result<f64, ValidationError> {
     let robot_sim_default = RobotinoSimConfig::default().control_hz;
@@ -81,6 +82,8 @@ pub fn control_rate(config: &RunConfig) -> Result<f64, ValidationError> {
         (Some((_, hz)), _) => hz,
         (None, TaskKind::Robotino) => robot_sim_default,
         (None, TaskKind::MountainCar) => 1.0 / crate::plant::mountain_car::TICK_SECONDS,
+        // A Gymnasium environment's own time step, else one tick per second.
+        (None, TaskKind::Gymnasium) => config.plant.gymnasium.default_control_hz(),
     })
 }
 

@@ -160,8 +160,12 @@ pub struct EpisodeOutcome {
     pub steps: u32,
     /// Sum of the rewards of the next states.
     pub episode_return: f64,
-    /// Mountain car: whether `x ≥ 0.45` was reached at any tick.
+    /// Whether the goal ([`Task::at_goal`]) was reached at any tick.
     pub reached_goal: bool,
+    /// Ticks at the goal at the end of the episode, since it was last away from it.
+    pub goal_streak: usize,
+    /// The sum of the plant's own rewards ([`Plant::env_reward`]), where it has them.
+    pub env_return: Option<f64>,
     /// Robot: distance of the true final position from the goal, metres (`None` when cut).
     pub final_error_m: Option<f64>,
     /// The true final observation (the last one seen, in a cut episode).
@@ -203,6 +207,7 @@ impl EpisodeOutcome {
             deadline_misses: self.deadline_misses,
             model_version: self.model_version,
             cut: self.end != EpisodeEnd::Completed,
+            env_return: self.env_return,
         }
     }
 }
@@ -254,6 +259,8 @@ where
         steps: 0,
         episode_return: 0.0,
         reached_goal: false,
+        goal_streak: 0,
+        env_return: None,
         final_error_m: None,
         final_truth: Vec::new(),
         success: false,
@@ -319,7 +326,12 @@ where
         }
         or_cut!(plant.tick());
         or_cut!(plant.ground_truth(&mut truth));
-        outcome.reached_goal |= task.at_goal(&truth);
+        let at_goal = task.at_goal(&truth);
+        outcome.reached_goal |= at_goal;
+        outcome.goal_streak = if at_goal { outcome.goal_streak + 1 } else { 0 };
+        if let Some(r) = plant.env_reward() {
+            *outcome.env_return.get_or_insert(0.0) += r;
+        }
         sink.tick(&Tick {
             episode,
             step,
@@ -371,7 +383,11 @@ where
         )? {
             Call::Done => {
                 outcome.final_error_m = task.position_error(&truth);
-                outcome.success = task.judge(outcome.reached_goal, outcome.final_error_m);
+                outcome.success = task.judge(
+                    outcome.reached_goal,
+                    outcome.goal_streak,
+                    outcome.final_error_m,
+                );
             }
             Call::Unavailable(reason) => outcome.end = EpisodeEnd::Cut(reason),
         }

@@ -163,7 +163,7 @@ pub fn summarise(
         .iter()
         .zip(&episodes_to_success)
         .filter(|(rows, first)| match kind {
-            TaskKind::MountainCar => first.is_some(),
+            TaskKind::MountainCar | TaskKind::Gymnasium => first.is_some(),
             TaskKind::Robotino => rows.last().is_some_and(|r| r.success),
         })
         .count();

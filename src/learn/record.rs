@@ -43,6 +43,10 @@ pub struct EpisodeRecord {
     /// ended where it was; its final error is not known.
     #[serde(default)]
     pub cut: bool,
+    /// The plant's own return (a Gymnasium environment's rewards summed), beside the task's;
+    /// absent for a plant without one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env_return: Option<f64>,
 }
 
 /// The header line of the episode table.
@@ -65,7 +69,7 @@ pub fn table_header() -> String {
 /// One line of the episode table (` cut` at the end for a cut episode).
 pub fn table_row(r: &EpisodeRecord) -> String {
     format!(
-        "{:>7} {:>11} {:>7} {:>9} {:>10.2} {:>9.3} {:>12} {:>8} {:>5} {:>6}{}",
+        "{:>7} {:>11} {:>7} {:>9} {:>10.2} {:>9.3} {:>12} {:>8} {:>5} {:>6}{}{}",
         r.episode,
         r.transitions,
         r.support_points,
@@ -77,7 +81,9 @@ pub fn table_row(r: &EpisodeRecord) -> String {
         r.success,
         r.safe_fallbacks,
         r.deadline_misses,
-        if r.cut { " cut" } else { "" }
+        if r.cut { " cut" } else { "" },
+        r.env_return
+            .map_or(String::new(), |e| format!("  (env return {e:.2})"))
     )
 }
 
@@ -99,6 +105,7 @@ mod tests {
             deadline_misses: 2,
             model_version: 1,
             cut: false,
+            env_return: None,
         }
     }
 

@@ -10,6 +10,7 @@ use crate::controller::{Controller, ControllerConfig};
 use crate::data::transitions::Transitions;
 use crate::dynamics::{ActionMap, NamedActionMap};
 use crate::model::LearnedModel;
+use crate::plant::gymnasium::{GymnasiumConfig, GymnasiumPlant};
 use crate::plant::mountain_car::{MountainCar, MountainCarConfig};
 use crate::plant::robotino::kinematics::OmniDriveKinematics;
 use crate::plant::robotino::{RobotinoRest, RobotinoRestConfig, RobotinoSim, RobotinoSimConfig};
@@ -28,6 +29,9 @@ pub enum PlantBackend {
     /// Robotino task only: a real Robotino, or `robotino-sim`, through its REST API
     /// (`[plant.robotino_rest]`).
     RobotinoRest,
+    /// Any Gymnasium environment through the Python bridge (`[plant.gymnasium]`), for the
+    /// `gymnasium` task or the mountain car (`MountainCarContinuous-v0`).
+    Gymnasium,
 }
 
 /// The `[plant]` table: the backend and each simulator's settings.
@@ -51,6 +55,9 @@ pub struct PlantConfig {
     /// Robotino REST bridge settings (backend `"robotino-rest"`).
     #[serde(default)]
     pub robotino_rest: RobotinoRestConfig,
+    /// Gymnasium bridge settings (backend `"gymnasium"`).
+    #[serde(default)]
+    pub gymnasium: GymnasiumConfig,
 }
 
 /// The `[episodes]` table.
@@ -144,23 +151,47 @@ impl Validate for RunConfig {
 }
 
 impl RunConfig {
+    /// The plant's control period, seconds: the robot's tick, the car's simulated second (on
+    /// either backend), a Gymnasium environment's `plant.control_hz` (default its own time
+    /// step).
+    pub fn tick_seconds(&self) -> f64 {
+        match (self.task.kind, self.plant.backend) {
+            // A simulated second whatever the pace, through the bridge too.
+            (TaskKind::MountainCar, _) => crate::plant::mountain_car::TICK_SECONDS,
+            (_, PlantBackend::Gymnasium) => {
+                1.0 / self
+                    .plant
+                    .control_hz
+                    .unwrap_or_else(|| self.plant.gymnasium.default_control_hz())
+            }
+            (TaskKind::Robotino, backend) => {
+                let control_hz = self.plant.control_hz.unwrap_or(match backend {
+                    PlantBackend::RobotinoRest => self.plant.robotino_rest.control_hz,
+                    _ => self.plant.robotino.control_hz,
+                });
+                1.0 / control_hz
+            }
+            (TaskKind::Gymnasium, _) => 1.0,
+        }
+    }
+
     /// The resolved task.
     pub fn task(&self) -> Task {
         let mut task = match self.task.kind {
-            TaskKind::MountainCar => Task::new(
-                &self.task,
-                &[-1.0],
-                &[1.0],
-                crate::plant::mountain_car::TICK_SECONDS,
-            ),
+            TaskKind::Gymnasium => {
+                let (lo, hi) = self
+                    .plant
+                    .gymnasium
+                    .spaces
+                    .as_ref()
+                    .and_then(|s| s.action.finite_bounds().ok())
+                    .unwrap_or_default();
+                Task::new(&self.task, &lo, &hi, self.tick_seconds())
+            }
+            TaskKind::MountainCar => Task::new(&self.task, &[-1.0], &[1.0], self.tick_seconds()),
             TaskKind::Robotino => {
                 let limit = self.plant.robotino.motor_limit_rpm;
-                // `plant.control_hz` (the backend's own key as well once resolved).
-                let control_hz = self.plant.control_hz.unwrap_or(match self.plant.backend {
-                    PlantBackend::Sim => self.plant.robotino.control_hz,
-                    PlantBackend::RobotinoRest => self.plant.robotino_rest.control_hz,
-                });
-                Task::new(&self.task, &[-limit; 3], &[limit; 3], 1.0 / control_hz)
+                Task::new(&self.task, &[-limit; 3], &[limit; 3], self.tick_seconds())
             }
         };
         task.success_error_m = self.episodes.success_error_m;
@@ -240,9 +271,22 @@ impl RunConfig {
                     .map_err(|e| PlantError::Backend(format!("plant.robotino_rest.{e}")))?;
                 Box::new(RobotinoRest::new(rest.clone())?)
             }
-            (TaskKind::MountainCar, PlantBackend::RobotinoRest) => {
+            (TaskKind::MountainCar | TaskKind::Gymnasium, PlantBackend::RobotinoRest) => {
                 return Err(PlantError::Backend(
                     "plant.backend = \"robotino-rest\" drives only the robotino task".into(),
+                ))
+            }
+            (TaskKind::MountainCar | TaskKind::Gymnasium, PlantBackend::Gymnasium) => Box::new(
+                GymnasiumPlant::new(self.plant.gymnasium.clone(), seed, self.tick_seconds())?,
+            ),
+            (TaskKind::Robotino, PlantBackend::Gymnasium) => {
+                return Err(PlantError::Backend(
+                    "plant.backend = \"gymnasium\" drives task.kind = \"gymnasium\" or \"mountain-car\"".into(),
+                ))
+            }
+            (TaskKind::Gymnasium, PlantBackend::Sim) => {
+                return Err(PlantError::Backend(
+                    "task.kind = \"gymnasium\" needs plant.backend = \"gymnasium\"".into(),
                 ))
             }
         })

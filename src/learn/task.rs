@@ -20,6 +20,9 @@ pub enum TaskKind {
     MountainCar,
     /// Omni-drive robot (Robotino 3): translate by a distance in one direction.
     Robotino,
+    /// A Gymnasium environment (`plant.backend = "gymnasium"`): the saturating reward over
+    /// chosen observation entries, success as the config defines it.
+    Gymnasium,
 }
 
 impl TaskKind {
@@ -28,6 +31,7 @@ impl TaskKind {
         match self {
             TaskKind::MountainCar => "mountain-car",
             TaskKind::Robotino => "robotino",
+            TaskKind::Gymnasium => "gymnasium",
         }
     }
 }
@@ -66,6 +70,35 @@ impl Direction {
             Direction::Left => [0.0, 1.0],
             Direction::Right => [0.0, -1.0],
         }
+    }
+}
+
+/// When a Gymnasium episode succeeds: one observation entry beyond a threshold, at some tick or
+/// over the episode's last seconds (`[task.success]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SuccessRule {
+    /// Index into the observation.
+    pub observation: usize,
+    /// The entry must be at least this…
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub above: Option<f64>,
+    /// …or at most this (give one of the two).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub below: Option<f64>,
+    /// Held over the episode's last this many seconds (absent: reached at any tick, as the
+    /// mountain car's goal).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_last_s: Option<f64>,
+}
+
+impl SuccessRule {
+    /// Whether an observation meets the threshold.
+    pub fn holds(&self, observation: &[f64]) -> bool {
+        let Some(v) = observation.get(self.observation) else {
+            return false;
+        };
+        self.above.is_none_or(|a| *v >= a) && self.below.is_none_or(|b| *v <= b)
     }
 }
 
@@ -135,6 +168,29 @@ pub struct TaskConfig {
     /// `±` this (rad/s; default 0.8).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub spread_turn_rate_radps: Option<f64>,
+    /// Gymnasium: the observation entries that form the learning state (default all).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_dims: Option<Vec<usize>>,
+    /// Gymnasium: the goal of the saturating reward, one entry per learning-state entry.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal: Option<Vec<f64>>,
+    /// Gymnasium: the reward's weight per learning-state entry (0 drops it; default 1 each).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<Vec<f64>>,
+    /// Gymnasium: the lower corner of the box support points are spread over, per
+    /// learning-state entry (default the observation space's bounds, which must then be finite).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread_low: Option<Vec<f64>>,
+    /// Gymnasium: the upper corner of that box.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spread_high: Option<Vec<f64>>,
+    /// Gymnasium: the learning state model rollouts start from (default the spread box's
+    /// centre).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_state: Option<Vec<f64>>,
+    /// Gymnasium: when an episode succeeds (absent: never; the returns still compare).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub success: Option<SuccessRule>,
     /// Decisions (transitions) per episode.
     pub decisions: usize,
     /// Plant ticks per decision: the action is held this long (the mountain car's action repeat).
@@ -205,10 +261,69 @@ impl TaskConfig {
         self.goal_x.unwrap_or(MAX_POSITION)
     }
 
+    /// Gymnasium: fills in the keys the environment's observation space gives (the state
+    /// entries, weights, spread box and start state), or names the one it cannot.
+    pub fn resolve_gymnasium(
+        &mut self,
+        observation: &crate::plant::gymnasium::BoxSpace,
+    ) -> Result<(), ValidationError> {
+        if self.kind != TaskKind::Gymnasium {
+            return Ok(());
+        }
+        let dims = self
+            .state_dims
+            .get_or_insert_with(|| (0..observation.dim).collect())
+            .clone();
+        for (i, &d) in dims.iter().enumerate() {
+            ensure(d < observation.dim, "state_dims", || {
+                format!(
+                    "entry {i} is {d}: must index the observation, which has {} entries",
+                    observation.dim
+                )
+            })?;
+        }
+        if self.weights.is_none() {
+            self.weights = Some(vec![1.0; dims.len()]);
+        }
+        for (key, slot, bounds) in [
+            ("spread_low", &mut self.spread_low, &observation.low),
+            ("spread_high", &mut self.spread_high, &observation.high),
+        ] {
+            if slot.is_none() {
+                let mut corner = Vec::with_capacity(dims.len());
+                for &d in &dims {
+                    let b = bounds.get(d).copied().flatten();
+                    let b = b.ok_or_else(|| {
+                        ValidationError::new(
+                            key,
+                            format!(
+                                "is required: observation entry {d} is unbounded in the environment's space,                                  so give the range support points are spread over (expected one number per                                  state entry)"
+                            ),
+                        )
+                    })?;
+                    corner.push(b);
+                }
+                *slot = Some(corner);
+            }
+        }
+        if self.start_state.is_none() {
+            let (lo, hi) = (self.spread_low.as_ref(), self.spread_high.as_ref());
+            if let (Some(lo), Some(hi)) = (lo, hi) {
+                self.start_state = Some(lo.iter().zip(hi).map(|(l, h)| 0.5 * (l + h)).collect());
+            }
+        }
+        if let Some(rule) = &self.success {
+            check_range("success.observation", rule.observation, 0..observation.dim)?;
+        }
+        Ok(())
+    }
+
     /// The same config with every absent key of its kind set to its default: the resolved
     /// config a run records.
     pub fn with_defaults(mut self) -> Self {
         match self.kind {
+            // Its defaults come from the environment ([`TaskConfig::resolve_gymnasium`]).
+            TaskKind::Gymnasium => {}
             TaskKind::MountainCar => {
                 self.goal_x = Some(self.goal_x());
             }
@@ -231,8 +346,15 @@ impl TaskConfig {
     /// error.
     pub fn validate(&self) -> Result<(), ValidationError> {
         use std::ops::Bound::{Excluded, Included};
-        use TaskKind::{MountainCar, Robotino};
+        use TaskKind::{Gymnasium, MountainCar, Robotino};
         let keys = [
+            ("state_dims", Gymnasium, self.state_dims.is_some()),
+            ("goal", Gymnasium, self.goal.is_some()),
+            ("weights", Gymnasium, self.weights.is_some()),
+            ("spread_low", Gymnasium, self.spread_low.is_some()),
+            ("spread_high", Gymnasium, self.spread_high.is_some()),
+            ("start_state", Gymnasium, self.start_state.is_some()),
+            ("success", Gymnasium, self.success.is_some()),
             ("direction", Robotino, self.direction.is_some()),
             ("distance_m", Robotino, self.distance_m.is_some()),
             ("state", Robotino, self.state.is_some()),
@@ -271,7 +393,9 @@ impl TaskConfig {
         ensure(self.decision_every > 0, "decision_every", || {
             "must be positive".into()
         })?;
-        if self.kind == TaskKind::MountainCar {
+        if self.kind == TaskKind::Gymnasium {
+            self.validate_gymnasium()?;
+        } else if self.kind == TaskKind::MountainCar {
             check_range("goal_x", self.goal_x(), MIN_POSITION..=MAX_POSITION)?;
         } else {
             let r = self.robot();
@@ -312,6 +436,73 @@ impl TaskConfig {
     }
 }
 
+impl TaskConfig {
+    /// The Gymnasium keys: given or resolved, one entry per learning-state entry, finite, a
+    /// spread box the right way round, one success threshold.
+    fn validate_gymnasium(&self) -> Result<(), ValidationError> {
+        let dims = self.state_dims.as_ref().ok_or_else(|| {
+            ValidationError::new(
+                "state_dims",
+                "is not resolved: load the config with the environment's spaces (pvi does)",
+            )
+        })?;
+        ensure(!dims.is_empty(), "state_dims", || {
+            "must list at least one observation entry".into()
+        })?;
+        let n = dims.len();
+        let goal = self.goal.as_ref().ok_or_else(|| {
+            ValidationError::new(
+                "goal",
+                format!("is required for kind = \"gymnasium\": the reward's goal, expected {n} numbers (one per state entry)"),
+            )
+        })?;
+        let vectors = [
+            ("goal", Some(goal)),
+            ("weights", self.weights.as_ref()),
+            ("spread_low", self.spread_low.as_ref()),
+            ("spread_high", self.spread_high.as_ref()),
+            ("start_state", self.start_state.as_ref()),
+        ];
+        for (key, v) in vectors {
+            let Some(v) = v else { continue };
+            ensure(v.len() == n, key, || {
+                format!("must have one entry per state entry ({n}), got {}", v.len())
+            })?;
+            for (i, x) in v.iter().enumerate() {
+                check_range(&format!("{key}[{i}]"), *x, -1e9..=1e9)?;
+            }
+        }
+        if let Some(w) = &self.weights {
+            for (i, x) in w.iter().enumerate() {
+                check_range(&format!("weights[{i}]"), *x, 0.0..=1e6)?;
+            }
+        }
+        if let (Some(lo), Some(hi)) = (&self.spread_low, &self.spread_high) {
+            for (i, (l, h)) in lo.iter().zip(hi).enumerate() {
+                ensure(l < h, "spread_low", || {
+                    format!("entry {i} must be below spread_high's ({h}), got {l}")
+                })?;
+            }
+        }
+        if let Some(rule) = &self.success {
+            ensure(
+                rule.above.is_some() != rule.below.is_some(),
+                "success",
+                || "must give one of `above` and `below`".into(),
+            )?;
+            for (key, v) in [("success.above", rule.above), ("success.below", rule.below)] {
+                if let Some(v) = v {
+                    check_range(key, v, -1e9..=1e9)?;
+                }
+            }
+            if let Some(s) = rule.held_last_s {
+                check_range("success.held_last_s", s, 0.0..=1e6)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A task resolved from its config: everything the learner and the episode runner need.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Task {
@@ -340,6 +531,11 @@ pub struct Task {
     /// Robot: an episode succeeds when its true final position error is at most this, metres
     /// (`episodes.success_error_m`; [`Task::new`] sets the default, 0.02).
     pub success_error_m: f64,
+    /// Gymnasium: the success rule, if the config has one.
+    pub success: Option<SuccessRule>,
+    /// Gymnasium: the plant ticks the success rule must hold at the end of an episode (0: it
+    /// must be met at some tick).
+    pub hold_ticks: usize,
 }
 
 impl Task {
@@ -383,6 +579,8 @@ impl Task {
                     decision_seconds,
                     goal_xy: None,
                     success_error_m: DEFAULT_SUCCESS_ERROR_M,
+                    success: None,
+                    hold_ticks: 0,
                 }
             }
             TaskKind::Robotino => {
@@ -444,6 +642,48 @@ impl Task {
                     decision_seconds,
                     goal_xy: Some(goal),
                     success_error_m: DEFAULT_SUCCESS_ERROR_M,
+                    success: None,
+                    hold_ticks: 0,
+                }
+            }
+            TaskKind::Gymnasium => {
+                let dims = config.state_dims.clone().unwrap_or_default();
+                let n = dims.len();
+                let or_zeros = |v: &Option<Vec<f64>>| v.clone().unwrap_or_else(|| vec![0.0; n]);
+                let lo = or_zeros(&config.spread_low);
+                let hi = config.spread_high.clone().unwrap_or_else(|| vec![1.0; n]);
+                let start = config
+                    .start_state
+                    .clone()
+                    .unwrap_or_else(|| lo.iter().zip(&hi).map(|(l, h)| 0.5 * (l + h)).collect());
+                let hold_ticks = config
+                    .success
+                    .and_then(|r| r.held_last_s)
+                    // Less a hair: 0.5 s of 0.1 s ticks is 5 ticks, not ceil(5.000000000000001).
+                    .map_or(0, |s| (s / tick_seconds - 1e-9).ceil().max(1.0) as usize);
+                Task {
+                    kind: TaskKind::Gymnasium,
+                    state_names: dims.iter().map(|d| format!("obs{d}")).collect(),
+                    state_dims: dims,
+                    reward: RewardSpec {
+                        goal: or_zeros(&config.goal),
+                        weights: config.weights.clone().unwrap_or_else(|| vec![1.0; n]),
+                        cost_width: config.cost_width.unwrap_or(0.25),
+                        precision: config.precision_cost_width.map(|w| PrecisionTerm {
+                            cost_width: w,
+                            share: config.precision_share,
+                        }),
+                    },
+                    action_box,
+                    state_box: ActionBox { lo, hi },
+                    start_states: vec![start],
+                    decisions: config.decisions,
+                    decision_every: config.decision_every,
+                    decision_seconds,
+                    goal_xy: None,
+                    success_error_m: DEFAULT_SUCCESS_ERROR_M,
+                    success: config.success,
+                    hold_ticks,
                 }
             }
         }
@@ -465,6 +705,9 @@ impl Task {
             TaskKind::MountainCar => vec!["force".into()],
             TaskKind::Robotino => (0..self.action_dim())
                 .map(|i| format!("wheel{i}_rpm"))
+                .collect(),
+            TaskKind::Gymnasium => (0..self.action_dim())
+                .map(|i| format!("action{i}"))
                 .collect(),
         }
     }
@@ -501,20 +744,34 @@ impl Task {
     }
 
     /// The task's success rule for an episode that ran to its end: the goal reached at some
-    /// tick (mountain car), or the true final position within [`Task::success_error_m`] of
-    /// the goal (robot). A cut episode is never a success; the episode runner does not ask.
-    pub fn judge(&self, reached_goal: bool, final_error_m: Option<f64>) -> bool {
+    /// tick (mountain car, and a Gymnasium rule without `held_last_s`), held over the last
+    /// `hold_ticks` ticks (`goal_streak` is how many ticks it has held at the end), or the true
+    /// final position within [`Task::success_error_m`] of the goal (robot). A cut episode is
+    /// never a success; the episode runner does not ask.
+    pub fn judge(
+        &self,
+        reached_goal: bool,
+        goal_streak: usize,
+        final_error_m: Option<f64>,
+    ) -> bool {
         match self.kind {
             TaskKind::MountainCar => reached_goal,
             TaskKind::Robotino => final_error_m.is_some_and(|e| e <= self.success_error_m),
+            TaskKind::Gymnasium => match self.success {
+                None => false,
+                Some(_) if self.hold_ticks > 0 => goal_streak >= self.hold_ticks,
+                Some(_) => reached_goal,
+            },
         }
     }
 
-    /// Mountain car: whether a true observation is at the goal (`x ≥ 0.45`).
+    /// Whether a true observation is at the goal: the car's `x ≥ 0.45`, a Gymnasium task's
+    /// success threshold.
     pub fn at_goal(&self, truth: &[f64]) -> bool {
         match self.kind {
             TaskKind::MountainCar => truth[0] >= GOAL_POSITION,
             TaskKind::Robotino => false,
+            TaskKind::Gymnasium => self.success.is_some_and(|r| r.holds(truth)),
         }
     }
 }
@@ -659,5 +916,46 @@ mod tests {
             task,
             Task::new(&car_config("goal_x = 0.6"), &[-1.0], &[1.0], 0.1)
         );
+    }
+
+    /// A Gymnasium task's success rule: reached at a tick, or held for the last seconds (in
+    /// ticks, rounded up), on the true observation's entry.
+    #[test]
+    fn a_gymnasium_success_rule_is_reached_or_held() {
+        let config: TaskConfig = toml::from_str(
+            "kind = \"gymnasium\"\nstate_dims = [0, 2]\ngoal = [1.0, 0.0]\nspread_low = [-1.0, -8.0]\n\
+             spread_high = [1.0, 8.0]\ndecisions = 40\ndecision_every = 2\n\
+             [success]\nobservation = 0\nabove = 0.95\nheld_last_s = 0.12",
+        )
+        .unwrap();
+        config.validate().unwrap();
+        let task = Task::new(&config, &[-2.0], &[2.0], 0.05);
+        assert_eq!(task.hold_ticks, 3, "0.12 s of 0.05 s ticks");
+        assert_eq!(
+            task.start_states,
+            vec![vec![0.0, 0.0]],
+            "the spread box's centre"
+        );
+        assert_eq!(task.reward.weights, vec![1.0, 1.0]);
+        assert!(task.at_goal(&[0.96, 0.0, 5.0]) && !task.at_goal(&[0.94, 0.3, 0.0]));
+        assert!(!task.judge(true, 2, None) && task.judge(false, 3, None));
+        let reached = TaskConfig {
+            success: config.success.map(|r| SuccessRule {
+                held_last_s: None,
+                below: Some(-0.5),
+                above: None,
+                ..r
+            }),
+            ..config.clone()
+        };
+        let task = Task::new(&reached, &[-2.0], &[2.0], 0.05);
+        assert_eq!(task.hold_ticks, 0);
+        assert!(task.at_goal(&[-0.6]) && !task.at_goal(&[-0.4]));
+        assert!(task.judge(true, 0, None) && !task.judge(false, 100, None));
+        let none = TaskConfig {
+            success: None,
+            ..config
+        };
+        assert!(!Task::new(&none, &[-2.0], &[2.0], 0.05).judge(true, 100, None));
     }
 }

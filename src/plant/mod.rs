@@ -4,6 +4,7 @@
 //! plant process) decides when to tick and when to ask for a new action; the backend only knows
 //! how to apply a command, advance one control period, and report its state.
 
+pub mod gymnasium;
 pub mod mountain_car;
 pub mod robotino;
 
@@ -75,6 +76,11 @@ pub trait Plant: Send {
         Err(PlantError::Backend(
             "this plant backend cannot wait for an unavailable plant".into(),
         ))
+    }
+    /// The plant's own reward of the last tick, where it has one (a Gymnasium environment's):
+    /// recorded beside the task's reward for comparison, never learned from.
+    fn env_reward(&self) -> Option<f64> {
+        None
     }
     /// The action that brings the plant to a safe stop.
     fn safe_action(&self, out: &mut [f64]) {

@@ -40,7 +40,7 @@ pub struct ActionsSeries {
 pub fn series(run: &RunData) -> ActionsSeries {
     let task = &run.task;
     let (step, x_desc) = match task.kind {
-        TaskKind::Robotino => (task.decision_seconds, "time (s)"),
+        TaskKind::Robotino | TaskKind::Gymnasium => (task.decision_seconds, "time (s)"),
         TaskKind::MountainCar => (task.decision_every as f64, "time (simulator steps)"),
     };
     let lo = task
@@ -61,6 +61,7 @@ pub fn series(run: &RunData) -> ActionsSeries {
         y_desc: match task.kind {
             TaskKind::Robotino => "wheel speed (rpm)".into(),
             TaskKind::MountainCar => "force (action, −1 to 1)".into(),
+            TaskKind::Gymnasium => "action (the environment's action space)".into(),
         },
         x_desc: x_desc.into(),
         episodes: run

@@ -188,6 +188,9 @@ impl ExperimentData {
     pub fn variant(&self) -> String {
         let mut label = match self.task.kind {
             crate::learn::TaskKind::MountainCar => "mountain car".to_string(),
+            crate::learn::TaskKind::Gymnasium => {
+                format!("gymnasium {}", self.config.plant.gymnasium.env)
+            }
             crate::learn::TaskKind::Robotino => {
                 let t = &self.config.task;
                 let direction = serde_json::to_value(t.direction())

@@ -127,15 +127,21 @@ impl Figure for LearningSeries {
                 }
                 .draw(&top, x.clone(), y.log_scale())?;
             }
-            TaskKind::MountainCar => {
+            TaskKind::MountainCar | TaskKind::Gymnasium => {
                 let lines: Vec<Vec<Option<Spread>>> =
                     self.lines.iter().map(|l| l.highest_x.clone()).collect();
-                let (lo, hi) = span(&lines, Some(GOAL_POSITION));
+                let car = self.kind == TaskKind::MountainCar;
+                let goal = car.then_some(GOAL_POSITION);
+                let (lo, hi) = span(&lines, goal);
                 Panel {
-                    title: format!("highest position at a decision{how}"),
-                    y_desc: "highest x",
+                    title: if car {
+                        format!("highest position at a decision{how}")
+                    } else {
+                        format!("highest first state entry at a decision{how}")
+                    },
+                    y_desc: if car { "highest x" } else { "highest state[0]" },
                     lines: self.labelled(&lines),
-                    threshold: Some((GOAL_POSITION, format!("goal: x ≥ {GOAL_POSITION}"))),
+                    threshold: goal.map(|g| (g, format!("goal: x ≥ {g}"))),
                     legend: SeriesLabelPosition::LowerRight,
                 }
                 .draw(&top, x.clone(), padded(lo, hi, 0.08))?;

@@ -232,6 +232,9 @@ fn learning_caption(run: &RunData, seeds: usize) -> String {
              states and the final state (transitions.csv; the success test x ≥ 0.45 runs on \
              every tick, so a success can peak between decisions)."
             .to_string(),
+        crate::learn::TaskKind::Gymnasium => "Top: the highest first learning-state entry among \
+             the decision states and the final state (transitions.csv)."
+            .to_string(),
     };
     let spread = if seeds > 1 {
         format!(
@@ -279,6 +282,9 @@ pub fn write_run_report(run: &RunData) -> Result<Report, ReportError> {
             crate::learn::TaskKind::MountainCar => "Left: the car's position x at each decision \
                  and at the end, the dashed line the goal x ≥ 0.45. Right: the same states as \
                  (x, v)."
+                .to_string(),
+            crate::learn::TaskKind::Gymnasium => "Left: the first learning-state entry at each \
+                 decision and at the end. Right: the first two entries against each other."
                 .to_string(),
         };
         add(

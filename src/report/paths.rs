@@ -42,7 +42,7 @@ pub struct PathsSeries {
 /// The time of decision `k` of `run`'s task: seconds for the robot, simulator steps for the car.
 fn time_of(run: &RunData, k: usize) -> f64 {
     match run.task.kind {
-        TaskKind::Robotino => k as f64 * run.task.decision_seconds,
+        TaskKind::Robotino | TaskKind::Gymnasium => k as f64 * run.task.decision_seconds,
         TaskKind::MountainCar => (k * run.task.decision_every) as f64,
     }
 }
@@ -240,7 +240,11 @@ impl PathsSeries {
         let inside = |p: &(f64, f64)| view.0.contains(&p.0) && view.1.contains(&p.1);
         for (i, line) in self.lines.iter().enumerate() {
             let c = colour(i);
-            let points: Vec<(f64, f64)> = line.states.iter().map(|s| (s[0], s[1])).collect();
+            let points: Vec<(f64, f64)> = line
+                .states
+                .iter()
+                .map(|s| (s[0], s.get(1).copied().unwrap_or(0.0)))
+                .collect();
             for (k, piece) in clip_polyline(&points, &view).into_iter().enumerate() {
                 let series = chart.draw_series(segments(&chart, &piece, c.stroke_width(2)))?;
                 if legend && k == 0 {
@@ -288,7 +292,7 @@ impl PathsSeries {
         let states = || self.lines.iter().flat_map(|l| l.states.iter());
         let (t0, t1) = extent(self.lines.iter().flat_map(|l| l.times.iter().copied()));
         let (x0, x1) = extent(states().map(|s| s[0]).chain([GOAL_POSITION]));
-        let (v0, v1) = extent(states().map(|s| s[1]));
+        let (v0, v1) = extent(states().map(|s| s.get(1).copied().unwrap_or(0.0)));
         let mut chart = linear_chart(
             left,
             &format!("position of {}", self.subject),
@@ -322,7 +326,11 @@ impl PathsSeries {
         )?;
         for (i, line) in self.lines.iter().enumerate() {
             let c = colour(i);
-            let points: Vec<(f64, f64)> = line.states.iter().map(|s| (s[0], s[1])).collect();
+            let points: Vec<(f64, f64)> = line
+                .states
+                .iter()
+                .map(|s| (s[0], s.get(1).copied().unwrap_or(0.0)))
+                .collect();
             phase.draw_series(segments(&phase, &points, c.stroke_width(2)))?;
             phase.draw_series(points.iter().map(|p| Circle::new(*p, 3, c.filled())))?;
         }

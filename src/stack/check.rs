@@ -31,7 +31,8 @@ pub const MAX_LEARNER_TRANSITIONS: usize = 4000;
 /// records is the one it used.
 pub fn load_run_config(path: &Path, overrides: &[String]) -> Result<RunConfig, ConfigError> {
     let overrides = with_control_rate_aliases(overrides);
-    let mut config: RunConfig = crate::config::load_validated(path, &overrides, check_run_config)?;
+    let mut config: RunConfig =
+        crate::config::load_prepared(path, &overrides, resolve_gymnasium, check_run_config)?;
     config.task = config.task.with_defaults();
     // Checked by check_run_config: one rate.
     let hz = control_rate(&config).map_err(|e| ConfigError::Invalid {
@@ -43,6 +44,107 @@ pub fn load_run_config(path: &Path, overrides: &[String]) -> Result<RunConfig, C
     })?;
     apply_control_rate(&mut config, hz);
     Ok(config)
+}
+
+/// With `plant.backend = "gymnasium"`: checks `[plant.gymnasium]`, asks the bridge for the
+/// environment's spaces (unless the config records them, as a run's `run.json` does) and fills
+/// in the task keys they give. Any other backend is left as it is.
+pub fn resolve_gymnasium(c: &mut RunConfig) -> Result<(), ValidationError> {
+    if c.plant.backend != PlantBackend::Gymnasium {
+        return Ok(());
+    }
+    check_gymnasium_table(&c.plant.gymnasium)?;
+    if c.plant.gymnasium.spaces.is_none() {
+        let spaces = crate::plant::gymnasium::describe(&c.plant.gymnasium)
+            .map_err(|e| ValidationError::new("plant.gymnasium.env", e.message))?;
+        c.plant.gymnasium.spaces = Some(spaces);
+    }
+    if let Some(spaces) = &c.plant.gymnasium.spaces {
+        c.task
+            .resolve_gymnasium(&spaces.observation)
+            .map_err(|e| e.within("task"))?;
+    }
+    Ok(())
+}
+
+/// The `[plant.gymnasium]` keys that must be right before its bridge is started.
+fn check_gymnasium_table(
+    g: &crate::plant::gymnasium::GymnasiumConfig,
+) -> Result<(), ValidationError> {
+    ensure(!g.env.trim().is_empty(), "plant.gymnasium.env", || {
+        "is required with plant.backend = \"gymnasium\": a registered id (\"Pendulum-v1\") or \"module:Id\"".into()
+    })?;
+    ensure(
+        !g.python.trim().is_empty(),
+        "plant.gymnasium.python",
+        || "must name a Python interpreter, got an empty string".into(),
+    )?;
+    let seconds = (Excluded(0.0), Included(3600.0));
+    check_range("plant.gymnasium.step_timeout_s", g.step_timeout_s, seconds)?;
+    check_range(
+        "plant.gymnasium.start_timeout_s",
+        g.start_timeout_s,
+        seconds,
+    )?;
+    if let Some(state) = &g.initial_state {
+        for (i, v) in state.iter().enumerate() {
+            check_range(
+                &format!("plant.gymnasium.initial_state[{i}]"),
+                *v,
+                -1e9..=1e9,
+            )?;
+        }
+    }
+    Ok(())
+}
+
+/// The environment's spaces against what the task needs of them: the mountain car's two
+/// entries and one force, and for either task an action and a learning state within the
+/// stack's message capacities.
+fn check_gymnasium_spaces(c: &RunConfig) -> Result<(), ValidationError> {
+    use crate::ipc::messages::{MAX_ACTION_DIM, MAX_STATE_DIM};
+    let Some(spaces) = &c.plant.gymnasium.spaces else {
+        return Err(ValidationError::new(
+            "plant.gymnasium.spaces",
+            "is not resolved: load the config with load_run_config, which asks the bridge",
+        ));
+    };
+    let env = &c.plant.gymnasium.env;
+    let (obs, act) = (&spaces.observation, &spaces.action);
+    let (lo, hi) = act.finite_bounds().map_err(|i| {
+        ValidationError::new(
+            "plant.gymnasium.env",
+            format!(
+                "\"{env}\" has an unbounded action space (entry {i}): PVI searches a bounded Box"
+            ),
+        )
+    })?;
+    ensure(act.dim <= MAX_ACTION_DIM, "plant.gymnasium.env", || {
+        format!(
+            "\"{env}\" has {} action entries: the stack carries at most {MAX_ACTION_DIM}",
+            act.dim
+        )
+    })?;
+    if c.task.kind == TaskKind::MountainCar {
+        ensure(
+            obs.dim == 2 && act.dim == 1 && lo == [-1.0] && hi == [1.0],
+            "plant.gymnasium.env",
+            || {
+                format!(
+                    "\"{env}\" does not look like MountainCarContinuous (task.kind = \"mountain-car\" expects \
+                     an observation (x, v) and one force in [-1, 1]), got {} observation entries and \
+                     actions in {lo:?}..{hi:?}",
+                    obs.dim
+                )
+            },
+        )?;
+    }
+    let state = c.task().state_dim();
+    ensure(state <= MAX_STATE_DIM, "task.state_dims", || {
+        format!(
+            "has {state} entries: the stack carries a learning state of at most {MAX_STATE_DIM}"
+        )
+    })
 }
 
 /// A `[plant]` table of another task's plant, set away from its defaults, is an error naming
@@ -248,7 +350,8 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
     let rate_range = (
         Excluded(0.0),
         Included(match (c.task.kind, c.plant.backend) {
-            (TaskKind::MountainCar, _) => 1e5,
+            (TaskKind::MountainCar | TaskKind::Gymnasium, _) => 1e5,
+            (TaskKind::Robotino, PlantBackend::Gymnasium) => 1e5,
             (TaskKind::Robotino, PlantBackend::Sim) => 1e4,
             (TaskKind::Robotino, PlantBackend::RobotinoRest) => 1e3,
         }),
@@ -329,7 +432,31 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
 
     // Across sections.
     check_plant_tables_fit_the_task(c)?;
+    if c.plant.backend != PlantBackend::Gymnasium
+        && c.plant.gymnasium != crate::plant::gymnasium::GymnasiumConfig::default()
+    {
+        return Err(ValidationError::new(
+            "plant.gymnasium",
+            "applies only to plant.backend = \"gymnasium\" (remove the table, or set the backend)",
+        ));
+    }
     match (c.task.kind, c.plant.backend) {
+        (TaskKind::Robotino, PlantBackend::Gymnasium) => {
+            return Err(ValidationError::new(
+                "plant.backend",
+                "is \"gymnasium\", which drives task.kind = \"gymnasium\" or \"mountain-car\" (this task is \"robotino\")",
+            ))
+        }
+        (TaskKind::Gymnasium, PlantBackend::Sim | PlantBackend::RobotinoRest) => {
+            return Err(ValidationError::new(
+                "plant.backend",
+                "must be \"gymnasium\" for task.kind = \"gymnasium\" (the environment is the plant)",
+            ))
+        }
+        (_, PlantBackend::Gymnasium) => {
+            check_gymnasium_table(&c.plant.gymnasium)?;
+            check_gymnasium_spaces(c)?;
+        }
         (TaskKind::MountainCar, PlantBackend::RobotinoRest) => {
             return Err(ValidationError::new(
                 "plant.backend",

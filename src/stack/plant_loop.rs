@@ -739,6 +739,7 @@ fn resume(
                 deadline_misses: 0,
                 model_version: 0,
                 cut: true,
+                env_return: None,
             });
         }
     }
