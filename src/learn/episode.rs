@@ -8,7 +8,7 @@
 use super::task::Task;
 use crate::controller::{ActionSource, Controller};
 use crate::data::transitions::Transitions;
-use crate::plant::{Plant, PlantError};
+use crate::plant::{Plant, PlantError, UnavailableWords};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -277,8 +277,9 @@ where
             Call::Done => break,
             Call::Unavailable(reason) => {
                 eprintln!(
-                    "{}: the robot is unavailable before episode {}: {reason}; waiting for it to answer again …",
+                    "{}: {} is unavailable before episode {}: {reason}; waiting for it to answer again …",
                     pacing.label,
+                    plant.unavailable_words().subject,
                     episode + 1
                 );
                 if !await_robot(plant, stop, pacing.label)? {
@@ -397,14 +398,23 @@ where
 }
 
 /// Says on standard error that episode `episode` (from 0) was cut after `steps` of `decisions`
-/// decisions because the robot became unavailable (`reason`), and that the robot is waited for.
-pub fn announce_cut(label: &str, episode: u32, steps: u32, decisions: usize, reason: &str) {
+/// decisions because the plant (named by `words`) became unavailable (`reason`), and that it
+/// is waited for.
+pub fn announce_cut(
+    label: &str,
+    words: UnavailableWords,
+    episode: u32,
+    steps: u32,
+    decisions: usize,
+    reason: &str,
+) {
+    let who = words.subject;
     eprintln!(
-        "{label}: the robot is unavailable in episode {}: {reason}",
+        "{label}: {who} is unavailable in episode {}: {reason}",
         episode + 1
     );
     eprintln!(
-        "{label}: episode {} ended after {steps} of {decisions} decisions (cut); waiting for the robot to answer again …",
+        "{label}: episode {} ended after {steps} of {decisions} decisions (cut); waiting for {who} to answer again …",
         episode + 1
     );
 }
@@ -418,9 +428,12 @@ pub fn await_robot(
 ) -> Result<bool, PlantError> {
     match plant.wait_available(stop) {
         Ok(waited) => {
+            let words = plant.unavailable_words();
             eprintln!(
-                "{label}: the robot answers again after {:.1} s; zero velocity sent, next episode",
-                waited.as_secs_f64()
+                "{label}: {} answers again after {:.1} s; {}, next episode",
+                words.subject,
+                waited.as_secs_f64(),
+                words.on_return
             );
             Ok(true)
         }

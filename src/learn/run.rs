@@ -415,7 +415,14 @@ fn after_cut(
 ) -> Result<(), PlantError> {
     if let Some(reason) = &result.cut {
         let steps = result.transitions.len() as u32;
-        announce_cut("pvi", episode as u32, steps, task.decisions, reason);
+        announce_cut(
+            "pvi",
+            plant.unavailable_words(),
+            episode as u32,
+            steps,
+            task.decisions,
+            reason,
+        );
         await_robot(plant, &AtomicBool::new(false), "pvi")?;
     }
     Ok(())

@@ -49,6 +49,24 @@ pub enum PlantError {
     Unavailable(String),
 }
 
+/// How the runtime's messages name a plant that stopped answering ([`PlantError::Unavailable`])
+/// and what [`Plant::wait_available`] did once it was back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnavailableWords {
+    /// What stopped answering, e.g. `"the robot"`.
+    pub subject: &'static str,
+    /// What was done on its return, e.g. `"zero velocity sent"`.
+    pub on_return: &'static str,
+}
+
+impl UnavailableWords {
+    /// A robot behind a hardware bridge.
+    pub const ROBOT: Self = Self {
+        subject: "the robot",
+        on_return: "zero velocity sent",
+    };
+}
+
 /// A controllable system: simulator or hardware bridge.
 pub trait Plant: Send {
     /// Dimensions, action box and control period.
@@ -81,6 +99,10 @@ pub trait Plant: Send {
     /// recorded beside the task's reward for comparison, never learned from.
     fn env_reward(&self) -> Option<f64> {
         None
+    }
+    /// How messages name this plant when it is unavailable (default: a robot).
+    fn unavailable_words(&self) -> UnavailableWords {
+        UnavailableWords::ROBOT
     }
     /// The action that brings the plant to a safe stop.
     fn safe_action(&self, out: &mut [f64]) {

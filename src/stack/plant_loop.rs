@@ -586,7 +586,14 @@ impl<'a> StackTask for PlantTask<'a> {
                 // The robot stopped on its own watchdog (the bridge retried within it, and
                 // sent zero velocity where it could): end the episode where it got, and wait.
                 self.report.deadline_misses += outcome.deadline_misses;
-                announce_cut("plant", e, outcome.steps, self.task.decisions, reason);
+                announce_cut(
+                    "plant",
+                    self.plant.unavailable_words(),
+                    e,
+                    outcome.steps,
+                    self.task.decisions,
+                    reason,
+                );
                 self.sink.end_episode(
                     e,
                     outcome.steps,

@@ -363,6 +363,13 @@ impl Plant for GymnasiumPlant {
         Ok(start.elapsed())
     }
 
+    fn unavailable_words(&self) -> crate::plant::UnavailableWords {
+        crate::plant::UnavailableWords {
+            subject: "the gymnasium bridge",
+            on_return: "a new bridge serves the environment",
+        }
+    }
+
     fn safe_action(&self, out: &mut [f64]) {
         for (o, s) in out.iter_mut().zip(&self.safe) {
             *o = *s;
