@@ -15,7 +15,7 @@
 
 use clap::Parser;
 use hdrhistogram::Histogram;
-use pvi::plant::gymnasium::{GymnasiumConfig, GymnasiumPlant};
+use pvi::plant::gymnasium::{GymnasiumConfig, GymnasiumPlant, OnEnd};
 use pvi::plant::Plant;
 use std::path::PathBuf;
 use std::process::Command;
@@ -79,6 +79,8 @@ fn main() {
                 env: env.to_string(),
                 python: python.display().to_string(),
                 python_path: vec![repo().join("tests/fixtures/gym")],
+                // Keep stepping past Pendulum-v1's 200-step limit: held steps skip env.step.
+                on_end: OnEnd::Continue,
                 ..GymnasiumConfig::default()
             };
             GymnasiumPlant::new(config, 0, 0.05).unwrap_or_else(|e| {
