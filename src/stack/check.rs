@@ -71,6 +71,7 @@ pub fn resolve_gymnasium(c: &mut RunConfig) -> Result<(), ValidationError> {
 fn check_gymnasium_table(
     g: &crate::plant::gymnasium::GymnasiumConfig,
 ) -> Result<(), ValidationError> {
+    check_gymnasium_numbers(g)?;
     ensure(!g.env.trim().is_empty(), "plant.gymnasium.env", || {
         "is required with plant.backend = \"gymnasium\": a registered id (\"Pendulum-v1\") or \"module:Id\"".into()
     })?;
@@ -78,7 +79,13 @@ fn check_gymnasium_table(
         !g.python.trim().is_empty(),
         "plant.gymnasium.python",
         || "must name a Python interpreter, got an empty string".into(),
-    )?;
+    )
+}
+
+/// The numbers of `[plant.gymnasium]`, checked whatever the backend (as the other tables are).
+fn check_gymnasium_numbers(
+    g: &crate::plant::gymnasium::GymnasiumConfig,
+) -> Result<(), ValidationError> {
     let seconds = (Excluded(0.0), Included(3600.0));
     check_range("plant.gymnasium.step_timeout_s", g.step_timeout_s, seconds)?;
     check_range(
@@ -308,6 +315,7 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
     check_range("task.decision_every", c.task.decision_every, 1..=100_000)?;
 
     // [plant]: every backend's table, used or not.
+    check_gymnasium_numbers(&c.plant.gymnasium)?;
     if let Some(x) = c.plant.mountain_car.start_position {
         check_range(
             "plant.mountain_car.start_position",
