@@ -171,6 +171,14 @@ pub struct TaskConfig {
     /// Gymnasium: the observation entries that form the learning state (default all).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state_dims: Option<Vec<usize>>,
+    /// Gymnasium: the observation entries among `state_dims` that are angles (radians). Each
+    /// enters the learning state as its cosine and sine, so that the reward, the dynamics and
+    /// the value see the angle wrapped: the reward's squared distance on it is
+    /// `w² (2 − 2 cos(θ − θ_goal))` (≈ `w² (θ − θ_goal)²` near the goal), smooth across ±π, and
+    /// its expectation stays in closed form. `goal`, `weights`, `spread_*` and `start_state` give
+    /// one number for it (an angle; its spread is the whole circle).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle_dims: Option<Vec<usize>>,
     /// Gymnasium: the goal of the saturating reward, one entry per learning-state entry.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub goal: Option<Vec<f64>>,
@@ -291,7 +299,14 @@ impl TaskConfig {
         ] {
             if slot.is_none() {
                 let mut corner = Vec::with_capacity(dims.len());
+                let angles = self.angle_dims.clone().unwrap_or_default();
                 for &d in &dims {
+                    if angles.contains(&d) {
+                        // An angle's spread is the circle (its cosine and sine cover [-1, 1]).
+                        let pi = std::f64::consts::PI;
+                        corner.push(if key == "spread_low" { -pi } else { pi });
+                        continue;
+                    }
                     let b = bounds.get(d).copied().flatten();
                     let b = b.ok_or_else(|| {
                         ValidationError::new(
@@ -349,6 +364,7 @@ impl TaskConfig {
         use TaskKind::{Gymnasium, MountainCar, Robotino};
         let keys = [
             ("state_dims", Gymnasium, self.state_dims.is_some()),
+            ("angle_dims", Gymnasium, self.angle_dims.is_some()),
             ("goal", Gymnasium, self.goal.is_some()),
             ("weights", Gymnasium, self.weights.is_some()),
             ("spread_low", Gymnasium, self.spread_low.is_some()),
@@ -450,6 +466,11 @@ impl TaskConfig {
             "must list at least one observation entry".into()
         })?;
         let n = dims.len();
+        for (i, a) in self.angle_dims.iter().flatten().enumerate() {
+            ensure(dims.contains(a), "angle_dims", || {
+                format!("entry {i} is {a}: must be one of state_dims {dims:?}")
+            })?;
+        }
         let goal = self.goal.as_ref().ok_or_else(|| {
             ValidationError::new(
                 "goal",
@@ -510,6 +531,9 @@ pub struct Task {
     pub kind: TaskKind,
     /// Indices of the plant observation that form the learning state.
     pub state_dims: Vec<usize>,
+    /// Per entry of `state_dims`: whether it is an angle, which the learning state holds as its
+    /// cosine and sine (two entries); empty: none is.
+    pub angle_entries: Vec<bool>,
     /// Names of the learning-state entries.
     pub state_names: Vec<String>,
     /// Reward on the next learning state.
@@ -558,6 +582,7 @@ impl Task {
                 Task {
                     kind: TaskKind::MountainCar,
                     state_dims: vec![0, 1],
+                    angle_entries: Vec::new(),
                     state_names: vec!["x".into(), "v".into()],
                     reward: RewardSpec {
                         goal: vec![config.goal_x(), 0.0],
@@ -624,6 +649,7 @@ impl Task {
                 Task {
                     kind: TaskKind::Robotino,
                     state_dims: dims,
+                    angle_entries: Vec::new(),
                     state_names: names,
                     reward: RewardSpec {
                         goal: goal_state,
@@ -661,13 +687,47 @@ impl Task {
                     .and_then(|r| r.held_last_s)
                     // Less a hair: 0.5 s of 0.1 s ticks is 5 ticks, not ceil(5.000000000000001).
                     .map_or(0, |s| (s / tick_seconds - 1e-9).ceil().max(1.0) as usize);
+                let angles = config.angle_dims.clone().unwrap_or_default();
+                let angle_entries: Vec<bool> = dims.iter().map(|d| angles.contains(d)).collect();
+                let weights = config.weights.clone().unwrap_or_else(|| vec![1.0; n]);
+                // Each angle entry becomes (cos, sin): its goal and start as the point on the
+                // circle, its weight on both, its spread [-1, 1] on both.
+                let expand = |v: &[f64], angle: &dyn Fn(f64) -> [f64; 2]| -> Vec<f64> {
+                    v.iter()
+                        .zip(&angle_entries)
+                        .flat_map(|(x, is_angle)| {
+                            if *is_angle {
+                                angle(*x).to_vec()
+                            } else {
+                                vec![*x]
+                            }
+                        })
+                        .collect()
+                };
+                let on_circle = |t: f64| [t.cos(), t.sin()];
+                let names: Vec<String> = dims
+                    .iter()
+                    .zip(&angle_entries)
+                    .flat_map(|(d, is_angle)| {
+                        if *is_angle {
+                            vec![format!("cos_obs{d}"), format!("sin_obs{d}")]
+                        } else {
+                            vec![format!("obs{d}")]
+                        }
+                    })
+                    .collect();
+                let (lo, hi) = (expand(&lo, &|_| [-1.0; 2]), expand(&hi, &|_| [1.0; 2]));
+                let start = expand(&start, &on_circle);
+                let goal = expand(&or_zeros(&config.goal), &on_circle);
+                let weights = expand(&weights, &|w| [w, w]);
                 Task {
+                    angle_entries,
                     kind: TaskKind::Gymnasium,
-                    state_names: dims.iter().map(|d| format!("obs{d}")).collect(),
+                    state_names: names,
                     state_dims: dims,
                     reward: RewardSpec {
-                        goal: or_zeros(&config.goal),
-                        weights: config.weights.clone().unwrap_or_else(|| vec![1.0; n]),
+                        goal,
+                        weights,
                         cost_width: config.cost_width.unwrap_or(0.25),
                         precision: config.precision_cost_width.map(|w| PrecisionTerm {
                             cost_width: w,
@@ -691,7 +751,7 @@ impl Task {
 
     /// Learning-state dimension.
     pub fn state_dim(&self) -> usize {
-        self.state_dims.len()
+        self.state_dims.len() + self.angle_entries.iter().filter(|a| **a).count()
     }
 
     /// Action dimension.
@@ -727,8 +787,27 @@ impl Task {
 
     /// Extracts the learning state from a plant observation.
     pub fn state_of(&self, observation: &[f64], out: &mut [f64]) {
-        for (o, d) in out.iter_mut().zip(&self.state_dims) {
-            *o = observation[*d];
+        if self.angle_entries.is_empty() {
+            for (o, d) in out.iter_mut().zip(&self.state_dims) {
+                *o = observation[*d];
+            }
+            return;
+        }
+        let mut k = 0;
+        for (d, is_angle) in self.state_dims.iter().zip(&self.angle_entries) {
+            let x = observation[*d];
+            if *is_angle {
+                let from = k.min(out.len());
+                if let [c, s, ..] = &mut out[from..] {
+                    (*c, *s) = (x.cos(), x.sin());
+                }
+                k += 2;
+            } else {
+                if let Some(o) = out.get_mut(k) {
+                    *o = x;
+                }
+                k += 1;
+            }
         }
     }
 
@@ -957,5 +1036,45 @@ mod tests {
             ..config
         };
         assert!(!Task::new(&none, &[-2.0], &[2.0], 0.05).judge(true, 100, None));
+    }
+
+    /// A declared angle enters the learning state as (cos, sin): the reward is a function of the
+    /// wrapped difference to the goal, `exp(-w² (2 − 2 cos(θ − θ_goal)) / (2c²))` (closed form),
+    /// the same a turn of 2π later, and smooth across ±π.
+    #[test]
+    fn a_declared_angle_is_wrapped_in_the_state_and_the_reward() {
+        let config: TaskConfig = toml::from_str(
+            "kind = \"gymnasium\"\nstate_dims = [0, 1]\nangle_dims = [0]\ngoal = [0.5, 0.0]\n\
+             weights = [2.0, 0.0]\nspread_low = [-3.0, -8.0]\nspread_high = [3.0, 8.0]\n\
+             start_state = [3.14159, 0.0]\ncost_width = 0.7\ndecisions = 10\ndecision_every = 1",
+        )
+        .unwrap();
+        config.validate().unwrap();
+        let task = Task::new(&config, &[-2.0], &[2.0], 0.05);
+        assert_eq!(task.state_dim(), 3);
+        assert_eq!(task.state_names, ["cos_obs0", "sin_obs0", "obs1"]);
+        assert_eq!(task.state_box.lo, vec![-1.0, -1.0, -8.0]);
+        assert_eq!(task.state_box.hi, vec![1.0, 1.0, 8.0]);
+        let (w, c, goal) = (2.0f64, 0.7f64, 0.5f64);
+        let mut state = [0.0; 3];
+        for k in 0..200 {
+            let theta = -10.0 + 0.1 * k as f64;
+            task.state_of(&[theta, 3.0], &mut state);
+            assert_eq!(state, [theta.cos(), theta.sin(), 3.0]);
+            let closed = (-(w * w) * (2.0 - 2.0 * (theta - goal).cos()) / (2.0 * c * c)).exp();
+            let reward = task.reward_of(&state);
+            assert!(
+                (reward - closed).abs() < 1e-12,
+                "θ = {theta}: {reward} vs {closed}"
+            );
+            let mut turned = [0.0; 3];
+            task.state_of(&[theta + std::f64::consts::TAU, 3.0], &mut turned);
+            assert!((task.reward_of(&turned) - reward).abs() < 1e-12);
+        }
+        let bad = TaskConfig {
+            angle_dims: Some(vec![2]),
+            ..config
+        };
+        assert_eq!(bad.validate().unwrap_err().key, "angle_dims");
     }
 }
