@@ -465,3 +465,82 @@ fn each_gymnasium_key_out_of_range_is_named() {
         "{err}"
     );
 }
+
+/// The three-process stack on a Gymnasium plant, its bridge killed in episode 2: the plant
+/// names the dead process, cuts the episode, starts a new bridge and runs the last episode; the
+/// run finishes, and its summary carries the env's returns.
+#[test]
+fn the_stack_survives_a_killed_bridge() {
+    use std::io::{BufRead, BufReader};
+    let python = python_or_skip!();
+    let dir = std::env::temp_dir().join(format!("pvi-gym-stack-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // A kwargs value no other process has: it finds this run's bridge on the command line.
+    let marker = format!("{}.5", std::process::id());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pvi"))
+        .args(["run", "--config"])
+        .arg(repo().join("config/gym-mountain-car.toml"))
+        .arg("--run-dir")
+        .arg(&dir)
+        .args([
+            "--set",
+            &format!("plant.gymnasium.python=\"{}\"", python.display()),
+        ])
+        .args([
+            "--set",
+            &format!("plant.gymnasium.kwargs={{goal_velocity = -{marker}}}"),
+        ])
+        .args(["--set", "episodes.count=3", "--set", "record.enabled=false"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The children's lines (prefixed `[plant]` …) come on stdout, pvi run's own on stderr.
+    let stderr = child.stderr.take().unwrap();
+    let errors = std::thread::spawn(move || {
+        BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+            .collect::<Vec<_>>()
+    });
+    let stdout = child.stdout.take().unwrap();
+    let mut seen = Vec::new();
+    let mut killed = None;
+    for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+        if killed.is_none() && line.contains("policy: installed model version 1") {
+            let out = Command::new("pgrep")
+                .args(["-f", &format!("goal_velocity\":-{marker}")])
+                .output()
+                .unwrap();
+            let pid = String::from_utf8_lossy(&out.stdout).trim().to_string();
+            assert!(
+                !pid.is_empty() && !pid.contains('\n'),
+                "bridge pid: {pid:?}"
+            );
+            Command::new("kill").args(["-9", &pid]).status().unwrap();
+            killed = Some(pid);
+        }
+        seen.push(line);
+    }
+    let status = child.wait().unwrap();
+    seen.extend(errors.join().unwrap());
+    let log = seen.join("\n");
+    assert!(status.success(), "{log}");
+    let pid = killed.expect("the run learned a model");
+    assert!(
+        log.contains(&format!("the gymnasium bridge (pid {pid}")) && log.contains("died"),
+        "{log}"
+    );
+    assert!(log.contains("a new bridge serves the environment"), "{log}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let episodes = summary["episodes"].as_array().expect("episodes").clone();
+    assert_eq!(episodes.len(), 3, "{summary}");
+    assert!(episodes.iter().any(|e| e["cut"] == true), "{summary}");
+    let last = episodes.last().unwrap();
+    assert!(
+        last["env_return"].is_number() && last["cut"] == false,
+        "{summary}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
