@@ -37,6 +37,8 @@ pub struct PathsSeries {
     pub success_error_m: f64,
     /// What the title says the lines are.
     pub subject: String,
+    /// The names of the learning state's entries (the axes of a non-robot figure).
+    pub state_names: Vec<String>,
 }
 
 /// The time of decision `k` of `run`'s task: seconds for the robot, simulator steps for the car.
@@ -78,6 +80,7 @@ pub fn run_series(run: &RunData) -> PathsSeries {
             .collect(),
         goal: run.task.goal_xy,
         success_error_m: run.task.success_error_m,
+        state_names: run.task.state_names.clone(),
         subject: "each episode".into(),
     }
 }
@@ -100,6 +103,7 @@ pub fn seeds_series<'a>(
         lines,
         goal: run.task.goal_xy,
         success_error_m: run.task.success_error_m,
+        state_names: run.task.state_names.clone(),
         subject: "the last episode of each seed".into(),
     })
 }
@@ -291,13 +295,30 @@ impl PathsSeries {
     ) -> DrawResult<DB> {
         let states = || self.lines.iter().flat_map(|l| l.states.iter());
         let (t0, t1) = extent(self.lines.iter().flat_map(|l| l.times.iter().copied()));
-        let (x0, x1) = extent(states().map(|s| s[0]).chain([GOAL_POSITION]));
+        // The car's goal line; a Gymnasium task's entries have none the figure knows.
+        let car = self.kind == TaskKind::MountainCar;
+        let goal = car.then_some(GOAL_POSITION);
+        let name = |i: usize| self.state_names.get(i).cloned().unwrap_or_default();
+        let (first, second) = if car {
+            ("x".to_string(), "v".to_string())
+        } else {
+            (name(0), name(1))
+        };
+        let (x0, x1) = extent(states().map(|s| s[0]).chain(goal));
         let (v0, v1) = extent(states().map(|s| s.get(1).copied().unwrap_or(0.0)));
+        let (title, time) = if car {
+            (
+                format!("position of {}", self.subject),
+                "time (simulator steps)",
+            )
+        } else {
+            (format!("{first} of {}", self.subject), "time (s)")
+        };
         let mut chart = linear_chart(
             left,
-            &format!("position of {}", self.subject),
+            &title,
             (padded(t0, t1, 0.02), padded(x0, x1, 0.05)),
-            ("time (simulator steps)", "x"),
+            (time, first.as_str()),
         )?;
         for (i, line) in self.lines.iter().enumerate() {
             let c = colour(i);
@@ -313,16 +334,18 @@ impl PathsSeries {
                 .legend(line_key(c, 2));
         }
         let (a, b) = (chart.x_range().start, chart.x_range().end);
-        chart
-            .draw_series(dashed((a, GOAL_POSITION), (b, GOAL_POSITION)))?
-            .label(format!("goal: x ≥ {GOAL_POSITION}"))
-            .legend(line_key(BLACK, 1));
+        if let Some(g) = goal {
+            chart
+                .draw_series(dashed((a, g), (b, g)))?
+                .label(format!("goal: x ≥ {g}"))
+                .legend(line_key(BLACK, 1));
+        }
         canvas::legend(&mut chart, SeriesLabelPosition::LowerRight, 14.0)?;
         let mut phase = linear_chart(
             right,
             "phase portrait (each decision; colours as on the left)",
             (padded(x0, x1, 0.05), padded(v0, v1, 0.05)),
-            ("x", "v"),
+            (first.as_str(), second.as_str()),
         )?;
         for (i, line) in self.lines.iter().enumerate() {
             let c = colour(i);
@@ -335,7 +358,9 @@ impl PathsSeries {
             phase.draw_series(points.iter().map(|p| Circle::new(*p, 3, c.filled())))?;
         }
         let (v_lo, v_hi) = (phase.y_range().start, phase.y_range().end);
-        phase.draw_series(dashed((GOAL_POSITION, v_lo), (GOAL_POSITION, v_hi)))?;
+        if let Some(g) = goal {
+            phase.draw_series(dashed((g, v_lo), (g, v_hi)))?;
+        }
         Ok(())
     }
 }
