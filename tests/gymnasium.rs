@@ -34,51 +34,66 @@ fn python() -> Result<PathBuf, String> {
     static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     PYTHON
         .get_or_init(|| {
-            if let Some(p) = std::env::var_os("PVI_GYM_PYTHON") {
-                let p = PathBuf::from(p);
-                return if has_packages(&p) {
-                    Ok(p)
-                } else {
-                    Err(format!("PVI_GYM_PYTHON={} lacks the packages", p.display()))
-                };
+            let found = find_python();
+            if let Err(why) = &found {
+                // Straight to the terminal (libtest captures eprintln! of passing tests): a CI log
+                // says once why the bridge tests did not run.
+                use std::io::Write;
+                let _ = writeln!(
+                    std::io::stderr(),
+                    "tests/gymnasium.rs: skipping the Gymnasium bridge tests: {why}"
+                );
             }
-            let venv = repo().join("target/gym-venv");
-            let python = venv.join("bin/python");
-            if has_packages(&python) {
-                return Ok(python);
-            }
-            let made = Command::new("python3")
-                .args(["-m", "venv"])
-                .arg(&venv)
-                .output()
-                .map_err(|e| format!("python3 cannot be started ({e})"))?;
-            if !made.status.success() {
-                return Err(format!(
-                    "python3 -m venv failed: {}",
-                    String::from_utf8_lossy(&made.stderr).trim()
-                ));
-            }
-            let pip = Command::new(&python)
-                .args([
-                    "-m",
-                    "pip",
-                    "install",
-                    "--quiet",
-                    "--disable-pip-version-check",
-                    "-r",
-                ])
-                .arg(repo().join("python/requirements-gym.txt"))
-                .output()
-                .map_err(|e| format!("pip cannot be started ({e})"))?;
-            if !pip.status.success() || !has_packages(&python) {
-                return Err(format!(
-                    "pip install -r python/requirements-gym.txt failed (no package index?): {}",
-                    String::from_utf8_lossy(&pip.stderr).trim()
-                ));
-            }
-            Ok(python)
+            found
         })
         .clone()
+}
+
+/// `$PVI_GYM_PYTHON`, or `target/gym-venv` (made from `python/requirements-gym.txt` if absent).
+fn find_python() -> Result<PathBuf, String> {
+    if let Some(p) = std::env::var_os("PVI_GYM_PYTHON") {
+        let p = PathBuf::from(p);
+        return if has_packages(&p) {
+            Ok(p)
+        } else {
+            Err(format!("PVI_GYM_PYTHON={} lacks the packages", p.display()))
+        };
+    }
+    let venv = repo().join("target/gym-venv");
+    let python = venv.join("bin/python");
+    if has_packages(&python) {
+        return Ok(python);
+    }
+    let made = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(&venv)
+        .output()
+        .map_err(|e| format!("python3 cannot be started ({e})"))?;
+    if !made.status.success() {
+        return Err(format!(
+            "python3 -m venv failed: {}",
+            String::from_utf8_lossy(&made.stderr).trim()
+        ));
+    }
+    let pip = Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            "-r",
+        ])
+        .arg(repo().join("python/requirements-gym.txt"))
+        .output()
+        .map_err(|e| format!("pip cannot be started ({e})"))?;
+    if !pip.status.success() || !has_packages(&python) {
+        return Err(format!(
+            "pip install -r python/requirements-gym.txt failed (no package index?): {}",
+            String::from_utf8_lossy(&pip.stderr).trim()
+        ));
+    }
+    Ok(python)
 }
 
 /// The interpreter, or `None` after printing why the calling test skips.
