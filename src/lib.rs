@@ -28,6 +28,7 @@
 //! - [`report`]: `pvi report`'s figures (PNG, SVG) and `index.html` of a run or experiment
 //!   folder.
 //! - [`exit`]: how the binaries end: the error a command fails with and its exit status.
+//! - [`nfq`]: neural fitted Q iteration (a perceptron Q over discrete actions, Rprop), for issue 16.
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
 // Numerical kernels index several arrays in step; iterator chains would hide the algebra.
@@ -47,6 +48,7 @@ pub mod kernels;
 pub mod latency;
 pub mod learn;
 pub mod model;
+pub mod nfq;
 pub mod optim;
 pub mod plan;
 pub mod plant;
