@@ -264,6 +264,14 @@ impl TaskConfig {
         }
     }
 
+    /// The narrow bump of the reward, if `precision_cost_width` is given.
+    fn precision_term(&self) -> Option<PrecisionTerm> {
+        self.precision_cost_width.map(|w| PrecisionTerm {
+            cost_width: w,
+            share: self.precision_share,
+        })
+    }
+
     /// The car's goal position (its default when absent).
     fn goal_x(&self) -> f64 {
         self.goal_x.unwrap_or(MAX_POSITION)
@@ -293,13 +301,13 @@ impl TaskConfig {
         if self.weights.is_none() {
             self.weights = Some(vec![1.0; dims.len()]);
         }
+        let angles = self.angle_dims.clone().unwrap_or_default();
         for (key, slot, bounds) in [
             ("spread_low", &mut self.spread_low, &observation.low),
             ("spread_high", &mut self.spread_high, &observation.high),
         ] {
             if slot.is_none() {
                 let mut corner = Vec::with_capacity(dims.len());
-                let angles = self.angle_dims.clone().unwrap_or_default();
                 for &d in &dims {
                     if angles.contains(&d) {
                         // An angle's spread is the circle (its cosine and sine cover [-1, 1]).
@@ -312,7 +320,9 @@ impl TaskConfig {
                         ValidationError::new(
                             key,
                             format!(
-                                "is required: observation entry {d} is unbounded in the environment's space,                                  so give the range support points are spread over (expected one number per                                  state entry)"
+                                "is required: observation entry {d} is unbounded in the environment's space, \
+                                 so give the range support points are spread over (expected one \
+                                 number per state entry)"
                             ),
                         )
                     })?;
@@ -588,10 +598,7 @@ impl Task {
                         goal: vec![config.goal_x(), 0.0],
                         weights: vec![1.0, 0.0],
                         cost_width: c,
-                        precision: config.precision_cost_width.map(|w| PrecisionTerm {
-                            cost_width: w,
-                            share: config.precision_share,
-                        }),
+                        precision: config.precision_term(),
                     },
                     action_box,
                     state_box: ActionBox {
@@ -655,10 +662,7 @@ impl Task {
                         goal: goal_state,
                         weights,
                         cost_width: c,
-                        precision: config.precision_cost_width.map(|w| PrecisionTerm {
-                            cost_width: w,
-                            share: config.precision_share,
-                        }),
+                        precision: config.precision_term(),
                     },
                     action_box,
                     state_box: ActionBox { lo, hi },
@@ -729,10 +733,7 @@ impl Task {
                         goal,
                         weights,
                         cost_width: config.cost_width.unwrap_or(0.25),
-                        precision: config.precision_cost_width.map(|w| PrecisionTerm {
-                            cost_width: w,
-                            share: config.precision_share,
-                        }),
+                        precision: config.precision_term(),
                     },
                     action_box,
                     state_box: ActionBox { lo, hi },

@@ -53,7 +53,8 @@ pub fn resolve_gymnasium(c: &mut RunConfig) -> Result<(), ValidationError> {
     if c.plant.backend != PlantBackend::Gymnasium {
         return Ok(());
     }
-    check_gymnasium_table(&c.plant.gymnasium)?;
+    check_gymnasium_numbers(&c.plant.gymnasium)?;
+    check_gymnasium_names(&c.plant.gymnasium)?;
     if c.plant.gymnasium.spaces.is_none() {
         let spaces = crate::plant::gymnasium::describe(&c.plant.gymnasium)
             .map_err(|e| ValidationError::new("plant.gymnasium.env", e.message))?;
@@ -67,11 +68,11 @@ pub fn resolve_gymnasium(c: &mut RunConfig) -> Result<(), ValidationError> {
     Ok(())
 }
 
-/// The `[plant.gymnasium]` keys that must be right before its bridge is started.
-fn check_gymnasium_table(
+/// The `[plant.gymnasium]` names the bridge is started with: an environment and an
+/// interpreter (its numbers are [`check_gymnasium_numbers`]').
+fn check_gymnasium_names(
     g: &crate::plant::gymnasium::GymnasiumConfig,
 ) -> Result<(), ValidationError> {
-    check_gymnasium_numbers(g)?;
     ensure(!g.env.trim().is_empty(), "plant.gymnasium.env", || {
         "is required with plant.backend = \"gymnasium\": a registered id (\"Pendulum-v1\") or \"module:Id\"".into()
     })?;
@@ -462,7 +463,8 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
             ))
         }
         (_, PlantBackend::Gymnasium) => {
-            check_gymnasium_table(&c.plant.gymnasium)?;
+            // Its numbers are checked with the other plant tables above.
+            check_gymnasium_names(&c.plant.gymnasium)?;
             check_gymnasium_spaces(c)?;
         }
         (TaskKind::MountainCar, PlantBackend::RobotinoRest) => {

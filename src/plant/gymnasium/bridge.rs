@@ -127,6 +127,21 @@ impl Channel {
     }
 }
 
+/// Creates the plant's services, starts a bridge serving on them and returns its spaces, which
+/// must equal `expected` where given.
+fn start_bridge(
+    config: &GymnasiumConfig,
+    expected: Option<&GymSpaces>,
+) -> Result<(Channel, BridgeProcess, GymSpaces), GymError> {
+    let channel = Channel::create()?;
+    let mut bridge = BridgeProcess::spawn(config, Some(&channel.base))?;
+    let spaces = bridge.handshake(config.start_timeout())?;
+    if let Some(expected) = expected {
+        check_same_spaces(expected, &spaces)?;
+    }
+    Ok((channel, bridge, spaces))
+}
+
 /// A Gymnasium environment behind its Python bridge, as a plant.
 pub struct GymnasiumPlant {
     config: GymnasiumConfig,
@@ -152,12 +167,7 @@ impl GymnasiumPlant {
         run_seed: u64,
         tick_seconds: f64,
     ) -> Result<Self, GymError> {
-        let channel = Channel::create()?;
-        let mut bridge = BridgeProcess::spawn(&config, Some(&channel.base))?;
-        let spaces = bridge.handshake(config.start_timeout())?;
-        if let Some(expected) = &config.spaces {
-            check_same_spaces(expected, &spaces)?;
-        }
+        let (channel, bridge, spaces) = start_bridge(&config, config.spaces.as_ref())?;
         let (action_lo, action_hi) = spaces.action.finite_bounds().map_err(|i| {
             GymError::new(
                 GymErrorKind::BadAction,
@@ -277,10 +287,7 @@ impl GymnasiumPlant {
     /// Replaces a dead or frozen bridge with a new one (same environment, unseeded resets).
     fn restart(&mut self) -> Result<(), GymError> {
         self.bridge.kill();
-        let channel = Channel::create()?;
-        let mut bridge = BridgeProcess::spawn(&self.config, Some(&channel.base))?;
-        let spaces = bridge.handshake(self.config.start_timeout())?;
-        check_same_spaces(&self.spaces, &spaces)?;
+        let (channel, bridge, _) = start_bridge(&self.config, Some(&self.spaces))?;
         self.channel = channel;
         self.bridge = bridge;
         self.seq = 0;
