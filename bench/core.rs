@@ -320,9 +320,6 @@ fn learned_model_part(args: &Args, samples: usize) {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for i in 0..samples {
             let step = i % decisions;
-            if step == 0 {
-                controller.reset_episode();
-            }
             let x = (step as f64 + rng.random_range(0.0..1.0)) / decisions as f64;
             let s = [
                 x,
@@ -332,6 +329,9 @@ fn learned_model_part(args: &Args, samples: usize) {
                 rng.random_range(-0.02..0.02),
                 rng.random_range(-0.05..0.05),
             ];
+            if step == 0 {
+                controller.reset_episode(&s);
+            }
             match between {
                 Between::Nothing => {}
                 Between::Evict => {

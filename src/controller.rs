@@ -6,8 +6,20 @@
 //! With a compute budget ([`ControllerConfig::budget_us`]) the search is anytime: when the
 //! budget runs out it answers with the best action found, so compute alone never makes the
 //! plant miss its deadline.
+//!
+//! With [`LookaheadConfig::enabled`] the controller does the configured search ahead, in
+//! [`Controller::think_ahead`] (the policy server calls it after each reply, while the plant
+//! carries the action out): at the state the model predicts for the next decision, with the
+//! optimum's sensitivity to the state ([`crate::policy::Lookahead`]). A query whose state lies
+//! in the trust region around the prediction is answered by that optimum moved to the state
+//! that arrived, to first order, without evaluating `Q` (a real-time iteration's feedback
+//! phase); any other query searches as without lookahead. A search left undone is done at the start of
+//! the next [`Controller::act`], so the answers do not depend on when (or whether) the caller
+//! thinks ahead: in-process runs and the policy server act alike.
 
 use crate::model::LearnedModel;
+use crate::plan::Plan;
+use crate::policy::lookahead::{Lookahead, LookaheadAnswer};
 use crate::policy::search::{ActionBox, ActionSearch, SearchConfig, SearchError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,7 +42,32 @@ pub struct ControllerConfig {
     /// model in the cache, then polls for the query (busy) for up to twice this long before it
     /// blocks again. None: it blocks until the query comes.
     pub warm_up_us: Option<f64>,
+    /// Searching each decision ahead, at the state the model predicts for it.
+    pub lookahead: LookaheadConfig,
 }
+
+/// The search done ahead of each query ([`Controller::think_ahead`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LookaheadConfig {
+    /// Search the next decision ahead and start its query from that optimum.
+    pub enabled: bool,
+    /// Trust region: a query starts from the search done ahead only when every state entry lies
+    /// within this share of the value function's lengthscale of the predicted state.
+    pub radius: f64,
+}
+
+impl Default for LookaheadConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            radius: 0.1,
+        }
+    }
+}
+
+/// Largest [`LookaheadConfig::radius`].
+pub const MAX_LOOKAHEAD_RADIUS: f64 = 10.0;
 
 /// Largest [`ControllerConfig::budget_us`], µs (one second).
 pub const MAX_BUDGET_US: f64 = 1e6;
@@ -48,6 +85,7 @@ impl Default for ControllerConfig {
             multi_start: false,
             budget_us: None,
             warm_up_us: None,
+            lookahead: LookaheadConfig::default(),
         }
     }
 }
@@ -74,12 +112,57 @@ pub struct Decision {
     pub evaluations: usize,
     /// Whether the compute budget ran out before the search converged.
     pub out_of_time: bool,
+    /// What the search done ahead contributed.
+    pub lookahead: LookaheadUse,
+}
+
+/// What the search done ahead ([`LookaheadConfig`]) contributed to one answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LookaheadUse {
+    /// Off, or no model.
+    Off,
+    /// The answer is the feedback law of the search done ahead.
+    Answered,
+    /// Nothing was prepared for this decision, or the state lay outside the trust region: the
+    /// query searched as without lookahead.
+    Missed,
+}
+
+/// A search to do ahead: decision `step` from the state predicted for `from`, or (`from`
+/// absent) the episode's first decision at the last episode's start.
+#[derive(Debug, Clone)]
+struct Pending {
+    set: bool,
+    step: usize,
+    from_step: Option<usize>,
+    state: Vec<f64>,
+    action: Vec<f64>,
 }
 
 /// A model together with the search state sized for it.
 struct Loaded {
     model: LearnedModel,
     search: ActionSearch,
+    lookahead: Lookahead,
+}
+
+/// What a query works with: the policy and dynamics of the model, its search and lookahead.
+type Parts<'a> = (
+    &'a crate::model::Policy,
+    &'a crate::dynamics::DynamicsModel,
+    &'a mut ActionSearch,
+    &'a mut Lookahead,
+);
+
+/// The loaded model's parts, when it has a policy.
+fn parts(loaded: &mut Option<Loaded>) -> Option<Parts<'_>> {
+    let Loaded {
+        model,
+        search,
+        lookahead,
+    } = loaded.as_mut()?;
+    let policy = model.policy.as_ref()?;
+    Some((policy, &model.dynamics, search, lookahead))
 }
 
 /// Turns states into actions with the latest model.
@@ -92,6 +175,14 @@ pub struct Controller {
     last_action: Vec<f64>,
     has_last: bool,
     rng: ChaCha8Rng,
+    pending: Pending,
+    /// The last episode's first state (once one was seen).
+    episode_start: Vec<f64>,
+    has_episode_start: bool,
+    /// Scratch of the lookahead: predicted state, its band, starts and steps.
+    predicted: Vec<f64>,
+    band: Vec<f64>,
+    start: Vec<f64>,
 }
 
 impl Controller {
@@ -116,6 +207,18 @@ impl Controller {
             last_action: vec![0.0; dim],
             has_last: false,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            pending: Pending {
+                set: false,
+                step: 0,
+                from_step: None,
+                state: vec![0.0; state_dim],
+                action: vec![0.0; dim],
+            },
+            episode_start: vec![0.0; state_dim],
+            has_episode_start: false,
+            predicted: vec![0.0; state_dim],
+            band: vec![0.0; state_dim],
+            start: vec![0.0; dim],
         }
     }
 
@@ -140,7 +243,15 @@ impl Controller {
             policy.action_box.clone(),
             self.config.search.clone(),
         )?;
-        self.loaded = Some(Loaded { model, search });
+        let lookahead = Lookahead::new(self.state_dim, &policy.action_box);
+
+        self.loaded = Some(Loaded {
+            model,
+            search,
+            lookahead,
+        });
+        self.pending.set = false;
+        self.plan_episode_start();
         Ok(())
     }
 
@@ -149,26 +260,33 @@ impl Controller {
         self.loaded.as_ref().map(|l| &l.model)
     }
 
-    /// Forgets the last action (a new episode starts from rest).
-    pub fn reset_episode(&mut self) {
+    /// A new episode starts from rest at `start`: forgets the last action, and keeps `start`
+    /// (when valid) for searching the next episode's first decision ahead.
+    pub fn reset_episode(&mut self, start: &[f64]) {
         self.has_last = false;
+        if start.len() == self.state_dim && start.iter().all(|v| v.is_finite()) {
+            self.episode_start.copy_from_slice(start);
+            self.has_episode_start = true;
+        }
     }
 
-    /// Prepares for a query at decision `step` expected soon: looks up the nearest support
-    /// point of `state` (the last state seen, say) and evaluates `Q` and its gradient there at
-    /// the last action, so the query finds the model's data in the cache. Changes nothing
-    /// that [`Self::act`] answers; does nothing without a model. Allocation-free.
+    /// Prepares for a query at decision `step` expected soon: evaluates `Q` and its gradient
+    /// at the start the query will climb from (the search done ahead, else the last action or
+    /// the nearest support point's optimum at `state`, the last state seen, say), so the query
+    /// finds the model's data in the cache. Changes nothing that [`Self::act`] answers; does
+    /// nothing without a model. Allocation-free.
     pub fn warm_up(&mut self, state: &[f64], step: usize) {
-        let Some(Loaded { model, search }) = self.loaded.as_mut() else {
-            return;
-        };
-        let Some(policy) = model.policy.as_ref() else {
+        let Some((policy, dynamics, search, lookahead)) = parts(&mut self.loaded) else {
             return;
         };
         if state.len() != self.state_dim || state.iter().any(|v| !v.is_finite()) {
             return;
         }
-        let q = policy.action_value(&model.dynamics, step);
+        let q = policy.action_value(dynamics, step);
+        if let Some((s, a)) = lookahead.prepared(step) {
+            std::hint::black_box(search.touch(&q, s, a));
+            return;
+        }
         let warm = policy.plan.warm_start(step);
         let stored = warm.action(warm.nearest_support(state));
         let a = if self.has_last {
@@ -177,6 +295,112 @@ impl Controller {
             stored
         };
         std::hint::black_box(search.touch(&q, state, a));
+    }
+
+    /// Whether an answer (or a new model) left a search ahead to do ([`Self::think_ahead`]).
+    pub fn has_work_ahead(&self) -> bool {
+        self.pending.set
+    }
+
+    /// Does the search ahead that the last answer (or a new model) left to do, if any: the
+    /// optimum of the next decision at the state the model predicts for it, or of an episode's
+    /// first decision at the last episode's start. Costs one configured search plus
+    /// `1 + action + state dimensions` evaluations of `Q` with gradient; allocation-free. Call it
+    /// while the plant carries out the action; [`Self::act`] calls it when it was not.
+    pub fn think_ahead(&mut self) {
+        if !std::mem::take(&mut self.pending.set) {
+            return;
+        }
+        let multi_start = self.config.multi_start;
+        let radius = self.config.lookahead.radius;
+        let Some((policy, dynamics, search, lookahead)) = parts(&mut self.loaded) else {
+            return;
+        };
+        lookahead.clear();
+        let pending = &self.pending;
+        let step = pending.step;
+        let q_next = policy.action_value(dynamics, step);
+        let warm = policy.plan.warm_start(step);
+        let last = match pending.from_step {
+            // The next decision, at the predicted mean; its warm starts as the query's would
+            // be (the nearest support point's optimum, the action now carried out).
+            Some(from) => {
+                let q_now = policy.action_value(dynamics, from);
+                if !search
+                    .value(&q_now, &pending.state, &pending.action)
+                    .is_finite()
+                {
+                    return;
+                }
+                self.predicted.copy_from_slice(search.last_predicted_mean());
+                Some(&pending.action[..])
+            }
+            // An episode's first decision, at the last start (no last action).
+            None => {
+                self.predicted.copy_from_slice(&pending.state);
+                None
+            }
+        };
+        let stored = warm.action(warm.nearest_support(&self.predicted));
+        let warm_starts: [&[f64]; 2] = [stored, last.unwrap_or(stored)];
+        let starts = &warm_starts[..if last.is_some() { 2 } else { 1 }];
+        let outcome = if multi_start {
+            search.search(&q_next, &self.predicted, starts, &mut self.start)
+        } else {
+            search.refine_best_within(&q_next, &self.predicted, starts, &mut self.start, None)
+        };
+        if outcome.fell_back_to_safe || !outcome.value.is_finite() {
+            return;
+        }
+        let lengthscales = &warm.hyperparameters().lengthscales;
+        for (b, l) in self.band.iter_mut().zip(lengthscales) {
+            *b = radius * l;
+        }
+        lookahead.prepare(
+            search,
+            &q_next,
+            step,
+            &self.predicted,
+            &self.band,
+            &self.start,
+        );
+    }
+
+    /// Leaves the episode's first decision, at the last episode's start, to search ahead.
+    fn plan_episode_start(&mut self) {
+        if !self.config.lookahead.enabled {
+            return;
+        }
+        if self.has_episode_start {
+            self.pending.state.copy_from_slice(&self.episode_start);
+            self.pending.step = 0;
+            self.pending.from_step = None;
+            self.pending.set = true;
+        }
+    }
+
+    /// After answering decision `step` at `state` with `action`: leaves the next decision (or,
+    /// after an episode plan's last, the next episode's first) to search ahead.
+    fn plan_next(&mut self, step: usize, state: &[f64], action: &[f64]) {
+        if !self.config.lookahead.enabled {
+            return;
+        }
+        let last = match self.loaded.as_ref().and_then(|l| l.model.policy.as_ref()) {
+            Some(policy) => match &policy.plan {
+                Plan::Episode { stages } => step + 1 >= stages.len(),
+                Plan::Discounted { .. } => false,
+            },
+            None => return,
+        };
+        if last {
+            self.plan_episode_start();
+            return;
+        }
+        self.pending.state.copy_from_slice(state);
+        self.pending.action.copy_from_slice(action);
+        self.pending.step = step + 1;
+        self.pending.from_step = Some(step);
+        self.pending.set = true;
     }
 
     /// Writes the action for `state` at decision `step` of the episode (from 0) into `out`
@@ -194,9 +418,10 @@ impl Controller {
                 value: f64::NAN,
                 evaluations: 0,
                 out_of_time: false,
+                lookahead: LookaheadUse::Off,
             };
         }
-        let Some(loaded) = self.loaded.as_mut() else {
+        if self.loaded.is_none() {
             for (i, o) in out.iter_mut().enumerate() {
                 *o = self
                     .rng
@@ -207,30 +432,65 @@ impl Controller {
                 value: f64::NAN,
                 evaluations: 0,
                 out_of_time: false,
+                lookahead: LookaheadUse::Off,
             };
-        };
-        let Loaded { model, search } = loaded;
-        let Some(policy) = model.policy.as_ref() else {
+        }
+        self.think_ahead();
+        let decision = self.search(state, step, out, deadline);
+        if decision.source == ActionSource::Policy {
+            self.plan_next(step, state, out);
+        }
+        decision
+    }
+
+    /// The policy's action at `state` (a model is loaded).
+    fn search(
+        &mut self,
+        state: &[f64],
+        step: usize,
+        out: &mut [f64],
+        deadline: Option<Instant>,
+    ) -> Decision {
+        let Some((policy, dynamics, search, lookahead)) = parts(&mut self.loaded) else {
             self.action_box.safe_action(out);
             return Decision {
                 source: ActionSource::Safe,
                 value: f64::NAN,
                 evaluations: 0,
                 out_of_time: false,
+                lookahead: LookaheadUse::Off,
             };
         };
-        let q = policy.action_value(&model.dynamics, step);
-        let warm = policy.plan.warm_start(step);
-        let stored = warm.action(warm.nearest_support(state));
-        let outcome = if self.config.multi_start {
-            let warm: [&[f64]; 2] = [stored, &self.last_action];
-            let count = if self.has_last { 2 } else { 1 };
-            search.search_within(&q, state, &warm[..count], out, deadline)
-        } else {
-            // Climb from whichever warm start scores higher (evaluated once, with its gradient).
-            let warm: [&[f64]; 2] = [stored, &self.last_action];
-            let count = if self.has_last { 2 } else { 1 };
-            search.refine_best_within(&q, state, &warm[..count], out, deadline)
+        let q = policy.action_value(dynamics, step);
+        let mut used = LookaheadUse::Off;
+        let mut outcome = None;
+        if self.config.lookahead.enabled {
+            used = LookaheadUse::Missed;
+            if let LookaheadAnswer::Ready(value) = lookahead.answer(step, state, out) {
+                used = LookaheadUse::Answered;
+                outcome = Some(crate::policy::search::SearchOutcome {
+                    value,
+                    evaluations: 0,
+                    fell_back_to_safe: !value.is_finite(),
+                    out_of_time: false,
+                });
+            }
+        }
+        let outcome = match outcome {
+            Some(o) => o,
+            None => {
+                let warm = policy.plan.warm_start(step);
+                let stored = warm.action(warm.nearest_support(state));
+                let warm: [&[f64]; 2] = [stored, &self.last_action];
+                let count = if self.has_last { 2 } else { 1 };
+                if self.config.multi_start {
+                    search.search_within(&q, state, &warm[..count], out, deadline)
+                } else {
+                    // Climb from whichever warm start scores higher (evaluated once, with its
+                    // gradient).
+                    search.refine_best_within(&q, state, &warm[..count], out, deadline)
+                }
+            }
         };
         if outcome.fell_back_to_safe || out.iter().any(|v| !v.is_finite()) {
             self.action_box.safe_action(out);
@@ -240,6 +500,7 @@ impl Controller {
                 value: outcome.value,
                 evaluations: outcome.evaluations,
                 out_of_time: outcome.out_of_time,
+                lookahead: used,
             };
         }
         self.last_action.copy_from_slice(out);
@@ -249,6 +510,7 @@ impl Controller {
             value: outcome.value,
             evaluations: outcome.evaluations,
             out_of_time: outcome.out_of_time,
+            lookahead: used,
         }
     }
 }

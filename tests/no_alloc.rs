@@ -77,10 +77,10 @@ fn the_controller_does_not_allocate_once_a_model_is_installed() {
         let mut sources_ok = true;
         let n = allocations_during(|| {
             for i in 0..300 {
-                if i % 100 == 0 {
-                    controller.reset_episode();
-                }
                 let s = [(i % 100) as f64 / 100.0, 0.02, -0.01];
+                if i % 100 == 0 {
+                    controller.reset_episode(&s);
+                }
                 // The policy server's warm-up before a due query allocates nothing either.
                 controller.warm_up(&s, i % 100);
                 let d = controller.act(&s, i % 100, &mut action);
@@ -126,25 +126,52 @@ fn the_controller_does_not_allocate_on_an_episode_plan() {
         stages[0].prior(),
         pvi::value::ValuePrior::Average { .. }
     ));
-    for multi_start in [false, true] {
+    // With the lookahead the states follow the model's predictions, so most queries take the
+    // feedback law's path and every answer is followed by the search ahead.
+    for (multi_start, lookahead) in [(false, false), (true, false), (true, true), (false, true)] {
         let config = ControllerConfig {
             multi_start,
+            lookahead: pvi::controller::LookaheadConfig {
+                enabled: lookahead,
+                ..Default::default()
+            },
             ..Default::default()
         };
         let mut controller = Controller::new(6, policy.action_box.clone(), config, 1);
         controller.set_model(model.clone()).unwrap();
+        let mut ws = model.dynamics.workspace();
+        let (mut mean, mut var) = ([0.0; 6], [0.0; 6]);
         let mut action = [0.0; 3];
         let mut sources_ok = true;
+        let mut answered = 0;
         let n = allocations_during(|| {
-            // Past the horizon too: the last decision's Q serves the steps after it.
-            for step in 0..decisions + 3 {
-                let s = [step as f64 / decisions as f64, 0.01, 0.0, 0.2, 0.0, 0.0];
-                let d = controller.act(&s, step, &mut action);
-                sources_ok &=
-                    d.source == ActionSource::Policy && action.iter().all(|a| a.is_finite());
+            for episode in 0..2 {
+                let mut s = [0.0, 0.01, 0.0, 0.2, 0.0, 0.0];
+                controller.reset_episode(&s);
+                // Past the horizon too: the last decision's Q serves the steps after it.
+                for step in 0..decisions + 3 {
+                    controller.warm_up(&s, step);
+                    let d = controller.act(&s, step, &mut action);
+                    controller.think_ahead();
+                    sources_ok &=
+                        d.source == ActionSource::Policy && action.iter().all(|a| a.is_finite());
+                    answered += usize::from(d.lookahead == pvi::controller::LookaheadUse::Answered);
+                    model
+                        .dynamics
+                        .predict(&s, &action, &mut ws, &mut mean, &mut var);
+                    s = mean;
+                    s[0] += 1e-4 * episode as f64;
+                }
             }
         });
-        assert!(sources_ok, "multi_start {multi_start}");
+        assert!(
+            sources_ok,
+            "multi_start {multi_start}, lookahead {lookahead}"
+        );
+        assert!(
+            !lookahead || answered >= decisions,
+            "the feedback law answered {answered} queries"
+        );
         assert_eq!(
             n, 0,
             "{n} allocations in Controller::act on an episode plan"

@@ -673,3 +673,171 @@ fn the_full_search_interval_is_in_seconds() {
         "never less than every stage"
     );
 }
+
+/// A thorough climb of `Q(s, ·)` from `start` (the optimum of `start`'s basin).
+fn climb(model: &LearnedModel, step: usize, s: &[f64], start: &[f64]) -> ([f64; 3], f64) {
+    let policy = model.policy.as_ref().unwrap();
+    let mut search = ActionSearch::new(
+        &model.dynamics,
+        policy.action_box.clone(),
+        SearchConfig {
+            gradient_tolerance: 1e-11,
+            max_iterations: 300,
+            gain_tolerance: 0.0,
+            ..SearchConfig::default()
+        },
+    )
+    .unwrap();
+    let q = model.action_value(step).unwrap();
+    let mut a = [0.0; 3];
+    let v = search.refine(&q, s, start, &mut a).value;
+    (a, v)
+}
+
+/// The lookahead's feedback law `a*(s') + (da*/ds)(s − s')` against the optimum a thorough
+/// climb finds at `s` (the oracle): its error is second order in `s − s'` (doubling the offset
+/// multiplies it by about 4) and far below the zeroth-order law's (`a*(s')` alone); its value
+/// `Q(s', a*) + (∂Q/∂s)(s − s')` likewise against `Q` at the climbed optimum.
+#[test]
+fn the_lookahead_feedback_law_is_the_optimum_to_second_order() {
+    use pvi::policy::{Lookahead, LookaheadAnswer};
+    let model = learned_robot_model(5);
+    let policy = model.policy.as_ref().unwrap();
+    let step = 2;
+    let predicted = [0.25, 0.01, 0.02, 0.3, 0.02, 0.05];
+    let mut search = ActionSearch::new(
+        &model.dynamics,
+        policy.action_box.clone(),
+        SearchConfig::default(),
+    )
+    .unwrap();
+    let q = model.action_value(step).unwrap();
+    let (optimum, _) = climb(&model, step, &predicted, &[0.0; 3]);
+    let band = [1.0; 6];
+    let mut lookahead = Lookahead::new(6, &policy.action_box);
+    lookahead.prepare(&mut search, &q, step, &predicted, &band, &optimum);
+    assert!(lookahead.prepared(step).is_some(), "prepared");
+    assert!(lookahead.prepared(step + 1).is_none());
+    let direction = [0.6, -0.3, 0.5, 0.4, -0.2, 0.3];
+    let scale = [0.12, 0.12, 0.3, 0.4, 0.4, 1.0];
+    let mut errors = Vec::new();
+    for eps in [0.01, 0.02] {
+        let s: Vec<f64> = (0..6)
+            .map(|i| predicted[i] + eps * scale[i] * direction[i])
+            .collect();
+        let (truth, q_truth) = climb(&model, step, &s, &optimum);
+        let mut law = [0.0; 3];
+        let LookaheadAnswer::Ready(q_law) = lookahead.answer(step, &s, &mut law) else {
+            panic!("inside the trust region");
+        };
+        let dist = |a: &[f64; 3]| {
+            a.iter()
+                .zip(&truth)
+                .map(|(x, y)| (x - y).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let (e_law, e_zeroth) = (dist(&law), dist(&optimum));
+        assert!(
+            e_law < 0.05 * e_zeroth,
+            "eps {eps}: law off by {e_law} rpm, a*(s') alone by {e_zeroth}"
+        );
+        errors.push((e_law, (q_law - q_truth).abs(), e_zeroth));
+    }
+    let ratio = errors[1].0 / errors[0].0;
+    assert!(
+        (2.8..5.5).contains(&ratio),
+        "action error ratio {ratio} on doubling the offset: {errors:?}"
+    );
+    let ratio = errors[1].1 / errors[0].1;
+    assert!(
+        (2.8..5.5).contains(&ratio),
+        "value error ratio {ratio} on doubling the offset: {errors:?}"
+    );
+    // Outside the trust region, and for another decision, there is no answer.
+    let mut a = [0.0; 3];
+    let far: Vec<f64> = predicted.iter().map(|x| x + 1.5).collect();
+    assert_eq!(lookahead.answer(step, &far, &mut a), LookaheadAnswer::Far);
+    assert_eq!(
+        lookahead.answer(step + 1, &predicted, &mut a),
+        LookaheadAnswer::None
+    );
+}
+
+/// The lookahead's answers are the same whether the caller thinks ahead between queries (the
+/// policy server) or not (the in-process episode runner: `act` does it), bit for bit. States
+/// follow the model's prediction for the action answered (plus a millimetre-scale offset),
+/// with a jump far away at step 3: the queries near the prediction are answered by the law,
+/// the jump is searched afresh, and the very first query (nothing prepared) answers what a
+/// controller without lookahead answers.
+#[test]
+fn lookahead_answers_do_not_depend_on_when_the_controller_thinks_ahead() {
+    use pvi::controller::{Controller, ControllerConfig, LookaheadConfig, LookaheadUse};
+    let model = learned_robot_model(6);
+    let policy = model.policy.as_ref().unwrap();
+    let decisions = policy.plan.stage_count();
+    let with_lookahead = ControllerConfig {
+        multi_start: true,
+        lookahead: LookaheadConfig {
+            enabled: true,
+            ..LookaheadConfig::default()
+        },
+        ..ControllerConfig::default()
+    };
+    let controller = |config: &ControllerConfig| {
+        let mut c = Controller::new(6, policy.action_box.clone(), config.clone(), 0);
+        c.set_model(model.clone()).unwrap();
+        c
+    };
+    let (mut eager, mut lazy) = (controller(&with_lookahead), controller(&with_lookahead));
+    let mut ws = model.dynamics.workspace();
+    let (mut mean, mut var) = ([0.0; 6], [0.0; 6]);
+    let mut uses = Vec::new();
+    let mut first_state = None;
+    for episode in 0..3 {
+        let mut s = [0.0, 0.0, 0.001 * episode as f64, 0.0, 0.0, 0.0];
+        eager.reset_episode(&s);
+        lazy.reset_episode(&s);
+        first_state.get_or_insert(s);
+        for step in 0..decisions {
+            let (mut a, mut b) = ([0.0; 3], [0.0; 3]);
+            let d = eager.act(&s, step, &mut a);
+            eager.think_ahead();
+            lazy.act(&s, step, &mut b);
+            assert_eq!(a, b, "episode {episode} step {step}");
+            uses.push(d.lookahead);
+            model.dynamics.predict(&s, &a, &mut ws, &mut mean, &mut var);
+            for i in 0..6 {
+                s[i] = mean[i] + 1e-3 * ((step + i) % 3) as f64;
+            }
+            if step == 2 {
+                s[0] += 0.5;
+            }
+        }
+    }
+    let answered = uses
+        .iter()
+        .filter(|u| **u == LookaheadUse::Answered)
+        .count();
+    assert!(
+        answered * 2 >= uses.len(),
+        "answered {answered} of {uses:?}"
+    );
+    // The jump after step 2 lands outside the trust region in every episode.
+    for episode in 0..3 {
+        assert_eq!(uses[episode * decisions + 3], LookaheadUse::Missed);
+    }
+    // The first query of all has nothing prepared: searched as without lookahead.
+    let mut plain = controller(&ControllerConfig {
+        multi_start: true,
+        ..ControllerConfig::default()
+    });
+    let mut fresh = controller(&with_lookahead);
+    let (mut a, mut b) = ([0.0; 3], [0.0; 3]);
+    let first_state = first_state.unwrap();
+    fresh.reset_episode(&first_state);
+    let d = fresh.act(&first_state, 0, &mut a);
+    plain.act(&first_state, 0, &mut b);
+    assert_eq!(d.lookahead, LookaheadUse::Missed);
+    assert_eq!(a, b);
+}

@@ -77,7 +77,7 @@ impl Server {
             let ((source, compute_ns), allocs) = count_allocs(|| {
                 let t0 = Instant::now();
                 if query.step == 0 {
-                    self.controller.reset_episode();
+                    self.controller.reset_episode(query.state());
                 }
                 let decision =
                     self.controller

@@ -444,8 +444,8 @@ pub fn await_robot(
 
 impl DecisionSource for Controller {
     type Error = PlantError;
-    fn begin_episode(&mut self, _episode: u32, _state: &[f64]) -> Result<(), PlantError> {
-        self.reset_episode();
+    fn begin_episode(&mut self, _episode: u32, state: &[f64]) -> Result<(), PlantError> {
+        self.reset_episode(state);
         Ok(())
     }
     fn decide(

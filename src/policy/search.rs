@@ -250,6 +250,22 @@ impl ActionSearch {
         q.eval_with_gradient(s, a, &mut self.workspace, &mut self.grad)
     }
 
+    /// `Q(s, a)` with `∂Q/∂a` written into `grad`, through this search's workspace.
+    pub fn value_and_gradient(
+        &mut self,
+        q: &ActionValue,
+        s: &[f64],
+        a: &[f64],
+        grad: &mut [f64],
+    ) -> f64 {
+        q.eval_with_gradient(s, a, &mut self.workspace, grad)
+    }
+
+    /// The next state's predicted mean from the last evaluation of `Q`.
+    pub fn last_predicted_mean(&self) -> &[f64] {
+        self.workspace.next_mean()
+    }
+
     /// Climbs `Q(s, ·)` from `start` and writes the action reached into `out`.
     pub fn refine(
         &mut self,

@@ -187,10 +187,10 @@ pub fn replay(run_dir: &Path, recording: Option<&Path>) -> Result<ReplayReport, 
     let mut installed = 0u64;
     let mut action = vec![0.0; task.action_dim()];
     for q in &data.queries {
-        if q.at.decision == 0 {
-            controller.reset_episode();
-        }
         if q.source == "exploration" {
+            if q.at.decision == 0 {
+                controller.reset_episode(&q.state);
+            }
             report.skipped_exploration += 1;
             continue;
         }
@@ -206,6 +206,11 @@ pub fn replay(run_dir: &Path, recording: Option<&Path>) -> Result<ReplayReport, 
                 .set_model(model)
                 .map_err(|e| RecordError::Model(format!("{source}: {e}")))?;
             installed = q.model_version;
+        }
+        // As the policy server and the episode runner: a model published between episodes is
+        // installed before the next episode starts.
+        if q.at.decision == 0 {
+            controller.reset_episode(&q.state);
         }
         controller.act(&q.state, q.at.decision as usize, &mut action);
         match q.source.as_str() {

@@ -438,6 +438,14 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), ValidationError> {
             (Excluded(0.0), Included(crate::controller::MAX_WARM_UP_US)),
         )?;
     }
+    check_range(
+        "policy.lookahead.radius",
+        c.policy.lookahead.radius,
+        (
+            Excluded(0.0),
+            Included(crate::controller::MAX_LOOKAHEAD_RADIUS),
+        ),
+    )?;
 
     // Across sections.
     check_plant_tables_fit_the_task(c)?;

@@ -95,6 +95,76 @@ fn probe_states(model: &LearnedModel) -> Result<Vec<Vec<f64>>, BoxError> {
         .collect())
 }
 
+/// The states of the probe's policy queries: episodes from one start that follow the model's
+/// own prediction for each action answered (plus a small fixed offset, as a plant's noise
+/// would), so the policy's queries land where a plant driven by it would; a policy that
+/// prepares the next decision ([`crate::controller::LookaheadConfig`]) sees its predictions
+/// come true as on the plant.
+struct ProbePath<'m> {
+    model: &'m LearnedModel,
+    start: Vec<f64>,
+    state: Vec<f64>,
+    workspace: crate::dynamics::DynamicsWorkspace,
+    mean: Vec<f64>,
+    var: Vec<f64>,
+    tick: usize,
+}
+
+impl<'m> ProbePath<'m> {
+    fn new(model: &'m LearnedModel, start: &[f64]) -> Self {
+        let n = start.len();
+        Self {
+            model,
+            start: start.to_vec(),
+            state: start.to_vec(),
+            workspace: model.dynamics.workspace(),
+            mean: vec![0.0; n],
+            var: vec![0.0; n],
+            tick: 0,
+        }
+    }
+
+    fn state(&self) -> &[f64] {
+        &self.state
+    }
+
+    /// Back to the start (a new episode).
+    fn restart(&mut self) {
+        self.state.copy_from_slice(&self.start);
+    }
+
+    /// The next state after `action` (none: the query went unanswered, the state stays).
+    fn advance(&mut self, action: Option<&[f64]>) {
+        let Some(action) = action else {
+            return;
+        };
+        let dynamics = &self.model.dynamics;
+        if action.len() != dynamics.action_dim() {
+            return;
+        }
+        dynamics.predict(
+            &self.state,
+            action,
+            &mut self.workspace,
+            &mut self.mean,
+            &mut self.var,
+        );
+        if self.mean.iter().any(|m| !m.is_finite()) {
+            return self.restart();
+        }
+        self.tick += 1;
+        for (i, (s, m)) in self.state.iter_mut().zip(&self.mean).enumerate() {
+            // ±1e-3 of the entry's predicted standard deviation, at least ±1e-4.
+            let sign = if (self.tick + i).is_multiple_of(2) {
+                1.0
+            } else {
+                -1.0
+            };
+            *s = m + sign * 1e-3 * self.var[i].sqrt().max(0.1);
+        }
+    }
+}
+
 /// The probe server's two answers: the bare echo and the policy's, as the policy server gives
 /// it (also used by `bench/ipc_roundtrip.rs`). Allocation-free per query.
 pub struct Responder {
@@ -129,7 +199,7 @@ impl Responder {
     /// `Controller::act`), and what the controller did.
     pub fn policy(&mut self, q: &ActionQuery) -> (ActionReply, Decision) {
         if q.step == 0 {
-            self.controller.reset_episode();
+            self.controller.reset_episode(q.state());
         }
         let decision = self
             .controller
@@ -140,6 +210,17 @@ impl Responder {
             ActionSource::Safe => ReplyStatus::FallbackSafe,
         };
         (self.reply(q.seq, status), decision)
+    }
+
+    /// The search ahead the last policy answer left (`Controller::think_ahead`): call it after
+    /// the reply is out.
+    pub fn think_ahead(&mut self) {
+        self.controller.think_ahead();
+    }
+
+    /// Whether the last policy answer left a search ahead to do.
+    pub fn has_work_ahead(&self) -> bool {
+        self.controller.has_work_ahead()
     }
 
     fn reply(&self, seq: u64, status: ReplyStatus) -> ActionReply {
@@ -182,18 +263,23 @@ pub fn serve(
     }
     println!("READY");
     std::io::stdout().flush()?;
-    let mut answer = |q: &ActionQuery| -> ActionReply {
-        if q.episode.is_multiple_of(2) {
-            responder.echo(q)
-        } else {
-            responder.policy(q).0
-        }
-    };
     while !stop.load(Ordering::Relaxed) {
-        port.serve(
+        let served = port.serve(
             Some(Instant::now() + Duration::from_millis(50)),
-            &mut answer,
+            |q: &ActionQuery| {
+                if q.episode.is_multiple_of(2) {
+                    responder.echo(q)
+                } else {
+                    responder.policy(q).0
+                }
+            },
         )?;
+        // As the policy server: the next decision's search once the reply is out (after a
+        // yield, so that a client queued on this core reads its reply first).
+        if served.is_some_and(|q| !q.episode.is_multiple_of(2)) && responder.has_work_ahead() {
+            std::thread::yield_now();
+            responder.think_ahead();
+        }
     }
     Ok(())
 }
@@ -357,20 +443,19 @@ pub fn run_probe(
         }
     };
     let decisions = config.task().decisions.max(1) as u64;
-    let query = |i: u64| -> Result<ActionQuery, BoxError> {
+    let mut path = ProbePath::new(&model.model, &states[0]);
+    let position = |i: u64| -> (u32, u32) {
         let n = i / 2;
-        let state = &states[(n as usize) % states.len()];
-        let (episode, step) = if i.is_multiple_of(2) {
+        if i.is_multiple_of(2) {
             (0, 0)
         } else {
-            (1 + 2 * (n / decisions), n % decisions)
-        };
-        Ok(ActionQuery::new(0, state)?.with_position(episode as u32, step as u32))
+            ((1 + 2 * (n / decisions)) as u32, (n % decisions) as u32)
+        }
     };
     // Connection: until the server answers.
     let t_connect = Instant::now();
     loop {
-        port.send(query(0)?)?;
+        port.send(ActionQuery::new(0, &states[0])?.with_position(0, 0))?;
         if port
             .wait_reply(Instant::now() + Duration::from_millis(20))?
             .is_some()
@@ -397,15 +482,22 @@ pub fn run_probe(
         if tick > now {
             std::thread::sleep(tick - now);
         }
-        let q = query(i)?;
+        let (episode, step) = position(i);
+        let is_policy = i % 2 == 1;
+        if is_policy && step == 0 {
+            path.restart();
+        }
+        let q = ActionQuery::new(0, path.state())?.with_position(episode, step);
         let sent = Instant::now();
         let seq = port.send(q)?;
         let reply = port.wait_reply(sent + REPLY_TIMEOUT)?;
         let dt = sent.elapsed().as_nanos() as u64;
+        if is_policy {
+            path.advance(reply.as_ref().filter(|r| r.seq == seq).map(|r| r.action()));
+        }
         if i < 2 * WARMUP {
             continue;
         }
-        let is_policy = i % 2 == 1;
         match reply.filter(|r| r.seq == seq) {
             Some(r) if is_policy => {
                 policy.record(dt.max(1));

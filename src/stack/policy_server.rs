@@ -4,7 +4,7 @@
 
 use super::lifecycle::{drive, open_process_node, Flow, StackTask};
 use super::StackError;
-use crate::controller::{ActionSource, Controller, MAX_WARM_UP_US};
+use crate::controller::{ActionSource, Controller, LookaheadUse, MAX_WARM_UP_US};
 use crate::ipc::{
     ActionQuery, ActionReply, IpcNode, ModelSubscriber, PeerEvent, PeerWatch, PolicyServerPort,
     ReplyStatus,
@@ -190,6 +190,13 @@ pub struct PolicyReport {
     /// See [`Self::evaluations_p50`].
     #[serde(default)]
     pub evaluations_max: u64,
+    /// Answers by the feedback law of the search done ahead (`policy.lookahead`).
+    #[serde(default)]
+    pub lookahead_answered: u64,
+    /// Answers searched afresh with the lookahead on: nothing prepared for the decision, or
+    /// the state outside the trust band.
+    #[serde(default)]
+    pub lookahead_missed: u64,
     /// Compute time of every query, ns.
     pub compute: LatencySummary,
 }
@@ -292,6 +299,8 @@ impl<'a> PolicyServer<'a> {
             polled_queries: 0,
             evaluations_p50: 0,
             evaluations_max: 0,
+            lookahead_answered: 0,
+            lookahead_missed: 0,
             compute: LatencySummary::default(),
         };
         let warm_up = config
@@ -351,6 +360,8 @@ impl<'a> PolicyServer<'a> {
                 self.version = claimed;
                 self.report.models_installed += 1;
                 println!("policy: installed model version {claimed} from {source}");
+                // The next episode's first decision, before its query comes.
+                self.controller.think_ahead();
             }
             Err(e) => {
                 self.report.models_refused += 1;
@@ -436,7 +447,7 @@ impl<'a> PolicyServer<'a> {
         }
         let t0 = Instant::now();
         if query.step == 0 {
-            self.controller.reset_episode();
+            self.controller.reset_episode(query.state());
         }
         let decision = self
             .controller
@@ -458,6 +469,11 @@ impl<'a> PolicyServer<'a> {
         let report = &mut self.report;
         report.queries += 1;
         report.out_of_time += u64::from(decision.out_of_time);
+        match decision.lookahead {
+            LookaheadUse::Off => {}
+            LookaheadUse::Answered => report.lookahead_answered += 1,
+            LookaheadUse::Missed => report.lookahead_missed += 1,
+        }
         match decision.source {
             ActionSource::Exploration => report.exploring += 1,
             ActionSource::Safe => report.safe_fallbacks += 1,
@@ -469,6 +485,13 @@ impl<'a> PolicyServer<'a> {
             }
             self.recorder.rotate_interval();
             self.last_report = Instant::now();
+        }
+        // While the plant carries the action out: the next decision's search. Yield first: the
+        // woken plant may have been queued on this core (Linux places a wakee beside its
+        // waker), and would wait for the search to end before it reads the reply.
+        if self.controller.has_work_ahead() {
+            std::thread::yield_now();
+            self.controller.think_ahead();
         }
         Ok(())
     }
