@@ -531,6 +531,14 @@ impl StackTask for PolicyServer<'_> {
         self.report.compute = self.recorder.summary();
         (self.report.evaluations_p50, self.report.evaluations_max) = self.evaluations.p50_max();
         println!("policy: compute over the run: {}", self.report.compute);
+        let r = &self.report;
+        if r.lookahead_answered + r.lookahead_missed > 0 {
+            println!(
+                "policy: {} answers by the search done ahead, {} searched afresh (no prediction \
+                 for the decision, or the state outside the trust region)",
+                r.lookahead_answered, r.lookahead_missed
+            );
+        }
         self.run_dir.write_histogram(
             &mut self.recorder,
             RunFile::PolicyComputeHgrm,
