@@ -1,0 +1,162 @@
+//! PILCO's building blocks (`pvi::pilco`) against Monte Carlo: the moment-matched mean and
+//! covariance of two GPs' predictions at a Gaussian input and the input–output covariance (from
+//! 400,000 samples of the input, each prediction's own latent variance added to its variance),
+//! and the expected saturating cost.
+
+use nalgebra::DMatrix;
+use pvi::gp::{Gp, GpHyperparameters, GpWorkspace};
+use pvi::pilco::{expected_saturating_cost, predict_moments, MomentError, SaturatingCost};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// A sample of `N(mu, l lᵀ)` in two dimensions (`l` lower triangular), by Box–Muller.
+fn gaussian_sample(rng: &mut ChaCha8Rng, mu: &[f64; 2], l: &DMatrix<f64>) -> [f64; 2] {
+    let (u1, u2): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
+    let r = (-2.0 * u1.ln()).sqrt();
+    let z = [
+        r * (std::f64::consts::TAU * u2).cos(),
+        r * (std::f64::consts::TAU * u2).sin(),
+    ];
+    [
+        mu[0] + l[(0, 0)] * z[0],
+        mu[1] + l[(1, 0)] * z[0] + l[(1, 1)] * z[1],
+    ]
+}
+
+fn two_gps() -> (Gp, Gp) {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let n = 12;
+    let inputs: Vec<f64> = (0..2 * n).map(|_| rng.random_range(-1.5..1.5)).collect();
+    let y1: Vec<f64> = inputs
+        .chunks(2)
+        .map(|x| (1.3 * x[0]).sin() + 0.5 * x[1] * x[1])
+        .collect();
+    let y2: Vec<f64> = inputs.chunks(2).map(|x| x[0] * x[1] - 0.3 * x[1]).collect();
+    let h = |l: [f64; 2], sf: f64| GpHyperparameters {
+        lengthscales: l.to_vec(),
+        signal_std: sf,
+        noise_std: 0.05,
+    };
+    (
+        Gp::new(&inputs, 2, &y1, h([0.8, 1.1], 1.2)).unwrap(),
+        Gp::new(&inputs, 2, &y2, h([1.4, 0.6], 0.9)).unwrap(),
+    )
+}
+
+#[test]
+fn moment_matching_matches_monte_carlo() {
+    let (g1, g2) = two_gps();
+    let mu = [0.2, -0.3];
+    let sigma = DMatrix::from_row_slice(2, 2, &[0.09, 0.03, 0.03, 0.16]);
+    let p = predict_moments(&[&g1, &g2], &mu, &sigma).unwrap();
+
+    let l = sigma.clone().cholesky().unwrap().l();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut ws = GpWorkspace::new(g1.len(), 2);
+    let samples = 400_000;
+    let (mut sm, mut smm, mut sv, mut sxm) = ([0.0; 2], [[0.0; 2]; 2], [0.0; 2], [[0.0; 2]; 2]);
+    for _ in 0..samples {
+        let x = gaussian_sample(&mut rng, &mu, &l);
+        let (m1, v1) = g1.predict(&x, &mut ws);
+        let (m2, v2) = g2.predict(&x, &mut ws);
+        let m = [m1, m2];
+        for a in 0..2 {
+            sm[a] += m[a];
+            for b in 0..2 {
+                smm[a][b] += m[a] * m[b];
+                sxm[a][b] += (x[a] - mu[a]) * m[b];
+            }
+        }
+        sv[0] += v1;
+        sv[1] += v2;
+    }
+    let s = samples as f64;
+    for a in 0..2 {
+        let mc_mean = sm[a] / s;
+        for b in 0..2 {
+            let mc_cov =
+                smm[a][b] / s - (sm[a] / s) * (sm[b] / s) + if a == b { sv[a] / s } else { 0.0 };
+            assert!(
+                (p.cov[(a, b)] - mc_cov).abs() < 0.01 * p.cov[(a, a)].max(p.cov[(b, b)]),
+                "cov[{a}][{b}]: moment matching {} vs Monte Carlo {mc_cov}",
+                p.cov[(a, b)]
+            );
+            let mc_xcov = sxm[a][b] / s;
+            assert!(
+                (p.input_cov[(a, b)] - mc_xcov).abs() < 0.01 * p.input_cov.amax(),
+                "cov[x{a}, f{b}]: moment matching {} vs Monte Carlo {mc_xcov}",
+                p.input_cov[(a, b)]
+            );
+        }
+        let sd = p.cov[(a, a)].sqrt() / s.sqrt();
+        assert!(
+            (p.mean[a] - mc_mean).abs() < 4.0 * sd,
+            "mean {a}: moment matching {} vs Monte Carlo {mc_mean} (sd {sd})",
+            p.mean[a]
+        );
+    }
+}
+
+/// A point input (Σ = 0) gives the GPs' own predictions: mean, latent variance, no covariance
+/// between independent GPs, no input–output covariance.
+#[test]
+fn a_point_input_gives_the_gps_own_prediction() {
+    let (g1, g2) = two_gps();
+    let x = [0.4, 0.7];
+    let p = predict_moments(&[&g1, &g2], &x, &DMatrix::zeros(2, 2)).unwrap();
+    let mut ws = GpWorkspace::new(g1.len(), 2);
+    for (a, gp) in [&g1, &g2].iter().enumerate() {
+        let (m, v) = gp.predict(&x, &mut ws);
+        assert!((p.mean[a] - m).abs() < 1e-10, "{} vs {m}", p.mean[a]);
+        assert!((p.cov[(a, a)] - v).abs() < 1e-9, "{} vs {v}", p.cov[(a, a)]);
+    }
+    assert!(p.cov[(0, 1)].abs() < 1e-10);
+    assert!(p.input_cov.amax() == 0.0);
+}
+
+#[test]
+fn bad_inputs_are_named() {
+    let (g1, _) = two_gps();
+    let e = predict_moments(&[&g1], &[0.0], &DMatrix::zeros(2, 2)).unwrap_err();
+    assert!(matches!(e, MomentError::Input(_)), "{e}");
+    let e = predict_moments(&[&g1], &[f64::NAN, 0.0], &DMatrix::zeros(2, 2)).unwrap_err();
+    assert!(e.to_string().contains("non-finite"), "{e}");
+    let not_psd = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+    let e = predict_moments(&[&g1], &[0.0, 0.0], &not_psd).unwrap_err();
+    assert!(e.to_string().contains("semi-definite"), "{e}");
+    assert!(matches!(
+        predict_moments(&[], &[0.0, 0.0], &DMatrix::zeros(2, 2)),
+        Err(MomentError::Inputs(_))
+    ));
+}
+
+/// The expected saturating cost against Monte Carlo (and, at Σ = 0, the cost itself).
+#[test]
+fn the_expected_saturating_cost_matches_monte_carlo() {
+    use nalgebra::DVector;
+    let cost = SaturatingCost {
+        target: DVector::from_column_slice(&[0.5, -0.2]),
+        weight: DMatrix::from_row_slice(2, 2, &[4.0, 0.5, 0.5, 2.0]),
+    };
+    let mu = [0.1, 0.3];
+    let sigma = DMatrix::from_row_slice(2, 2, &[0.2, -0.05, -0.05, 0.1]);
+    let got = expected_saturating_cost(&cost, &mu, &sigma).unwrap();
+    let l = sigma.clone().cholesky().unwrap().l();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (samples, mut sum, mut sum2) = (400_000, 0.0, 0.0);
+    for _ in 0..samples {
+        let x = gaussian_sample(&mut rng, &mu, &l);
+        let c = cost.at(&x);
+        sum += c;
+        sum2 += c * c;
+    }
+    let s = samples as f64;
+    let (mean, sd) = (sum / s, ((sum2 / s - (sum / s).powi(2)) / s).sqrt());
+    assert!(
+        (got - mean).abs() < 4.0 * sd,
+        "{got} vs Monte Carlo {mean} (sd {sd})"
+    );
+    let at_mean = expected_saturating_cost(&cost, &mu, &DMatrix::zeros(2, 2)).unwrap();
+    assert!((at_mean - cost.at(&mu)).abs() < 1e-15);
+    assert!(expected_saturating_cost(&cost, &[0.0], &sigma).is_err());
+}
