@@ -5,7 +5,9 @@
 
 use nalgebra::DMatrix;
 use pvi::gp::{Gp, GpHyperparameters, GpWorkspace};
-use pvi::pilco::{expected_saturating_cost, predict_moments, MomentError, SaturatingCost};
+use pvi::pilco::{
+    expected_saturating_cost, predict_moments, squash_moments, MomentError, SaturatingCost,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -159,4 +161,50 @@ fn the_expected_saturating_cost_matches_monte_carlo() {
     let at_mean = expected_saturating_cost(&cost, &mu, &DMatrix::zeros(2, 2)).unwrap();
     assert!((at_mean - cost.at(&mu)).abs() < 1e-15);
     assert!(expected_saturating_cost(&cost, &[0.0], &sigma).is_err());
+}
+
+/// The squashed action's moments against Monte Carlo.
+#[test]
+fn the_squashed_actions_moments_match_monte_carlo() {
+    let (centre, half) = ([0.5, -1.0], [2.0, 3.0]);
+    let m = [0.4, -1.1];
+    let s = DMatrix::from_row_slice(2, 2, &[0.5, 0.2, 0.2, 0.3]);
+    let p = squash_moments(&centre, &half, &m, &s);
+    let l = s.clone().cholesky().unwrap().l();
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let samples = 400_000;
+    let (mut sa, mut saa, mut sua) = ([0.0; 2], [[0.0; 2]; 2], [[0.0; 2]; 2]);
+    for _ in 0..samples {
+        let u = gaussian_sample(&mut rng, &m, &l);
+        let a = [
+            centre[0] + half[0] * u[0].sin(),
+            centre[1] + half[1] * u[1].sin(),
+        ];
+        for i in 0..2 {
+            sa[i] += a[i];
+            for j in 0..2 {
+                saa[i][j] += a[i] * a[j];
+                sua[i][j] += (u[i] - m[i]) * a[j];
+            }
+        }
+    }
+    let n = samples as f64;
+    for i in 0..2 {
+        let sd = (p.cov[(i, i)] / n).sqrt();
+        assert!((p.mean[i] - sa[i] / n).abs() < 4.0 * sd, "mean {i}");
+        for j in 0..2 {
+            let c = saa[i][j] / n - (sa[i] / n) * (sa[j] / n);
+            assert!(
+                (p.cov[(i, j)] - c).abs() < 0.01 * p.cov.amax(),
+                "cov {i}{j}: {} vs {c}",
+                p.cov[(i, j)]
+            );
+            let x = sua[i][j] / n;
+            assert!(
+                (p.input_cov[(i, j)] - x).abs() < 0.01 * p.input_cov.amax(),
+                "cov[u{i}, a{j}]: {} vs {x}",
+                p.input_cov[(i, j)]
+            );
+        }
+    }
 }

@@ -1,9 +1,12 @@
 //! Building blocks of the PILCO learner (Deisenroth & Rasmussen, 2011; issue 16), checked
-//! against Monte Carlo: moment matching through the dynamics GPs ([`moments`]) and the expected
-//! saturating cost of a Gaussian state ([`cost`]). Not yet a learner of the stack.
+//! against Monte Carlo: moment matching through the dynamics GPs ([`moments`]), the expected
+//! saturating cost of a Gaussian state ([`cost`]) and the moments of the policy's squashing into
+//! the action box ([`squash`]). Not yet a learner of the stack.
 
 pub mod cost;
 pub mod moments;
+pub mod squash;
 
 pub use cost::{expected_saturating_cost, SaturatingCost};
 pub use moments::{predict_moments, MomentError, MomentPrediction};
+pub use squash::{squash_moments, SquashedMoments};
