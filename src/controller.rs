@@ -13,9 +13,9 @@
 //! optimum's sensitivity to the state ([`crate::policy::Lookahead`]). A query whose state lies
 //! in the trust region around the prediction is answered by that optimum moved to the state
 //! that arrived, to first order, without evaluating `Q` (a real-time iteration's feedback
-//! phase); any other query searches as without lookahead. A search left undone is done at the start of
-//! the next [`Controller::act`], so the answers do not depend on when (or whether) the caller
-//! thinks ahead: in-process runs and the policy server act alike.
+//! phase); any other query searches as without lookahead. A search left undone is done at the
+//! start of the next [`Controller::act`], so the answers do not depend on when (or whether) the
+//! caller thinks ahead: in-process runs and the policy server act alike.
 
 use crate::model::LearnedModel;
 use crate::plan::Plan;
@@ -50,10 +50,10 @@ pub struct ControllerConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LookaheadConfig {
-    /// Search the next decision ahead and start its query from that optimum.
+    /// Search the next decision ahead and answer its query from that optimum.
     pub enabled: bool,
-    /// Trust region: a query starts from the search done ahead only when every state entry lies
-    /// within this share of the value function's lengthscale of the predicted state.
+    /// Trust region: a query is answered from the search done ahead only when every state entry
+    /// lies within this share of the value function's lengthscale of the predicted state.
     pub radius: f64,
 }
 
@@ -179,7 +179,7 @@ pub struct Controller {
     /// The last episode's first state (once one was seen).
     episode_start: Vec<f64>,
     has_episode_start: bool,
-    /// Scratch of the lookahead: predicted state, its band, starts and steps.
+    /// Scratch of the lookahead: the predicted state, its trust band, the optimum there.
     predicted: Vec<f64>,
     band: Vec<f64>,
     start: Vec<f64>,
@@ -244,7 +244,6 @@ impl Controller {
             self.config.search.clone(),
         )?;
         let lookahead = Lookahead::new(self.state_dim, &policy.action_box);
-
         self.loaded = Some(Loaded {
             model,
             search,
@@ -297,9 +296,15 @@ impl Controller {
         std::hint::black_box(search.touch(&q, state, a));
     }
 
-    /// Whether an answer (or a new model) left a search ahead to do ([`Self::think_ahead`]).
-    pub fn has_work_ahead(&self) -> bool {
-        self.pending.set
+    /// [`Self::think_ahead`] for a server that has just sent its reply: when there is a search
+    /// to do, yields the core first. Linux queues a woken process beside its waker, so the client
+    /// woken by the reply may be waiting for this core; without the yield it read its reply only
+    /// after the search (~230 µs in `pvi latency`).
+    pub fn think_ahead_after_reply(&mut self) {
+        if self.pending.set {
+            std::thread::yield_now();
+            self.think_ahead();
+        }
     }
 
     /// Does the search ahead that the last answer (or a new model) left to do, if any: the
@@ -344,11 +349,16 @@ impl Controller {
         let stored = warm.action(warm.nearest_support(&self.predicted));
         let warm_starts: [&[f64]; 2] = [stored, last.unwrap_or(stored)];
         let starts = &warm_starts[..if last.is_some() { 2 } else { 1 }];
-        let outcome = if multi_start {
-            search.search(&q_next, &self.predicted, starts, &mut self.start)
-        } else {
-            search.refine_best_within(&q_next, &self.predicted, starts, &mut self.start, None)
-        };
+        let predicted = &self.predicted;
+        let outcome = configured_search(
+            search,
+            multi_start,
+            &q_next,
+            predicted,
+            starts,
+            &mut self.start,
+            None,
+        );
         if outcome.fell_back_to_safe || !outcome.value.is_finite() {
             return;
         }
@@ -483,13 +493,16 @@ impl Controller {
                 let stored = warm.action(warm.nearest_support(state));
                 let warm: [&[f64]; 2] = [stored, &self.last_action];
                 let count = if self.has_last { 2 } else { 1 };
-                if self.config.multi_start {
-                    search.search_within(&q, state, &warm[..count], out, deadline)
-                } else {
-                    // Climb from whichever warm start scores higher (evaluated once, with its
-                    // gradient).
-                    search.refine_best_within(&q, state, &warm[..count], out, deadline)
-                }
+                let multi_start = self.config.multi_start;
+                configured_search(
+                    search,
+                    multi_start,
+                    &q,
+                    state,
+                    &warm[..count],
+                    out,
+                    deadline,
+                )
             }
         };
         if outcome.fell_back_to_safe || out.iter().any(|v| !v.is_finite()) {
@@ -512,5 +525,25 @@ impl Controller {
             out_of_time: outcome.out_of_time,
             lookahead: used,
         }
+    }
+}
+
+/// The configured search of `Q(s, ·)` from the warm starts `warm`, written into `out`: with
+/// `multi_start` the screen of the warm and spread starts and climbs from the best, else a
+/// climb from whichever warm start scores higher (evaluated once, with its gradient). The query
+/// and the search ahead both run it.
+fn configured_search(
+    search: &mut ActionSearch,
+    multi_start: bool,
+    q: &crate::policy::ActionValue,
+    s: &[f64],
+    warm: &[&[f64]],
+    out: &mut [f64],
+    deadline: Option<Instant>,
+) -> crate::policy::search::SearchOutcome {
+    if multi_start {
+        search.search_within(q, s, warm, out, deadline)
+    } else {
+        search.refine_best_within(q, s, warm, out, deadline)
     }
 }

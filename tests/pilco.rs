@@ -25,6 +25,43 @@ fn gaussian_sample(rng: &mut ChaCha8Rng, mu: &[f64; 2], l: &DMatrix<f64>) -> [f6
     ]
 }
 
+/// Running sums of Monte Carlo samples: an input's offset from its mean and an output.
+#[derive(Default)]
+struct Sums {
+    n: f64,
+    y: [f64; 2],
+    yy: [[f64; 2]; 2],
+    xy: [[f64; 2]; 2],
+}
+
+impl Sums {
+    fn add(&mut self, offset: [f64; 2], y: [f64; 2]) {
+        self.n += 1.0;
+        for a in 0..2 {
+            self.y[a] += y[a];
+            for b in 0..2 {
+                self.yy[a][b] += y[a] * y[b];
+                self.xy[a][b] += offset[a] * y[b];
+            }
+        }
+    }
+
+    /// The output's mean, entry `a`.
+    fn mean(&self, a: usize) -> f64 {
+        self.y[a] / self.n
+    }
+
+    /// The output's covariance, entries `a`, `b`.
+    fn cov(&self, a: usize, b: usize) -> f64 {
+        self.yy[a][b] / self.n - self.mean(a) * self.mean(b)
+    }
+
+    /// The covariance of input entry `a` and output entry `b`.
+    fn input_cov(&self, a: usize, b: usize) -> f64 {
+        self.xy[a][b] / self.n
+    }
+}
+
 fn two_gps() -> (Gp, Gp) {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let n = 12;
@@ -56,34 +93,28 @@ fn moment_matching_matches_monte_carlo() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let mut ws = GpWorkspace::new(g1.len(), 2);
     let samples = 400_000;
-    let (mut sm, mut smm, mut sv, mut sxm) = ([0.0; 2], [[0.0; 2]; 2], [0.0; 2], [[0.0; 2]; 2]);
+    let (mut sums, mut sv) = (Sums::default(), [0.0; 2]);
     for _ in 0..samples {
         let x = gaussian_sample(&mut rng, &mu, &l);
         let (m1, v1) = g1.predict(&x, &mut ws);
         let (m2, v2) = g2.predict(&x, &mut ws);
-        let m = [m1, m2];
-        for a in 0..2 {
-            sm[a] += m[a];
-            for b in 0..2 {
-                smm[a][b] += m[a] * m[b];
-                sxm[a][b] += (x[a] - mu[a]) * m[b];
-            }
-        }
+        sums.add([x[0] - mu[0], x[1] - mu[1]], [m1, m2]);
         sv[0] += v1;
         sv[1] += v2;
     }
     let s = samples as f64;
+    // The GPs' own (latent) variance, averaged over the input, adds to each output's variance.
+    let latent = |a: usize| sv[a] / s;
     for a in 0..2 {
-        let mc_mean = sm[a] / s;
+        let mc_mean = sums.mean(a);
         for b in 0..2 {
-            let mc_cov =
-                smm[a][b] / s - (sm[a] / s) * (sm[b] / s) + if a == b { sv[a] / s } else { 0.0 };
+            let mc_cov = sums.cov(a, b) + if a == b { latent(a) } else { 0.0 };
             assert!(
                 (p.cov[(a, b)] - mc_cov).abs() < 0.01 * p.cov[(a, a)].max(p.cov[(b, b)]),
                 "cov[{a}][{b}]: moment matching {} vs Monte Carlo {mc_cov}",
                 p.cov[(a, b)]
             );
-            let mc_xcov = sxm[a][b] / s;
+            let mc_xcov = sums.input_cov(a, b);
             assert!(
                 (p.input_cov[(a, b)] - mc_xcov).abs() < 0.01 * p.input_cov.amax(),
                 "cov[x{a}, f{b}]: moment matching {} vs Monte Carlo {mc_xcov}",
@@ -173,33 +204,27 @@ fn the_squashed_actions_moments_match_monte_carlo() {
     let l = s.clone().cholesky().unwrap().l();
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let samples = 400_000;
-    let (mut sa, mut saa, mut sua) = ([0.0; 2], [[0.0; 2]; 2], [[0.0; 2]; 2]);
+    let mut sums = Sums::default();
     for _ in 0..samples {
         let u = gaussian_sample(&mut rng, &m, &l);
         let a = [
             centre[0] + half[0] * u[0].sin(),
             centre[1] + half[1] * u[1].sin(),
         ];
-        for i in 0..2 {
-            sa[i] += a[i];
-            for j in 0..2 {
-                saa[i][j] += a[i] * a[j];
-                sua[i][j] += (u[i] - m[i]) * a[j];
-            }
-        }
+        sums.add([u[0] - m[0], u[1] - m[1]], a);
     }
     let n = samples as f64;
     for i in 0..2 {
         let sd = (p.cov[(i, i)] / n).sqrt();
-        assert!((p.mean[i] - sa[i] / n).abs() < 4.0 * sd, "mean {i}");
+        assert!((p.mean[i] - sums.mean(i)).abs() < 4.0 * sd, "mean {i}");
         for j in 0..2 {
-            let c = saa[i][j] / n - (sa[i] / n) * (sa[j] / n);
+            let c = sums.cov(i, j);
             assert!(
                 (p.cov[(i, j)] - c).abs() < 0.01 * p.cov.amax(),
                 "cov {i}{j}: {} vs {c}",
                 p.cov[(i, j)]
             );
-            let x = sua[i][j] / n;
+            let x = sums.input_cov(i, j);
             assert!(
                 (p.input_cov[(i, j)] - x).abs() < 0.01 * p.input_cov.amax(),
                 "cov[u{i}, a{j}]: {} vs {x}",

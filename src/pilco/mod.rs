@@ -9,4 +9,4 @@ pub mod squash;
 
 pub use cost::{expected_saturating_cost, SaturatingCost};
 pub use moments::{predict_moments, MomentError, MomentPrediction};
-pub use squash::{squash_moments, SquashedMoments};
+pub use squash::squash_moments;

@@ -28,14 +28,15 @@ pub enum MomentError {
     Input(String),
 }
 
-/// The moments of `f(x)` for `x ~ N(μ, Σ)`.
+/// The moments of an output `y(x)` for a Gaussian input `x ~ N(μ, Σ)`: the GPs' predictions
+/// ([`predict_moments`]) or a squashed action ([`super::squash_moments`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct MomentPrediction {
-    /// `E[f(x)]`, one entry per GP.
+    /// `E[y]`, `E` entries (one per GP).
     pub mean: DVector<f64>,
-    /// `Cov[f(x)]`, `E × E`.
+    /// `Cov[y]`, `E × E`.
     pub cov: DMatrix<f64>,
-    /// `Cov[x, f(x)]`, `D × E`.
+    /// `Cov[x, y]`, `D × E`.
     pub input_cov: DMatrix<f64>,
 }
 

@@ -3,18 +3,8 @@
 //! `E[sin uᵢ sin uⱼ] = ½ (e^{−(sᵢᵢ+sⱼⱼ−2sᵢⱼ)/2} cos(mᵢ−mⱼ) − e^{−(sᵢᵢ+sⱼⱼ+2sᵢⱼ)/2} cos(mᵢ+mⱼ))`,
 //! `Cov[u, sin uⱼ] = S_{:,j} e^{−sⱼⱼ/2} cos mⱼ`).
 
+use super::moments::MomentPrediction;
 use nalgebra::{DMatrix, DVector};
-
-/// The moments of the squashed action `c + h ∘ sin(u)`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SquashedMoments {
-    /// `E[a]`.
-    pub mean: DVector<f64>,
-    /// `Cov[a]`.
-    pub cov: DMatrix<f64>,
-    /// `Cov[u, a]` (the input–output covariance, `D × D`).
-    pub input_cov: DMatrix<f64>,
-}
 
 /// The moments of `centre + half ∘ sin(u)` for `u ~ N(m, s)` (all of one length `D`).
 pub fn squash_moments(
@@ -22,7 +12,7 @@ pub fn squash_moments(
     half: &[f64],
     m: &[f64],
     s: &DMatrix<f64>,
-) -> SquashedMoments {
+) -> MomentPrediction {
     let d = m.len();
     let mean = DVector::from_fn(d, |i, _| {
         centre[i] + half[i] * (-0.5 * s[(i, i)]).exp() * m[i].sin()
@@ -39,7 +29,7 @@ pub fn squash_moments(
     let input_cov = DMatrix::from_fn(d, d, |k, j| {
         s[(k, j)] * half[j] * (-0.5 * s[(j, j)]).exp() * m[j].cos()
     });
-    SquashedMoments {
+    MomentPrediction {
         mean,
         cov,
         input_cov,

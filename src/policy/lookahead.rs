@@ -21,14 +21,6 @@ const ACTION_STEP: f64 = 1e-5;
 /// Forward-difference step of each state entry (in the state's own units, at least 1).
 const STATE_STEP: f64 = 1e-6;
 
-/// How an action entry is at the box: free, or held at its lower or upper bound by the gradient.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Held {
-    Free,
-    Low,
-    High,
-}
-
 /// What [`Lookahead::answer`] found for a query.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LookaheadAnswer {
@@ -40,26 +32,7 @@ pub enum LookaheadAnswer {
     Ready(f64),
 }
 
-/// The optimum at `s'` and its sensitivity to the state.
-#[derive(Debug, Clone)]
-struct Branch {
-    ready: bool,
-    /// The optimum at `s'`.
-    action: Vec<f64>,
-    /// Which of its entries the box holds.
-    held: Vec<Held>,
-    /// The free entries, in order.
-    free: Vec<usize>,
-    /// Cholesky factor (lower, row-major `nf × nf`) of `−∂²Q/∂a²` over the free entries.
-    factor: Vec<f64>,
-    /// `da*/ds`, row-major `da × ds` (zero rows for held entries).
-    gain: Vec<f64>,
-    /// `Q(s', a*)` and `∂Q/∂s` there.
-    value: f64,
-    value_slope: Vec<f64>,
-}
-
-/// Scratch of [`Branch::prepare`].
+/// Scratch of [`Lookahead::prepare`].
 #[derive(Debug, Clone)]
 struct Scratch {
     grad0: Vec<f64>,
@@ -67,55 +40,107 @@ struct Scratch {
     probe: Vec<f64>,
     hessian: Vec<f64>,
     cross: Vec<f64>,
+    /// The action entries the box does not hold, in order.
+    free: Vec<usize>,
+    /// Cholesky factor (lower, row-major `nf × nf`) of `−∂²Q/∂a²` over the free entries.
+    factor: Vec<f64>,
     rhs: Vec<f64>,
 }
 
-impl Branch {
-    fn new(ds: usize, da: usize) -> Self {
+/// The optimum searched ahead for one decision, and its sensitivity to the state.
+#[derive(Debug, Clone)]
+pub struct Lookahead {
+    ready: bool,
+    step: usize,
+    /// The action box's bounds.
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    /// The predicted state `s'`.
+    state: Vec<f64>,
+    /// Half width of the trust region per state entry.
+    band: Vec<f64>,
+    /// The optimum at `s'`.
+    action: Vec<f64>,
+    /// `da*/ds`, row-major `da × ds` (zero rows for entries the box holds).
+    gain: Vec<f64>,
+    /// `Q(s', a*)` and `∂Q/∂s` there.
+    value: f64,
+    value_slope: Vec<f64>,
+    scratch: Scratch,
+}
+
+impl Lookahead {
+    /// Buffers for states of `state_dim` entries and actions in `action_box`.
+    pub fn new(state_dim: usize, action_box: &ActionBox) -> Self {
+        let (ds, da) = (state_dim, action_box.dim());
         Self {
             ready: false,
+            step: 0,
+            lo: action_box.lo.clone(),
+            hi: action_box.hi.clone(),
+            state: vec![0.0; ds],
+            band: vec![0.0; ds],
             action: vec![0.0; da],
-            held: vec![Held::Free; da],
-            free: Vec::with_capacity(da),
-            factor: vec![0.0; da * da],
             gain: vec![0.0; da * ds],
             value: 0.0,
             value_slope: vec![0.0; ds],
+            scratch: Scratch {
+                grad0: vec![0.0; da],
+                grad: vec![0.0; da],
+                probe: vec![0.0; ds.max(da)],
+                hessian: vec![0.0; da * da],
+                cross: vec![0.0; da * ds],
+                free: Vec::with_capacity(da),
+                factor: vec![0.0; da * da],
+                rhs: vec![0.0; da],
+            },
         }
     }
 
-    /// Differentiates `Q` at (`state`, `action`) (an optimum over the box `lo`, `hi`); sets
-    /// `ready` when every derivative is finite and the curvature over the free entries is
-    /// negative definite.
-    #[allow(clippy::too_many_arguments)]
-    fn prepare(
+    /// Forgets the prepared decision.
+    pub fn clear(&mut self) {
+        self.ready = false;
+    }
+
+    /// The predicted state and the search's optimum there, when decision `step` is prepared.
+    pub fn prepared(&self, step: usize) -> Option<(&[f64], &[f64])> {
+        (self.ready && self.step == step).then_some((&self.state[..], &self.action[..]))
+    }
+
+    /// Prepares decision `step` at the predicted state `state` whose optimum `action` a search
+    /// found: differentiates `Q` there and stores the feedback law. A query whose state lies
+    /// within `band` of `state` (per entry) is answered by it. Leaves nothing prepared when a
+    /// derivative is not finite or the curvature over the free entries is not negative
+    /// definite.
+    pub fn prepare(
         &mut self,
         search: &mut ActionSearch,
         q: &ActionValue,
+        step: usize,
         state: &[f64],
+        band: &[f64],
         action: &[f64],
-        lo: &[f64],
-        hi: &[f64],
-        x: &mut Scratch,
     ) {
         self.ready = false;
-        let (ds, da) = (state.len(), action.len());
+        self.step = step;
+        self.state.copy_from_slice(state);
+        self.band.copy_from_slice(band);
         self.action.copy_from_slice(action);
+        let (ds, da) = (state.len(), action.len());
+        let (lo, hi, x) = (&self.lo, &self.hi, &mut self.scratch);
         let v0 = search.value_and_gradient(q, state, action, &mut x.grad0);
         if !v0.is_finite() || x.grad0.iter().any(|g| !g.is_finite()) {
             return;
         }
-        self.free.clear();
+        // The entries free of the box: not at a bound that the gradient pushes against.
+        x.free.clear();
         for i in 0..da {
             let tol = 1e-9 * (hi[i] - lo[i]);
-            self.held[i] = if action[i] <= lo[i] + tol && x.grad0[i] <= 0.0 {
-                Held::Low
-            } else if action[i] >= hi[i] - tol && x.grad0[i] >= 0.0 {
-                Held::High
-            } else {
-                self.free.push(i);
-                Held::Free
-            };
+            let held_low = action[i] <= lo[i] + tol && x.grad0[i] <= 0.0;
+            let held_high = action[i] >= hi[i] - tol && x.grad0[i] >= 0.0;
+            if !(held_low || held_high) {
+                x.free.push(i);
+            }
         }
         // −∂²Q/∂a∂a_j by forward differences, stepping into the box.
         for j in 0..da {
@@ -154,24 +179,24 @@ impl Branch {
             return;
         }
         // The symmetrised −H over the free entries, factorised.
-        let nf = self.free.len();
+        let nf = x.free.len();
         for r in 0..nf {
             for c in 0..nf {
-                let (i, j) = (self.free[r], self.free[c]);
-                self.factor[r * nf + c] = 0.5 * (x.hessian[i * da + j] + x.hessian[j * da + i]);
+                let (i, j) = (x.free[r], x.free[c]);
+                x.factor[r * nf + c] = 0.5 * (x.hessian[i * da + j] + x.hessian[j * da + i]);
             }
         }
-        if !cholesky_in_place(&mut self.factor[..nf * nf], nf) {
+        if !cholesky_in_place(&mut x.factor[..nf * nf], nf) {
             return;
         }
         // da*/ds over the free entries: solve (−H_FF) X = C_F column by column.
         self.gain.fill(0.0);
         for k in 0..ds {
-            for (r, &i) in self.free.iter().enumerate() {
+            for (r, &i) in x.free.iter().enumerate() {
                 x.rhs[r] = x.cross[i * ds + k];
             }
-            solve_cholesky(&self.factor, nf, &mut x.rhs[..nf]);
-            for (r, &i) in self.free.iter().enumerate() {
+            solve_cholesky(&x.factor, nf, &mut x.rhs[..nf]);
+            for (r, &i) in x.free.iter().enumerate() {
                 self.gain[i * ds + k] = x.rhs[r];
             }
         }
@@ -179,107 +204,11 @@ impl Branch {
         self.ready = finite(&self.gain);
     }
 
-    /// The basin's value at `state`, predicted to first order from `s'` = `from`.
-    fn predicted_value(&self, state: &[f64], from: &[f64]) -> f64 {
-        let shift: f64 = self
-            .value_slope
-            .iter()
-            .zip(state.iter().zip(from))
-            .map(|(g, (s, p))| g * (s - p))
-            .sum();
-        self.value + shift
-    }
-
-    /// The feedback law's action at `state` (from `s'` = `from`), clamped into `lo`, `hi`.
-    fn law(&self, state: &[f64], from: &[f64], lo: &[f64], hi: &[f64], out: &mut [f64]) {
-        let ds = from.len();
-        for (i, o) in out.iter_mut().enumerate() {
-            let row = &self.gain[i * ds..(i + 1) * ds];
-            let shift: f64 = row
-                .iter()
-                .zip(state.iter().zip(from))
-                .map(|(g, (s, p))| g * (s - p))
-                .sum();
-            *o = (self.action[i] + shift).clamp(lo[i], hi[i]);
-        }
-    }
-}
-
-/// The optima searched ahead for one decision, and their sensitivity to the state.
-#[derive(Debug, Clone)]
-pub struct Lookahead {
-    step: usize,
-    /// The action box's bounds.
-    lo: Vec<f64>,
-    hi: Vec<f64>,
-    /// The predicted state `s'`.
-    state: Vec<f64>,
-    /// Half width of the trust region per state entry.
-    band: Vec<f64>,
-    /// The search's answer at `s'` and its law.
-    optimum: Branch,
-    scratch: Scratch,
-}
-
-impl Lookahead {
-    /// Buffers for states of `state_dim` entries and actions in `action_box`.
-    pub fn new(state_dim: usize, action_box: &ActionBox) -> Self {
-        let (ds, da) = (state_dim, action_box.dim());
-        Self {
-            step: 0,
-            lo: action_box.lo.clone(),
-            hi: action_box.hi.clone(),
-            state: vec![0.0; ds],
-            band: vec![0.0; ds],
-            optimum: Branch::new(ds, da),
-            scratch: Scratch {
-                grad0: vec![0.0; da],
-                grad: vec![0.0; da],
-                probe: vec![0.0; ds.max(da)],
-                hessian: vec![0.0; da * da],
-                cross: vec![0.0; da * ds],
-                rhs: vec![0.0; da],
-            },
-        }
-    }
-
-    /// Forgets the prepared decision.
-    pub fn clear(&mut self) {
-        self.optimum.ready = false;
-    }
-
-    /// The predicted state and the search's optimum there, when decision `step` is prepared.
-    pub fn prepared(&self, step: usize) -> Option<(&[f64], &[f64])> {
-        let b = &self.optimum;
-        (b.ready && self.step == step).then_some((&self.state[..], &b.action[..]))
-    }
-
-    /// Prepares decision `step` at the predicted state `state` whose optimum `action` a search
-    /// found: differentiates `Q` there and stores the feedback law. A query whose state lies
-    /// within `band` of `state` (per entry) is answered by it. Leaves nothing prepared when a
-    /// derivative is not finite or the curvature over the free entries is not negative
-    /// definite.
-    pub fn prepare(
-        &mut self,
-        search: &mut ActionSearch,
-        q: &ActionValue,
-        step: usize,
-        state: &[f64],
-        band: &[f64],
-        action: &[f64],
-    ) {
-        self.step = step;
-        self.state.copy_from_slice(state);
-        self.band.copy_from_slice(band);
-        let (lo, hi, x) = (&self.lo, &self.hi, &mut self.scratch);
-        self.optimum.prepare(search, q, state, action, lo, hi, x);
-    }
-
     /// The answer to a query of decision `step` at `state`, written into `out` when the
     /// decision was prepared and `state` lies within the trust region (`|s − s'| ≤ band` per
     /// entry): the feedback law, clamped into the box, and its predicted value.
     pub fn answer(&self, step: usize, state: &[f64], out: &mut [f64]) -> LookaheadAnswer {
-        if !self.optimum.ready || step != self.step {
+        if !self.ready || step != self.step {
             return LookaheadAnswer::None;
         }
         let far = state
@@ -290,9 +219,20 @@ impl Lookahead {
         if far {
             return LookaheadAnswer::Far;
         }
-        let b = &self.optimum;
-        b.law(state, &self.state, &self.lo, &self.hi, out);
-        LookaheadAnswer::Ready(b.predicted_value(state, &self.state))
+        let ds = self.state.len();
+        for (i, o) in out.iter_mut().enumerate() {
+            let row = &self.gain[i * ds..(i + 1) * ds];
+            *o = (self.action[i] + self.along_offset(row, state)).clamp(self.lo[i], self.hi[i]);
+        }
+        LookaheadAnswer::Ready(self.value + self.along_offset(&self.value_slope, state))
+    }
+
+    /// `row · (state − s')`.
+    fn along_offset(&self, row: &[f64], state: &[f64]) -> f64 {
+        row.iter()
+            .zip(state.iter().zip(&self.state))
+            .map(|(g, (s, p))| g * (s - p))
+            .sum()
     }
 }
 

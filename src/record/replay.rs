@@ -187,14 +187,10 @@ pub fn replay(run_dir: &Path, recording: Option<&Path>) -> Result<ReplayReport, 
     let mut installed = 0u64;
     let mut action = vec![0.0; task.action_dim()];
     for q in &data.queries {
-        if q.source == "exploration" {
-            if q.at.decision == 0 {
-                controller.reset_episode(&q.state);
-            }
-            report.skipped_exploration += 1;
-            continue;
-        }
-        if q.model_version != installed {
+        let exploring = q.source == "exploration";
+        // As the policy server and the episode runner: a model published between episodes is
+        // installed before the next episode starts (an exploring decision has none).
+        if !exploring && q.model_version != installed {
             let Some(body) = data.models.get(&q.model_version) else {
                 report.skipped_no_model += 1;
                 continue;
@@ -207,10 +203,12 @@ pub fn replay(run_dir: &Path, recording: Option<&Path>) -> Result<ReplayReport, 
                 .map_err(|e| RecordError::Model(format!("{source}: {e}")))?;
             installed = q.model_version;
         }
-        // As the policy server and the episode runner: a model published between episodes is
-        // installed before the next episode starts.
         if q.at.decision == 0 {
             controller.reset_episode(&q.state);
+        }
+        if exploring {
+            report.skipped_exploration += 1;
+            continue;
         }
         controller.act(&q.state, q.at.decision as usize, &mut action);
         match q.source.as_str() {

@@ -75,8 +75,9 @@ pub fn probe_model(config: &RunConfig, run_dir: Option<&Path>) -> Result<ProbeMo
     }
 }
 
-/// The states the probe sends: midpoints of consecutive support points of the first stage.
-fn probe_states(model: &LearnedModel) -> Result<Vec<Vec<f64>>, BoxError> {
+/// Where the probe's episodes start: the midpoint of the first two support points of the first
+/// stage (inside the region the model was learned on).
+fn probe_start(model: &LearnedModel) -> Result<Vec<f64>, BoxError> {
     let policy = model.policy.as_ref().ok_or("the model has no policy")?;
     let value = policy
         .plan
@@ -87,12 +88,8 @@ fn probe_states(model: &LearnedModel) -> Result<Vec<Vec<f64>>, BoxError> {
     if n == 0 {
         return Err("the model's value function has no support points".into());
     }
-    Ok((0..n)
-        .map(|i| {
-            let (a, b) = (value.support_point(i), value.support_point((i + 1) % n));
-            a.iter().zip(b).map(|(x, y)| 0.5 * (x + y)).collect()
-        })
-        .collect())
+    let (a, b) = (value.support_point(0), value.support_point(1 % n));
+    Ok(a.iter().zip(b).map(|(x, y)| 0.5 * (x + y)).collect())
 }
 
 /// The states of the probe's policy queries: episodes from one start that follow the model's
@@ -212,15 +209,10 @@ impl Responder {
         (self.reply(q.seq, status), decision)
     }
 
-    /// The search ahead the last policy answer left (`Controller::think_ahead`): call it after
-    /// the reply is out.
-    pub fn think_ahead(&mut self) {
-        self.controller.think_ahead();
-    }
-
-    /// Whether the last policy answer left a search ahead to do.
-    pub fn has_work_ahead(&self) -> bool {
-        self.controller.has_work_ahead()
+    /// The search ahead the last policy answer left
+    /// ([`Controller::think_ahead_after_reply`]): call it once the reply is out.
+    pub fn think_ahead_after_reply(&mut self) {
+        self.controller.think_ahead_after_reply();
     }
 
     fn reply(&self, seq: u64, status: ReplyStatus) -> ActionReply {
@@ -274,11 +266,10 @@ pub fn serve(
                 }
             },
         )?;
-        // As the policy server: the next decision's search once the reply is out (after a
-        // yield, so that a client queued on this core reads its reply first).
-        if served.is_some_and(|q| !q.episode.is_multiple_of(2)) && responder.has_work_ahead() {
-            std::thread::yield_now();
-            responder.think_ahead();
+        // As the policy server: the next decision's search once the reply is out (an echo
+        // leaves none).
+        if served.is_some() {
+            responder.think_ahead_after_reply();
         }
     }
     Ok(())
@@ -411,7 +402,7 @@ pub fn run_probe(
         )
         .into());
     }
-    let states = probe_states(&model.model)?;
+    let start = probe_start(&model.model)?;
     let prefix = format!("pvi-latency/{}", std::process::id());
     let ipc = IpcConfig::with_prefix(prefix.clone()).with_wait(options.wait);
     let _ = cleanup_stale_nodes(&ipc);
@@ -443,7 +434,7 @@ pub fn run_probe(
         }
     };
     let decisions = config.task().decisions.max(1) as u64;
-    let mut path = ProbePath::new(&model.model, &states[0]);
+    let mut path = ProbePath::new(&model.model, &start);
     let position = |i: u64| -> (u32, u32) {
         let n = i / 2;
         if i.is_multiple_of(2) {
@@ -455,7 +446,7 @@ pub fn run_probe(
     // Connection: until the server answers.
     let t_connect = Instant::now();
     loop {
-        port.send(ActionQuery::new(0, &states[0])?.with_position(0, 0))?;
+        port.send(ActionQuery::new(0, &start)?.with_position(0, 0))?;
         if port
             .wait_reply(Instant::now() + Duration::from_millis(20))?
             .is_some()

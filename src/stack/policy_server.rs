@@ -194,7 +194,7 @@ pub struct PolicyReport {
     #[serde(default)]
     pub lookahead_answered: u64,
     /// Answers searched afresh with the lookahead on: nothing prepared for the decision, or
-    /// the state outside the trust band.
+    /// the state outside the trust region.
     #[serde(default)]
     pub lookahead_missed: u64,
     /// Compute time of every query, ns.
@@ -486,13 +486,8 @@ impl<'a> PolicyServer<'a> {
             self.recorder.rotate_interval();
             self.last_report = Instant::now();
         }
-        // While the plant carries the action out: the next decision's search. Yield first: the
-        // woken plant may have been queued on this core (Linux places a wakee beside its
-        // waker), and would wait for the search to end before it reads the reply.
-        if self.controller.has_work_ahead() {
-            std::thread::yield_now();
-            self.controller.think_ahead();
-        }
+        // While the plant carries the action out: the next decision's search.
+        self.controller.think_ahead_after_reply();
         Ok(())
     }
 }
