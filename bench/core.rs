@@ -166,7 +166,13 @@ fn learned_model_part(args: &Args, samples: usize) {
     let (states, actions) = robot_states_and_actions(4);
     let mut ws = QWorkspace::new(&model.dynamics);
     let mut grad = [0.0; 3];
-    // A and B alternate in blocks of 500 so both see the same load.
+    // A and B alternate in blocks of 500 so both see the same load, after one untimed block
+    // of each (the process's first calls fault in pages and find the core at a low clock).
+    for i in 0..1000 {
+        let (s, a) = (&states[i % 1024], &actions[i % 1024]);
+        black_box(q.eval_with_gradient(s, a, &mut ws, &mut grad));
+        black_box(q.eval_with_gradient_scalar(s, a, &mut ws, &mut grad));
+    }
     let (mut vec_h, mut scalar_h) = (histogram(), histogram());
     for block in 0..(2 * samples).div_ceil(500) {
         for i in block * 500..(block + 1) * 500 {

@@ -905,17 +905,16 @@ mod avx2 {
         (sa.lanes(), sw.lanes())
     }
 
-    /// [`super::exp_block`] on four lanes.
+    /// [`super::exp_block`] on four lanes for arguments `≤ 0` (or NaN), the same to the bit:
+    /// every kernel value is `exp(−½ · squared distance)`, so no clamp above is needed, and the
+    /// one below is a `max` (`max(lo, x)` passes a NaN `x` through).
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    fn exp4(x: __m256d) -> __m256d {
+    fn exp4_nonpositive(x: __m256d) -> __m256d {
         let lo = _mm256_set1_pd(-708.0);
-        let hi = _mm256_set1_pd(709.0);
         let shift = _mm256_set1_pd(SHIFT);
-        // NaN: the comparisons are false and the NaN passes through the blends.
         let under = _mm256_cmp_pd::<_CMP_LT_OQ>(x, lo);
-        let xc = _mm256_blendv_pd(x, lo, under);
-        let xc = _mm256_blendv_pd(xc, hi, _mm256_cmp_pd::<_CMP_GT_OQ>(xc, hi));
+        let xc = _mm256_max_pd(lo, x);
         let t = _mm256_fmadd_pd(xc, _mm256_set1_pd(std::f64::consts::LOG2_E), shift);
         let k = _mm256_sub_pd(t, shift);
         let r = _mm256_fnmadd_pd(k, _mm256_set1_pd(LN2_HI), xc);
@@ -930,6 +929,45 @@ mod avx2 {
         ));
         let y = _mm256_mul_pd(p, _mm256_castsi256_pd(bits));
         _mm256_blendv_pd(y, _mm256_setzero_pd(), under)
+    }
+
+    /// [`exp4_nonpositive`] on two registers at once: one broadcast of each constant serves
+    /// both, and the two polynomial chains overlap.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn exp4_nonpositive_pair(x: __m256d, y: __m256d) -> (__m256d, __m256d) {
+        let lo = _mm256_set1_pd(-708.0);
+        let shift = _mm256_set1_pd(SHIFT);
+        let (ux, uy) = (
+            _mm256_cmp_pd::<_CMP_LT_OQ>(x, lo),
+            _mm256_cmp_pd::<_CMP_LT_OQ>(y, lo),
+        );
+        let (xc, yc) = (_mm256_max_pd(lo, x), _mm256_max_pd(lo, y));
+        let log2e = _mm256_set1_pd(std::f64::consts::LOG2_E);
+        let (tx, ty) = (
+            _mm256_fmadd_pd(xc, log2e, shift),
+            _mm256_fmadd_pd(yc, log2e, shift),
+        );
+        let (kx, ky) = (_mm256_sub_pd(tx, shift), _mm256_sub_pd(ty, shift));
+        let (hi, lo2) = (_mm256_set1_pd(LN2_HI), _mm256_set1_pd(LN2_LO));
+        let (rx, ry) = (_mm256_fnmadd_pd(kx, hi, xc), _mm256_fnmadd_pd(ky, hi, yc));
+        let (rx, ry) = (_mm256_fnmadd_pd(kx, lo2, rx), _mm256_fnmadd_pd(ky, lo2, ry));
+        let (mut px, mut py) = (_mm256_set1_pd(EXP_C[12]), _mm256_set1_pd(EXP_C[12]));
+        for c in EXP_C[..12].iter().rev() {
+            let c = _mm256_set1_pd(*c);
+            px = _mm256_fmadd_pd(px, rx, c);
+            py = _mm256_fmadd_pd(py, ry, c);
+        }
+        let one = _mm256_set1_epi64x(1023);
+        let (bx, by) = (
+            _mm256_slli_epi64::<52>(_mm256_add_epi64(_mm256_castpd_si256(tx), one)),
+            _mm256_slli_epi64::<52>(_mm256_add_epi64(_mm256_castpd_si256(ty), one)),
+        );
+        let zero = _mm256_setzero_pd();
+        (
+            _mm256_blendv_pd(_mm256_mul_pd(px, _mm256_castsi256_pd(bx)), zero, ux),
+            _mm256_blendv_pd(_mm256_mul_pd(py, _mm256_castsi256_pd(by)), zero, uy),
+        )
     }
 
     /// Lanes `at..at + 4` that are below `n`, as a blend mask.
@@ -967,7 +1005,9 @@ mod avx2 {
         (a[0] + a[2]) + (a[1] + a[3])
     }
 
-    /// [`super::se_kernel_pass`]. Safety: AVX2 and FMA present; `cols` holds `m.len()` columns
+    /// [`super::se_kernel_pass`], eight centres (a padded block) per step as two registers
+    /// that share the broadcasts of `m` and `p`; the totals add the two in order, as four
+    /// centres at a time would. Safety: AVX2 and FMA present; `cols` holds `m.len()` columns
     /// of `padded_len(n)`, `b` and `q` at least `padded_len(n)` values, `v` empty or `n`.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn se_kernel_pass(
@@ -987,27 +1027,43 @@ mod avx2 {
             _mm256_setzero_pd(),
             _mm256_setzero_pd(),
         );
-        for at in (0..np).step_by(4) {
-            let mut r = _mm256_setzero_pd();
+        for at in (0..np).step_by(8) {
+            let (mut r0, mut r1) = (_mm256_setzero_pd(), _mm256_setzero_pd());
             for j in 0..k {
-                // SAFETY: at + 4 <= np and column j has np values.
-                let c = unsafe { _mm256_loadu_pd(cols.as_ptr().add(j * np + at)) };
-                let d = _mm256_sub_pd(c, _mm256_set1_pd(m[j]));
-                r = _mm256_fmadd_pd(_mm256_mul_pd(d, d), _mm256_set1_pd(p[j]), r);
+                // SAFETY: at + 8 <= np and column j has np values.
+                let (c0, c1) = unsafe {
+                    let c = cols.as_ptr().add(j * np + at);
+                    (_mm256_loadu_pd(c), _mm256_loadu_pd(c.add(4)))
+                };
+                let (mj, pj) = (_mm256_set1_pd(m[j]), _mm256_set1_pd(p[j]));
+                let (d0, d1) = (_mm256_sub_pd(c0, mj), _mm256_sub_pd(c1, mj));
+                r0 = _mm256_fmadd_pd(_mm256_mul_pd(d0, d0), pj, r0);
+                r1 = _mm256_fmadd_pd(_mm256_mul_pd(d1, d1), pj, r1);
             }
-            let mut e = exp4(_mm256_mul_pd(r, half));
-            if at + 4 > n {
-                e = _mm256_and_pd(e, live(at, n));
+            let (mut e0, mut e1) =
+                exp4_nonpositive_pair(_mm256_mul_pd(r0, half), _mm256_mul_pd(r1, half));
+            if at + 8 > n {
+                e0 = _mm256_and_pd(e0, live(at, n));
+                e1 = _mm256_and_pd(e1, live(at + 4, n));
             }
             // SAFETY: b and q hold np values.
-            let bb = unsafe { _mm256_loadu_pd(b.as_ptr().add(at)) };
-            tb = _mm256_fmadd_pd(bb, e, tb);
-            tq = _mm256_add_pd(tq, e);
+            let (b0, b1) = unsafe {
+                (
+                    _mm256_loadu_pd(b.as_ptr().add(at)),
+                    _mm256_loadu_pd(b.as_ptr().add(at + 4)),
+                )
+            };
+            tb = _mm256_fmadd_pd(b1, e1, _mm256_fmadd_pd(b0, e0, tb));
+            tq = _mm256_add_pd(_mm256_add_pd(tq, e0), e1);
             if !v.is_empty() {
-                tv = _mm256_fmadd_pd(load_upto(v, at, n), e, tv);
+                tv = _mm256_fmadd_pd(load_upto(v, at, n), e0, tv);
+                tv = _mm256_fmadd_pd(load_upto(v, at + 4, n), e1, tv);
             }
             // SAFETY: q holds np values.
-            unsafe { _mm256_storeu_pd(q.as_mut_ptr().add(at), e) };
+            unsafe {
+                _mm256_storeu_pd(q.as_mut_ptr().add(at), e0);
+                _mm256_storeu_pd(q.as_mut_ptr().add(at + 4), e1);
+            }
         }
         [hsum(tb), hsum(tv), hsum(tq)]
     }
@@ -1032,12 +1088,14 @@ mod avx2 {
         let [ab, av, a1] = alpha;
         let (ab4, av4, a14) = (_mm256_set1_pd(ab), _mm256_set1_pd(av), _mm256_set1_pd(a1));
         let with_v = !v.is_empty() && av != 0.0;
-        for at in (0..np).step_by(4) {
+        // The combined weight `u` of four centres, from `b`, `v` and the kernel values in `q`.
+        let qp = q.as_mut_ptr();
+        let weight = |at: usize| -> __m256d {
             // SAFETY: b and q hold np values, at + 4 <= np.
             let (bb, qb) = unsafe {
                 (
                     _mm256_loadu_pd(b.as_ptr().add(at)),
-                    _mm256_loadu_pd(q.as_ptr().add(at)),
+                    _mm256_loadu_pd(qp.add(at)),
                 )
             };
             let vb = if with_v {
@@ -1045,28 +1103,48 @@ mod avx2 {
             } else {
                 _mm256_setzero_pd()
             };
-            let u = _mm256_mul_pd(_mm256_fmadd_pd(ab4, bb, _mm256_fmadd_pd(av4, vb, a14)), qb);
-            // SAFETY: q holds np values.
-            unsafe { _mm256_storeu_pd(q.as_mut_ptr().add(at), u) };
-        }
-        for (j, mj) in m.iter().enumerate() {
-            let mj = _mm256_set1_pd(*mj);
-            let (mut f, mut g) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+            _mm256_mul_pd(_mm256_fmadd_pd(ab4, bb, _mm256_fmadd_pd(av4, vb, a14)), qb)
+        };
+        // Dimensions three at a time: each dimension's two sums are chains of dependent adds
+        // across all centres, so three dimensions' chains side by side keep the core busy
+        // (each chain's order is that of one dimension alone). The first group computes `u`
+        // and stores it over `q`; the others read it back.
+        let k = m.len();
+        let mut j0 = 0;
+        while j0 < k {
+            let group = (k - j0).min(3);
+            let idx = |t: usize| j0 + t.min(group - 1);
+            let mj = [
+                _mm256_set1_pd(m[idx(0)]),
+                _mm256_set1_pd(m[idx(1)]),
+                _mm256_set1_pd(m[idx(2)]),
+            ];
+            let (mut f, mut g) = ([_mm256_setzero_pd(); 3], [_mm256_setzero_pd(); 3]);
             for at in (0..np).step_by(4) {
-                // SAFETY: column j and q hold np values, at + 4 <= np.
-                let (c, u) = unsafe {
-                    (
-                        _mm256_loadu_pd(cols.as_ptr().add(j * np + at)),
-                        _mm256_loadu_pd(q.as_ptr().add(at)),
-                    )
+                let u = if j0 == 0 {
+                    let u = weight(at);
+                    // SAFETY: q holds np values.
+                    unsafe { _mm256_storeu_pd(qp.add(at), u) };
+                    u
+                } else {
+                    // SAFETY: q holds np values, at + 4 <= np.
+                    unsafe { _mm256_loadu_pd(qp.add(at)) }
                 };
-                let d = _mm256_sub_pd(c, mj);
-                let ud = _mm256_mul_pd(u, d);
-                f = _mm256_add_pd(f, ud);
-                g = _mm256_fmadd_pd(ud, d, g);
+                for t in 0..3 {
+                    // Past the group's end the last dimension is summed again and dropped.
+                    // SAFETY: column idx(t) holds np values, at + 4 <= np.
+                    let c = unsafe { _mm256_loadu_pd(cols.as_ptr().add(idx(t) * np + at)) };
+                    let d = _mm256_sub_pd(c, mj[t]);
+                    let ud = _mm256_mul_pd(u, d);
+                    f[t] = _mm256_add_pd(f[t], ud);
+                    g[t] = _mm256_fmadd_pd(ud, d, g[t]);
+                }
             }
-            first[j] = hsum(f);
-            second[j] = hsum(g);
+            for t in 0..group {
+                first[j0 + t] = hsum(f[t]);
+                second[j0 + t] = hsum(g[t]);
+            }
+            j0 += group;
         }
     }
 
@@ -1127,7 +1205,7 @@ mod avx2 {
                     let w = unsafe { _mm256_loadu_pd(w.0.as_ptr().add(o)) };
                     r = _mm256_fmadd_pd(_mm256_set1_pd(d * d), w, r);
                 }
-                let e = _mm256_mul_pd(sv, exp4(_mm256_mul_pd(r, half)));
+                let e = _mm256_mul_pd(sv, exp4_nonpositive(_mm256_mul_pd(r, half)));
                 let a = unsafe { _mm256_loadu_pd(alpha[i].0.as_ptr().add(o)) };
                 mean = _mm256_fmadd_pd(e, a, mean);
                 unsafe { _mm256_storeu_pd(kv[i].0.as_mut_ptr().add(o), e) };
@@ -1172,7 +1250,7 @@ mod avx2 {
                 let dd = _mm256_setr_pd(d0 * d0, d0 * d0, d1 * d1, d1 * d1);
                 r = _mm256_fmadd_pd(dd, pair(w), r);
             }
-            let e = _mm256_mul_pd(sv, exp4(_mm256_mul_pd(r, half)));
+            let e = _mm256_mul_pd(sv, exp4_nonpositive(_mm256_mul_pd(r, half)));
             // SAFETY: i, next < n <= kv.len(); lanes 4..6 of a block are two f64.
             unsafe {
                 _mm_storeu_pd(kv[i].0.as_mut_ptr().add(4), _mm256_castpd256_pd128(e));
