@@ -48,6 +48,13 @@ impl std::fmt::Display for LatencySummary {
     }
 }
 
+/// An empty histogram for 1 ns to [`MAX_LATENCY_NS`] at 3 significant digits (recording into
+/// it with `saturating_record` never allocates).
+pub fn latency_histogram() -> Histogram<u64> {
+    // Constant, valid bounds: creation cannot fail.
+    Histogram::new_with_bounds(1, MAX_LATENCY_NS, 3).expect("valid histogram bounds")
+}
+
 /// Records latencies without allocating, and keeps one histogram per reporting interval.
 pub struct LatencyRecorder {
     total: Histogram<u64>,
@@ -67,13 +74,10 @@ impl Default for LatencyRecorder {
 impl LatencyRecorder {
     /// An empty recorder for 1 ns to [`MAX_LATENCY_NS`] at 3 significant digits.
     pub fn new() -> Self {
-        // Constant, valid bounds: creation cannot fail.
-        let histogram =
-            || Histogram::new_with_bounds(1, MAX_LATENCY_NS, 3).expect("valid histogram bounds");
         let now = Instant::now();
         Self {
-            total: histogram(),
-            interval: histogram(),
+            total: latency_histogram(),
+            interval: latency_histogram(),
             interval_started: now,
             started_at: SystemTime::now(),
             started: now,
@@ -147,7 +151,8 @@ impl LatencyRecorder {
     }
 }
 
-fn summarise(h: &Histogram<u64>) -> LatencySummary {
+/// Percentiles of `h` (all zero when it is empty).
+pub fn summarise(h: &Histogram<u64>) -> LatencySummary {
     if h.is_empty() {
         return LatencySummary::default();
     }

@@ -130,6 +130,24 @@ fn the_stack_learns_the_forward_task_and_accounts_for_every_query() {
         policy["queries"].as_u64().unwrap()
     );
     assert!(policy["queries"].as_u64().unwrap() >= queries - misses);
+    // The policy's answers split by path: the robot config answers from the search done ahead
+    // where the model predicted the state (most of the learned episodes' decisions), and the
+    // two histograms hold every answer of the policy once.
+    let count = |key: &str| {
+        policy[key]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{key}: {policy}"))
+    };
+    let by_law = policy["compute_by_law"]["count"].as_u64().unwrap();
+    let searched = policy["compute_searched"]["count"].as_u64().unwrap();
+    assert_eq!(by_law, count("lookahead_answered"), "{policy}");
+    assert_eq!(searched, count("lookahead_missed"), "{policy}");
+    assert_eq!(
+        by_law + searched,
+        count("queries") - count("exploring") - count("safe_fallbacks"),
+        "{policy}"
+    );
+    assert!(by_law > searched, "{policy}");
     // A plant that finishes its run is not a lost plant.
     assert_eq!(policy["plant_losses"].as_u64(), Some(0), "{policy}");
     assert!(

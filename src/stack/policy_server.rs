@@ -9,11 +9,12 @@ use crate::ipc::{
     ActionQuery, ActionReply, IpcNode, ModelSubscriber, PeerEvent, PeerWatch, PolicyServerPort,
     ReplyStatus,
 };
-use crate::latency::{LatencyRecorder, LatencySummary};
+use crate::latency::{latency_histogram, summarise, LatencyRecorder, LatencySummary};
 use crate::learn::{RunConfig, Task};
 use crate::model::{LearnedModel, ModelError};
 use crate::policy::search::SearchError;
 use crate::run_dir::{RunDir, RunFile};
+use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
@@ -199,6 +200,13 @@ pub struct PolicyReport {
     pub lookahead_missed: u64,
     /// Compute time of every query, ns.
     pub compute: LatencySummary,
+    /// Compute time of the policy's answers by the search done ahead's feedback law, ns.
+    #[serde(default)]
+    pub compute_by_law: LatencySummary,
+    /// Compute time of the policy's answers searched at the query (all of them with the
+    /// lookahead off), ns: with [`Self::compute_by_law`], where the tail comes from.
+    #[serde(default)]
+    pub compute_searched: LatencySummary,
 }
 
 /// Counts of small integers (evaluations per query), without allocating per record.
@@ -252,6 +260,9 @@ pub struct PolicyServer<'a> {
     /// The installed model's version (0: none).
     version: u64,
     recorder: LatencyRecorder,
+    /// Compute times of the policy's answers by the feedback law, and of those searched.
+    by_law: Histogram<u64>,
+    searched: Histogram<u64>,
     action: Vec<f64>,
     report_every: Duration,
     last_report: Instant,
@@ -302,6 +313,8 @@ impl<'a> PolicyServer<'a> {
             lookahead_answered: 0,
             lookahead_missed: 0,
             compute: LatencySummary::default(),
+            compute_by_law: LatencySummary::default(),
+            compute_searched: LatencySummary::default(),
         };
         let warm_up = config
             .policy
@@ -324,6 +337,8 @@ impl<'a> PolicyServer<'a> {
             evaluations: Counts([0; 64]),
             version: 0,
             recorder: LatencyRecorder::new(),
+            by_law: latency_histogram(),
+            searched: latency_histogram(),
             report_every: Duration::from_secs_f64(config.stack.report_every_s),
             last_report: Instant::now(),
             last_check: Instant::now(),
@@ -477,7 +492,15 @@ impl<'a> PolicyServer<'a> {
         match decision.source {
             ActionSource::Exploration => report.exploring += 1,
             ActionSource::Safe => report.safe_fallbacks += 1,
-            ActionSource::Policy => self.evaluations.record(decision.evaluations),
+            ActionSource::Policy => {
+                self.evaluations.record(decision.evaluations);
+                let path = if decision.lookahead == LookaheadUse::Answered {
+                    &mut self.by_law
+                } else {
+                    &mut self.searched
+                };
+                path.saturating_record(compute_ns.max(1));
+            }
         }
         if self.last_report.elapsed() >= self.report_every {
             if self.recorder.interval_summary().count > 0 {
@@ -525,6 +548,8 @@ impl StackTask for PolicyServer<'_> {
         self.report.skipped_queries = self.port.skipped_queries();
         self.report.compute = self.recorder.summary();
         (self.report.evaluations_p50, self.report.evaluations_max) = self.evaluations.p50_max();
+        self.report.compute_by_law = summarise(&self.by_law);
+        self.report.compute_searched = summarise(&self.searched);
         println!("policy: compute over the run: {}", self.report.compute);
         let r = &self.report;
         if r.lookahead_answered + r.lookahead_missed > 0 {
@@ -532,6 +557,11 @@ impl StackTask for PolicyServer<'_> {
                 "policy: {} answers by the search done ahead, {} searched afresh (no prediction \
                  for the decision, or the state outside the trust region)",
                 r.lookahead_answered, r.lookahead_missed
+            );
+            println!("policy: compute of the law's answers: {}", r.compute_by_law);
+            println!(
+                "policy: compute of the searched answers: {}",
+                r.compute_searched
             );
         }
         self.run_dir.write_histogram(
