@@ -669,6 +669,11 @@ pub fn nearest(cols: &[f64], n: usize, s: &[f64], inv_lengthscales: &[f64]) -> u
         // SAFETY: the CPU has AVX-512F and FMA (checked above); the lengths are checked above.
         return unsafe { avx512::nearest(cols, n, s, inv_lengthscales) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked above); the lengths are checked above.
+        return unsafe { avx2::nearest(cols, n, s, inv_lengthscales) };
+    }
     dispatch(
         #[inline(always)]
         || {
@@ -1003,6 +1008,62 @@ mod avx2 {
         // SAFETY: `a` holds four f64.
         unsafe { _mm256_storeu_pd(a.as_mut_ptr(), x) };
         (a[0] + a[2]) + (a[1] + a[3])
+    }
+
+    /// [`super::nearest`], eight points (a padded block) per step as two registers with their
+    /// own running minima (the same operations per distance, no FMA, so the same answer; ties
+    /// go to the lowest index, as in a scan). Safety: AVX2 present; `cols` holds `s.len()`
+    /// columns of `padded_len(n)`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn nearest(cols: &[f64], n: usize, s: &[f64], inv_l: &[f64]) -> usize {
+        let np = padded_len(n);
+        let mut best = [_mm256_set1_pd(f64::INFINITY); 2];
+        let mut best_i = [_mm256_setzero_pd(); 2];
+        let mut idx = [
+            _mm256_setr_pd(0.0, 1.0, 2.0, 3.0),
+            _mm256_setr_pd(4.0, 5.0, 6.0, 7.0),
+        ];
+        let step = _mm256_set1_pd(8.0);
+        for at in (0..np).step_by(8) {
+            let mut r = [_mm256_setzero_pd(); 2];
+            for (j, (sj, lj)) in s.iter().zip(inv_l).enumerate() {
+                let (sj, lj) = (_mm256_set1_pd(*sj), _mm256_set1_pd(*lj));
+                for (h, r) in r.iter_mut().enumerate() {
+                    // SAFETY: at + 8 <= np and column j has np values.
+                    let c = unsafe { _mm256_loadu_pd(cols.as_ptr().add(j * np + at + 4 * h)) };
+                    let d = _mm256_mul_pd(_mm256_sub_pd(sj, c), lj);
+                    *r = _mm256_add_pd(*r, _mm256_mul_pd(d, d));
+                }
+            }
+            for h in 0..2 {
+                let closer = _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(r[h], best[h]),
+                    live(at + 4 * h, n),
+                );
+                best[h] = _mm256_blendv_pd(best[h], r[h], closer);
+                best_i[h] = _mm256_blendv_pd(best_i[h], idx[h], closer);
+                idx[h] = _mm256_add_pd(idx[h], step);
+            }
+        }
+        let (mut b, mut bi) = ([0.0; 8], [0.0; 8]);
+        // SAFETY: both arrays hold eight f64.
+        unsafe {
+            for h in 0..2 {
+                _mm256_storeu_pd(b.as_mut_ptr().add(4 * h), best[h]);
+                _mm256_storeu_pd(bi.as_mut_ptr().add(4 * h), best_i[h]);
+            }
+        }
+        let mut out = (f64::INFINITY, f64::INFINITY);
+        for l in 0..8 {
+            if b[l] < out.0 || (b[l] == out.0 && bi[l] < out.1) {
+                out = (b[l], bi[l]);
+            }
+        }
+        if out.1.is_finite() {
+            out.1 as usize
+        } else {
+            0
+        }
     }
 
     /// [`super::se_kernel_pass`], eight centres (a padded block) per step as two registers
