@@ -3,10 +3,11 @@
 //! 400,000 samples of the input, each prediction's own latent variance added to its variance),
 //! and the expected saturating cost.
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
 use pvi::gp::{Gp, GpHyperparameters, GpWorkspace};
 use pvi::pilco::{
-    expected_saturating_cost, predict_moments, squash_moments, MomentError, SaturatingCost,
+    expected_saturating_cost, predict_moments, predict_moments_with_derivatives, squash_moments,
+    MomentDerivatives, MomentError, MomentPrediction, SaturatingCost,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -166,7 +167,6 @@ fn bad_inputs_are_named() {
 /// The expected saturating cost against Monte Carlo (and, at Σ = 0, the cost itself).
 #[test]
 fn the_expected_saturating_cost_matches_monte_carlo() {
-    use nalgebra::DVector;
     let cost = SaturatingCost {
         target: DVector::from_column_slice(&[0.5, -0.2]),
         weight: DMatrix::from_row_slice(2, 2, &[4.0, 0.5, 0.5, 2.0]),
@@ -232,4 +232,113 @@ fn the_squashed_actions_moments_match_monte_carlo() {
             );
         }
     }
+}
+
+/// An output and its derivatives flattened: `[mean; vec(cov); vec(input_cov)]`, and the
+/// matching rows of the `μ` and `Σ` Jacobians.
+fn stacked(p: &MomentPrediction) -> DVector<f64> {
+    let mut v: Vec<f64> = p.mean.iter().copied().collect();
+    v.extend(p.cov.iter());
+    v.extend(p.input_cov.iter());
+    DVector::from_vec(v)
+}
+
+fn stacked_jacobians(g: &MomentDerivatives) -> (DMatrix<f64>, DMatrix<f64>) {
+    let rows = |a: &DMatrix<f64>, b: &DMatrix<f64>, c: &DMatrix<f64>| {
+        let mut m = DMatrix::zeros(a.nrows() + b.nrows() + c.nrows(), a.ncols());
+        m.rows_mut(0, a.nrows()).copy_from(a);
+        m.rows_mut(a.nrows(), b.nrows()).copy_from(b);
+        m.rows_mut(a.nrows() + b.nrows(), c.nrows()).copy_from(c);
+        m
+    };
+    (
+        rows(&g.mean_mu, &g.cov_mu, &g.input_cov_mu),
+        rows(&g.mean_sigma, &g.cov_sigma, &g.input_cov_sigma),
+    )
+}
+
+/// Step of the central differences. Their truncation error is `h²|f'''|/6 ≈ 1e-10` and their
+/// rounding error `ε|f|/h ≈ 2e-11` for functions of order one, so an agreement within
+/// [`FD_TOL`] (relative to `max(1, |J|)`) leaves a wide margin, while a wrong term of any
+/// formula is off by orders of magnitude more.
+const FD_STEP: f64 = 1e-5;
+const FD_TOL: f64 = 1e-6;
+
+/// A flat output of a Gaussian input's mean and covariance.
+type GaussianMap<'a> = dyn Fn(&[f64], &DMatrix<f64>) -> DVector<f64> + 'a;
+
+/// Checks `j_mu` and `j_sigma` (symmetric convention of `MomentDerivatives`) against central
+/// differences of `f` at `(mu, sigma)`: `μ_k ± h`, and `Σ_kl = Σ_lk ± h` moved together (which
+/// changes `f` by `h (J_kl + J_lk)` for `k ≠ l`, `h J_kk` on the diagonal).
+fn check_against_differences(
+    what: &str,
+    f: &GaussianMap,
+    mu: &[f64],
+    sigma: &DMatrix<f64>,
+    j_mu: &DMatrix<f64>,
+    j_sigma: &DMatrix<f64>,
+) {
+    let d = mu.len();
+    let h = FD_STEP;
+    let close = |fd: &DVector<f64>, an: &DVector<f64>, name: String| {
+        assert_eq!(fd.len(), an.len(), "{what} {name}: sizes");
+        for r in 0..fd.len() {
+            assert!(
+                (fd[r] - an[r]).abs() <= FD_TOL * an[r].abs().max(1.0),
+                "{what} {name}, output {r}: closed form {} vs differences {}",
+                an[r],
+                fd[r]
+            );
+        }
+    };
+    for k in 0..d {
+        let (mut up, mut down) = (mu.to_vec(), mu.to_vec());
+        up[k] += h;
+        down[k] -= h;
+        let fd = (f(&up, sigma) - f(&down, sigma)) / (2.0 * h);
+        close(&fd, &j_mu.column(k).into_owned(), format!("d/dμ{k}"));
+    }
+    for k in 0..d {
+        for l in k..d {
+            let (mut up, mut down) = (sigma.clone(), sigma.clone());
+            up[(k, l)] += h;
+            down[(k, l)] -= h;
+            if k != l {
+                up[(l, k)] += h;
+                down[(l, k)] -= h;
+            }
+            let fd = (f(mu, &up) - f(mu, &down)) / (2.0 * h);
+            let mut an = j_sigma.column(k + l * d).into_owned();
+            if k != l {
+                an += j_sigma.column(l + k * d);
+                assert_eq!(
+                    j_sigma.column(k + l * d),
+                    j_sigma.column(l + k * d),
+                    "{what}: the Σ derivative is symmetrised"
+                );
+            }
+            close(&fd, &an, format!("d/dΣ{k}{l}"));
+        }
+    }
+}
+
+/// The closed-form derivatives of the moment matching (mean, covariance with the latent
+/// variance, input–output covariance) against central differences, and its values against
+/// the plain prediction.
+#[test]
+fn moment_matching_derivatives_match_finite_differences() {
+    let (g1, g2) = two_gps();
+    let gps = [&g1, &g2];
+    let mu = [0.2, -0.3];
+    let sigma = DMatrix::from_row_slice(2, 2, &[0.09, 0.03, 0.03, 0.16]);
+    let (p, g) = predict_moments_with_derivatives(&gps, &mu, &sigma).unwrap();
+    let plain = predict_moments(&gps, &mu, &sigma).unwrap();
+    assert!((stacked(&p) - stacked(&plain)).amax() < 1e-12);
+    let (j_mu, j_sigma) = stacked_jacobians(&g);
+    let f = |m: &[f64], s: &DMatrix<f64>| stacked(&predict_moments(&gps, m, s).unwrap());
+    check_against_differences("moment matching", &f, &mu, &sigma, &j_mu, &j_sigma);
+    assert!(matches!(
+        predict_moments_with_derivatives(&gps, &[0.0], &sigma),
+        Err(MomentError::Input(_))
+    ));
 }

@@ -8,5 +8,8 @@ pub mod moments;
 pub mod squash;
 
 pub use cost::{expected_saturating_cost, SaturatingCost};
-pub use moments::{predict_moments, MomentError, MomentPrediction};
+pub use moments::{
+    predict_moments, predict_moments_with_derivatives, MomentDerivatives, MomentError,
+    MomentPrediction,
+};
 pub use squash::squash_moments;
