@@ -6,7 +6,8 @@
 use nalgebra::{DMatrix, DVector};
 use pvi::gp::{Gp, GpHyperparameters, GpWorkspace};
 use pvi::pilco::{
-    expected_saturating_cost, predict_moments, predict_moments_with_derivatives, squash_moments,
+    expected_saturating_cost, expected_saturating_cost_with_derivatives, predict_moments,
+    predict_moments_with_derivatives, squash_moments, squash_moments_with_derivatives,
     MomentDerivatives, MomentError, MomentPrediction, SaturatingCost,
 };
 use rand::{Rng, SeedableRng};
@@ -200,7 +201,7 @@ fn the_squashed_actions_moments_match_monte_carlo() {
     let (centre, half) = ([0.5, -1.0], [2.0, 3.0]);
     let m = [0.4, -1.1];
     let s = DMatrix::from_row_slice(2, 2, &[0.5, 0.2, 0.2, 0.3]);
-    let p = squash_moments(&centre, &half, &m, &s);
+    let p = squash_moments(&centre, &half, &m, &s).unwrap();
     let l = s.clone().cholesky().unwrap().l();
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let samples = 400_000;
@@ -339,6 +340,50 @@ fn moment_matching_derivatives_match_finite_differences() {
     check_against_differences("moment matching", &f, &mu, &sigma, &j_mu, &j_sigma);
     assert!(matches!(
         predict_moments_with_derivatives(&gps, &[0.0], &sigma),
+        Err(MomentError::Input(_))
+    ));
+}
+
+/// The squashing's derivatives (mean, covariance, `Cov[u, a]`) against central differences,
+/// at a correlated input of two actions; and its named errors.
+#[test]
+fn squash_derivatives_match_finite_differences() {
+    let (centre, half) = ([0.5, -1.0], [2.0, 3.0]);
+    let m = [0.4, -1.1];
+    let s = DMatrix::from_row_slice(2, 2, &[0.5, 0.2, 0.2, 0.3]);
+    let (p, g) = squash_moments_with_derivatives(&centre, &half, &m, &s).unwrap();
+    assert_eq!(p, squash_moments(&centre, &half, &m, &s).unwrap());
+    let (j_mu, j_sigma) = stacked_jacobians(&g);
+    let f = |m: &[f64], s: &DMatrix<f64>| stacked(&squash_moments(&centre, &half, m, s).unwrap());
+    check_against_differences("squash", &f, &m, &s, &j_mu, &j_sigma);
+    assert!(matches!(
+        squash_moments(&centre, &half[..1], &m, &s),
+        Err(MomentError::Parameters(_))
+    ));
+    assert!(matches!(
+        squash_moments(&centre, &half, &[0.0, f64::INFINITY], &s),
+        Err(MomentError::Input(_))
+    ));
+}
+
+/// The expected saturating cost's derivatives against central differences.
+#[test]
+fn expected_cost_derivatives_match_finite_differences() {
+    let cost = SaturatingCost {
+        target: DVector::from_column_slice(&[0.5, -0.2]),
+        weight: DMatrix::from_row_slice(2, 2, &[4.0, 0.5, 0.5, 2.0]),
+    };
+    let mu = [0.1, 0.3];
+    let sigma = DMatrix::from_row_slice(2, 2, &[0.2, -0.05, -0.05, 0.1]);
+    let c = expected_saturating_cost_with_derivatives(&cost, &mu, &sigma).unwrap();
+    let j_mu = DMatrix::from_row_slice(1, 2, c.d_mean.as_slice());
+    let j_sigma = DMatrix::from_row_slice(1, 4, c.d_cov.as_slice());
+    let f = |m: &[f64], s: &DMatrix<f64>| {
+        DVector::from_element(1, expected_saturating_cost(&cost, m, s).unwrap())
+    };
+    check_against_differences("expected cost", &f, &mu, &sigma, &j_mu, &j_sigma);
+    assert!(matches!(
+        expected_saturating_cost_with_derivatives(&cost, &[0.0, f64::NAN], &sigma),
         Err(MomentError::Input(_))
     ));
 }

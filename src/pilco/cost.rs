@@ -1,6 +1,7 @@
 //! PILCO's saturating cost `c(x) = 1 − exp(−½ (x − t)ᵀ W (x − t))` and its expectation under a
 //! Gaussian state `x ~ N(μ, Σ)`, in closed form:
-//! `E[c] = 1 − |I + ΣW|^{−½} exp(−½ (μ − t)ᵀ W (I + ΣW)⁻¹ (μ − t))`.
+//! `E[c] = 1 − |I + ΣW|^{−½} exp(−½ (μ − t)ᵀ W (I + ΣW)⁻¹ (μ − t))`, and its derivatives
+//! with respect to `μ` and `Σ`.
 
 use super::moments::MomentError;
 use nalgebra::{DMatrix, DVector};
@@ -29,6 +30,29 @@ pub fn expected_saturating_cost(
     mu: &[f64],
     sigma: &DMatrix<f64>,
 ) -> Result<f64, MomentError> {
+    Ok(expected_saturating_cost_with_derivatives(cost, mu, sigma)?.value)
+}
+
+/// The expected cost and its derivatives with respect to the state's mean and covariance.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExpectedCost {
+    /// `E[c(x)]`.
+    pub value: f64,
+    /// `∂E[c]/∂μ`, `D` entries.
+    pub d_mean: DVector<f64>,
+    /// `∂E[c]/∂Σ`, `D × D`, symmetric: `tr(d_cov · dΣ)` is the change for a symmetric `dΣ`
+    /// (the convention of [`super::MomentDerivatives`]).
+    pub d_cov: DMatrix<f64>,
+}
+
+/// `E[c(x)]` for `x ~ N(mu, sigma)` with its derivatives: with `e = 1 − E[c]`,
+/// `Ŵ = W (I + ΣW)⁻¹` and `d = μ − t`, `∂E[c]/∂μ = e Ŵ d` and
+/// `∂E[c]/∂Σ = ½ e (Ŵ − Ŵ d dᵀ Ŵ)`.
+pub fn expected_saturating_cost_with_derivatives(
+    cost: &SaturatingCost,
+    mu: &[f64],
+    sigma: &DMatrix<f64>,
+) -> Result<ExpectedCost, MomentError> {
     let n = cost.target.len();
     if mu.len() != n || sigma.shape() != (n, n) || cost.weight.shape() != (n, n) {
         return Err(MomentError::Input(format!(
@@ -38,7 +62,13 @@ pub fn expected_saturating_cost(
             cost.weight.shape()
         )));
     }
-    if mu.iter().chain(sigma.iter()).any(|v| !v.is_finite()) {
+    if mu
+        .iter()
+        .chain(sigma.iter())
+        .chain(cost.weight.iter())
+        .chain(cost.target.iter())
+        .any(|v| !v.is_finite())
+    {
         return Err(MomentError::Input("a non-finite entry".into()));
     }
     let s = DMatrix::<f64>::identity(n, n) + sigma * &cost.weight;
@@ -48,6 +78,13 @@ pub fn expected_saturating_cost(
         .filter(|_| det > 0.0)
         .ok_or_else(|| MomentError::Input("I + ΣW is singular".into()))?;
     let d = DVector::from_column_slice(mu) - &cost.target;
-    let e = (-0.5 * d.dot(&(&cost.weight * &s_inv * &d))).exp() / det.sqrt();
-    Ok(1.0 - e)
+    let w_hat = &cost.weight * &s_inv;
+    let w_hat = 0.5 * (&w_hat + w_hat.transpose());
+    let e = (-0.5 * d.dot(&(&w_hat * &d))).exp() / det.sqrt();
+    let wd = &w_hat * &d;
+    Ok(ExpectedCost {
+        value: 1.0 - e,
+        d_mean: e * &wd,
+        d_cov: 0.5 * e * (w_hat - &wd * wd.transpose()),
+    })
 }

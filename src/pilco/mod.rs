@@ -7,9 +7,12 @@ pub mod cost;
 pub mod moments;
 pub mod squash;
 
-pub use cost::{expected_saturating_cost, SaturatingCost};
+pub use cost::{
+    expected_saturating_cost, expected_saturating_cost_with_derivatives, ExpectedCost,
+    SaturatingCost,
+};
 pub use moments::{
     predict_moments, predict_moments_with_derivatives, MomentDerivatives, MomentError,
     MomentPrediction,
 };
-pub use squash::squash_moments;
+pub use squash::{squash_moments, squash_moments_with_derivatives};
