@@ -8,7 +8,8 @@ use pvi::gp::{Gp, GpHyperparameters, GpWorkspace};
 use pvi::pilco::{
     expected_saturating_cost, expected_saturating_cost_with_derivatives, predict_moments,
     predict_moments_with_derivatives, squash_moments, squash_moments_with_derivatives,
-    MomentDerivatives, MomentError, MomentPrediction, SaturatingCost,
+    squashed_policy_moments, ActionBox, LinearPolicy, MomentDerivatives, MomentError,
+    MomentPrediction, Policy, PolicyDerivatives, RbfPolicy, SaturatingCost,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -385,5 +386,163 @@ fn expected_cost_derivatives_match_finite_differences() {
     assert!(matches!(
         expected_saturating_cost_with_derivatives(&cost, &[0.0, f64::NAN], &sigma),
         Err(MomentError::Input(_))
+    ));
+}
+
+/// An RBF policy of five centres on two states and two actions.
+fn rbf_policy() -> RbfPolicy {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut r = |n: usize, lo: f64, hi: f64| -> Vec<f64> {
+        (0..n).map(|_| rng.random_range(lo..hi)).collect()
+    };
+    RbfPolicy {
+        centres: DMatrix::from_row_slice(5, 2, &r(10, -1.0, 1.0)),
+        targets: DMatrix::from_row_slice(5, 2, &r(10, -1.0, 1.0)),
+        log_lengthscales: DVector::from_column_slice(&[0.7f64.ln(), 0.9f64.ln()]),
+        noise_std: 0.1,
+    }
+}
+
+fn linear_policy() -> LinearPolicy {
+    LinearPolicy {
+        weight: DMatrix::from_row_slice(2, 2, &[0.8, -0.4, 0.3, 1.1]),
+        bias: DVector::from_column_slice(&[0.2, -0.5]),
+    }
+}
+
+/// The RBF policy's (unsquashed) output moments against Monte Carlo of the deterministic
+/// network: no latent variance.
+#[test]
+fn rbf_policy_moments_match_monte_carlo() {
+    let policy = rbf_policy();
+    let mu = [0.2, -0.3];
+    let sigma = DMatrix::from_row_slice(2, 2, &[0.09, 0.03, 0.03, 0.16]);
+    let (p, _) = policy.raw_moments(&mu, &sigma).unwrap();
+    let l = sigma.clone().cholesky().unwrap().l();
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let samples = 200_000;
+    let mut sums = Sums::default();
+    for _ in 0..samples {
+        let x = gaussian_sample(&mut rng, &mu, &l);
+        let u = policy.raw_action(&x).unwrap();
+        sums.add([x[0] - mu[0], x[1] - mu[1]], [u[0], u[1]]);
+    }
+    let n = samples as f64;
+    for a in 0..2 {
+        let sd = (p.cov[(a, a)] / n).sqrt();
+        assert!(
+            (p.mean[a] - sums.mean(a)).abs() < 4.0 * sd,
+            "mean {a}: {} vs {}",
+            p.mean[a],
+            sums.mean(a)
+        );
+        for b in 0..2 {
+            let c = sums.cov(a, b);
+            assert!(
+                (p.cov[(a, b)] - c).abs() < 0.02 * p.cov.amax(),
+                "cov {a}{b}: {} vs {c}",
+                p.cov[(a, b)]
+            );
+            let x = sums.input_cov(a, b);
+            assert!(
+                (p.input_cov[(a, b)] - x).abs() < 0.02 * p.input_cov.amax(),
+                "cov[x{a}, u{b}]: {} vs {x}",
+                p.input_cov[(a, b)]
+            );
+        }
+    }
+}
+
+/// The squashed policy's derivatives with respect to the state's moments and the parameters
+/// against central differences (`θ_p ± h`, tolerance as for the state's).
+fn check_policy_derivatives(what: &str, policy: &mut dyn Policy) {
+    let bounds = ActionBox {
+        centre: vec![0.1, -0.2],
+        half: vec![1.5, 2.0],
+    };
+    let mu = [0.2, -0.3];
+    let sigma = DMatrix::from_row_slice(2, 2, &[0.09, 0.03, 0.03, 0.16]);
+    let (_, g): (MomentPrediction, PolicyDerivatives) =
+        squashed_policy_moments(policy, &bounds, &mu, &sigma).unwrap();
+    let (j_mu, j_sigma) = stacked_jacobians(&g.state);
+    {
+        let p: &dyn Policy = policy;
+        let f = |m: &[f64], s: &DMatrix<f64>| {
+            stacked(&squashed_policy_moments(p, &bounds, m, s).unwrap().0)
+        };
+        check_against_differences(what, &f, &mu, &sigma, &j_mu, &j_sigma);
+    }
+    let theta = policy.params();
+    let j_theta = stacked_jacobians(&MomentDerivatives {
+        mean_mu: g.mean_theta.clone(),
+        mean_sigma: g.mean_theta.clone(),
+        cov_mu: g.cov_theta.clone(),
+        cov_sigma: g.cov_theta.clone(),
+        input_cov_mu: g.input_cov_theta.clone(),
+        input_cov_sigma: g.input_cov_theta.clone(),
+    })
+    .0;
+    for k in 0..theta.len() {
+        let mut at = |dt: f64| {
+            let mut t = theta.clone();
+            t[k] += dt;
+            policy.set_params(&t).unwrap();
+            stacked(
+                &squashed_policy_moments(policy, &bounds, &mu, &sigma)
+                    .unwrap()
+                    .0,
+            )
+        };
+        let fd = (at(FD_STEP) - at(-FD_STEP)) / (2.0 * FD_STEP);
+        for r in 0..fd.len() {
+            let an = j_theta[(r, k)];
+            assert!(
+                (fd[r] - an).abs() <= FD_TOL * an.abs().max(1.0),
+                "{what} d/dθ{k}, output {r}: closed form {an} vs differences {}",
+                fd[r]
+            );
+        }
+    }
+    policy.set_params(&theta).unwrap();
+}
+
+#[test]
+fn linear_policy_derivatives_match_finite_differences() {
+    check_policy_derivatives("linear policy", &mut linear_policy());
+}
+
+#[test]
+fn rbf_policy_derivatives_match_finite_differences() {
+    check_policy_derivatives("RBF policy", &mut rbf_policy());
+}
+
+/// Policies name bad parameters and states instead of panicking.
+#[test]
+fn policies_name_bad_inputs() {
+    let mut rbf = rbf_policy();
+    assert!(matches!(
+        rbf.set_params(&[0.0; 3]),
+        Err(MomentError::Parameters(_))
+    ));
+    let mut theta = rbf.params();
+    theta[0] = f64::NAN;
+    assert!(matches!(
+        rbf.set_params(&theta),
+        Err(MomentError::Parameters(_))
+    ));
+    assert!(matches!(rbf.raw_action(&[0.0]), Err(MomentError::Input(_))));
+    let lin = linear_policy();
+    let not_psd = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+    assert!(matches!(
+        lin.raw_moments(&[0.0, 0.0], &not_psd),
+        Err(MomentError::Input(_))
+    ));
+    let bad_box = ActionBox {
+        centre: vec![0.0],
+        half: vec![1.0],
+    };
+    assert!(matches!(
+        squashed_policy_moments(&lin, &bad_box, &[0.0, 0.0], &DMatrix::zeros(2, 2)),
+        Err(MomentError::Parameters(_))
     ));
 }

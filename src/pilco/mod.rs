@@ -5,6 +5,7 @@
 
 pub mod cost;
 pub mod moments;
+pub mod policy;
 pub mod squash;
 
 pub use cost::{
@@ -14,5 +15,9 @@ pub use cost::{
 pub use moments::{
     predict_moments, predict_moments_with_derivatives, MomentDerivatives, MomentError,
     MomentPrediction,
+};
+pub use policy::{
+    policy_action, squashed_policy_moments, ActionBox, LinearPolicy, Policy, PolicyDerivatives,
+    RbfPolicy,
 };
 pub use squash::{squash_moments, squash_moments_with_derivatives};

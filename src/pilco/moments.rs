@@ -416,10 +416,10 @@ pub(crate) fn moments_with_derivatives(
             let mut cw = DMatrix::from_fn(n, n, |i, j| beta_a[i] * beta_b[j] * q[(i, j)]);
             let mut value = cw.sum() - p.mean[a] * p.mean[b];
             if a == b {
-                value += outputs[a].signal_var;
+                // The expected latent variance α² − tr((K + σn² I)⁻¹ Q) of a GP.
                 if let Some(k_inv) = &outputs[a].k_inv {
                     let latent = k_inv.component_mul(&q);
-                    value -= latent.sum();
+                    value += outputs[a].signal_var - latent.sum();
                     cw -= latent;
                 }
             }
