@@ -9,7 +9,7 @@ use pvi::pilco::{
     expected_saturating_cost, expected_saturating_cost_with_derivatives, predict_moments,
     predict_moments_with_derivatives, squash_moments, squash_moments_with_derivatives,
     squashed_policy_moments, ActionBox, LinearPolicy, MomentDerivatives, MomentError,
-    MomentPrediction, Policy, PolicyDerivatives, RbfPolicy, SaturatingCost,
+    MomentPrediction, PilcoProblem, Policy, PolicyDerivatives, RbfPolicy, SaturatingCost,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -343,6 +343,19 @@ fn moment_matching_derivatives_match_finite_differences() {
         predict_moments_with_derivatives(&gps, &[0.0], &sigma),
         Err(MomentError::Input(_))
     ));
+    // Three inputs, all correlated (the joint of a state and an action).
+    let (g1, g2) = pendulum_gps();
+    let gps = [&g1, &g2];
+    let mu = [0.3, -0.2, 0.4];
+    let sigma = DMatrix::from_row_slice(
+        3,
+        3,
+        &[0.05, 0.01, -0.02, 0.01, 0.04, 0.015, -0.02, 0.015, 0.1],
+    );
+    let (_, g) = predict_moments_with_derivatives(&gps, &mu, &sigma).unwrap();
+    let (j_mu, j_sigma) = stacked_jacobians(&g);
+    let f = |m: &[f64], s: &DMatrix<f64>| stacked(&predict_moments(&gps, m, s).unwrap());
+    check_against_differences("moment matching in 3-D", &f, &mu, &sigma, &j_mu, &j_sigma);
 }
 
 /// The squashing's derivatives (mean, covariance, `Cov[u, a]`) against central differences,
@@ -544,5 +557,198 @@ fn policies_name_bad_inputs() {
     assert!(matches!(
         squashed_policy_moments(&lin, &bad_box, &[0.0, 0.0], &DMatrix::zeros(2, 2)),
         Err(MomentError::Parameters(_))
+    ));
+}
+
+/// The toy plant of the rollout tests: a damped pendulum-like system, state `[θ, ω]`, one
+/// torque, `Δθ = dt ω`, `Δω = dt (u − 2 sin θ − 0.2 ω)`, `dt = 0.1`.
+fn pendulum_step(x: &[f64], u: f64) -> [f64; 2] {
+    let dt = 0.1;
+    [dt * x[1], dt * (u - 2.0 * x[0].sin() - 0.2 * x[1])]
+}
+
+/// Two GPs (one per state change) trained on 60 random transitions of [`pendulum_step`]. The
+/// noise of 0.01 keeps `K + σn² I` well conditioned: at 0.002 the latent variance's
+/// `tr((K + σn² I)⁻¹ Q)` cancels to a rounding error of about `1e-12` in `J`, which central
+/// differences divide by their step into `1e-7`, above their tolerance.
+fn pendulum_gps() -> (Gp, Gp) {
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let n = 60;
+    let inputs: Vec<f64> = (0..n)
+        .flat_map(|_| {
+            [
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-2.0..2.0),
+            ]
+        })
+        .collect();
+    let deltas: Vec<[f64; 2]> = inputs.chunks(3).map(|x| pendulum_step(x, x[2])).collect();
+    let h = |l: [f64; 3], sf: f64| GpHyperparameters {
+        lengthscales: l.to_vec(),
+        signal_std: sf,
+        noise_std: 0.01,
+    };
+    let y0: Vec<f64> = deltas.iter().map(|d| d[0]).collect();
+    let y1: Vec<f64> = deltas.iter().map(|d| d[1]).collect();
+    (
+        Gp::new(&inputs, 3, &y0, h([10.0, 3.0, 10.0], 0.3)).unwrap(),
+        Gp::new(&inputs, 3, &y1, h([1.5, 3.0, 3.0], 0.4)).unwrap(),
+    )
+}
+
+fn pendulum_problem<'a>(gps: &'a (Gp, Gp), horizon: usize) -> PilcoProblem<'a> {
+    PilcoProblem {
+        dynamics: vec![&gps.0, &gps.1],
+        cost: SaturatingCost {
+            target: DVector::from_column_slice(&[0.0, 0.0]),
+            weight: DMatrix::from_diagonal(&DVector::from_column_slice(&[4.0, 1.0])),
+        },
+        start_mean: DVector::from_column_slice(&[0.6, -0.2]),
+        start_cov: DMatrix::from_row_slice(2, 2, &[0.02, 0.005, 0.005, 0.03]),
+        horizon,
+        action_box: ActionBox {
+            centre: vec![0.0],
+            half: vec![1.5],
+        },
+    }
+}
+
+fn pendulum_linear_policy() -> LinearPolicy {
+    LinearPolicy {
+        weight: DMatrix::from_row_slice(1, 2, &[-0.8, -0.5]),
+        bias: DVector::from_column_slice(&[0.1]),
+    }
+}
+
+fn pendulum_rbf_policy() -> RbfPolicy {
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    let mut r = |n: usize, lo: f64, hi: f64| -> Vec<f64> {
+        (0..n).map(|_| rng.random_range(lo..hi)).collect()
+    };
+    RbfPolicy {
+        centres: DMatrix::from_row_slice(4, 2, &r(8, -1.0, 1.0)),
+        targets: DMatrix::from_row_slice(4, 1, &r(4, -0.5, 0.5)),
+        log_lengthscales: DVector::from_column_slice(&[0.0, 0.0]),
+        noise_std: 0.1,
+    }
+}
+
+/// The rollout's state moments against Monte Carlo of the same model for three steps: each
+/// sample draws `x_0 ~ N(μ_0, Σ_0)`, applies the squashed policy at its own state, and moves by
+/// a draw of each GP's posterior at `[x; a]` (its mean plus its latent standard deviation
+/// times a fresh standard normal; the GPs independently, and afresh at every step, as the
+/// moment matching assumes). Compared: `E[x_t]` and `Cov[x_t]`, `t = 1, 2, 3`. The moment
+/// matching is exact for one GP step from a Gaussian input; what remains is its Gaussian
+/// approximation of `[x; a]` and of `x_t`, small at this spread, so the mean must agree within
+/// four standard errors plus 0.5% of its standard deviation and the covariance within 1.5% of
+/// its largest entry (about three standard errors, `√(2/n) ≈ 0.45%`). Measured: mean errors of
+/// about two standard errors, covariance errors below 0.5%.
+#[test]
+fn rollout_state_moments_match_monte_carlo() {
+    let gps = pendulum_gps();
+    let problem = pendulum_problem(&gps, 3);
+    let policy = pendulum_linear_policy();
+    let predicted = problem.rollout(&policy).unwrap();
+    assert_eq!(predicted.states.len(), 4);
+    let l0 = problem.start_cov.clone().cholesky().unwrap().l();
+    let mu0 = [problem.start_mean[0], problem.start_mean[1]];
+    let identity = DMatrix::<f64>::identity(2, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(51);
+    let mut ws = GpWorkspace::new(gps.0.len(), 3);
+    let samples = 100_000;
+    let mut sums: Vec<Sums> = (0..3).map(|_| Sums::default()).collect();
+    for _ in 0..samples {
+        let mut x = gaussian_sample(&mut rng, &mu0, &l0);
+        for sum in sums.iter_mut() {
+            let a = pvi::pilco::policy_action(&policy, &problem.action_box, &x).unwrap();
+            let input = [x[0], x[1], a[0]];
+            let z = gaussian_sample(&mut rng, &[0.0, 0.0], &identity);
+            let (m0, v0) = gps.0.predict(&input, &mut ws);
+            let (m1, v1) = gps.1.predict(&input, &mut ws);
+            x = [x[0] + m0 + v0.sqrt() * z[0], x[1] + m1 + v1.sqrt() * z[1]];
+            sum.add([0.0, 0.0], x);
+        }
+    }
+    let n = samples as f64;
+    for (t, sum) in sums.iter().enumerate() {
+        let s = &predicted.states[t + 1];
+        for a in 0..2 {
+            let sd = s.cov[(a, a)].sqrt();
+            assert!(
+                (s.mean[a] - sum.mean(a)).abs() < 4.0 * sd / n.sqrt() + 0.005 * sd,
+                "step {}, mean {a}: moment matching {} vs Monte Carlo {}",
+                t + 1,
+                s.mean[a],
+                sum.mean(a)
+            );
+            for b in 0..2 {
+                let c = sum.cov(a, b);
+                assert!(
+                    (s.cov[(a, b)] - c).abs() < 0.015 * s.cov.amax(),
+                    "step {}, cov {a}{b}: moment matching {} vs Monte Carlo {c}",
+                    t + 1,
+                    s.cov[(a, b)]
+                );
+            }
+        }
+    }
+}
+
+/// `dJ/dθ` of the rollout against central differences of `J`, for both policies over six
+/// steps (`J` is a sum of six costs below one, so the tolerance of the single functions holds).
+#[test]
+fn rollout_gradient_matches_finite_differences() {
+    let gps = pendulum_gps();
+    let problem = pendulum_problem(&gps, 6);
+    let mut linear = pendulum_linear_policy();
+    let mut rbf = pendulum_rbf_policy();
+    for (what, policy) in [
+        ("linear", &mut linear as &mut dyn Policy),
+        ("RBF", &mut rbf as &mut dyn Policy),
+    ] {
+        let r = problem.rollout_with_gradient(policy).unwrap();
+        let plain = problem.rollout(policy).unwrap();
+        assert!(
+            (r.total - plain.total).abs() < 1e-10,
+            "{what}: {} vs {}",
+            r.total,
+            plain.total
+        );
+        assert!((r.total - r.costs.iter().sum::<f64>()).abs() < 1e-12);
+        let theta = policy.params();
+        assert_eq!(r.gradient.len(), theta.len());
+        for k in 0..theta.len() {
+            let mut at = |dt: f64| {
+                let mut t = theta.clone();
+                t[k] += dt;
+                policy.set_params(&t).unwrap();
+                problem.rollout(policy).unwrap().total
+            };
+            let fd = (at(FD_STEP) - at(-FD_STEP)) / (2.0 * FD_STEP);
+            let an = r.gradient[k];
+            assert!(
+                (fd - an).abs() <= FD_TOL * an.abs().max(1.0),
+                "{what} dJ/dθ{k}: chain rule {an} vs differences {fd}"
+            );
+        }
+        policy.set_params(&theta).unwrap();
+    }
+}
+
+/// A rollout names a set-up that disagrees with itself.
+#[test]
+fn rollouts_name_bad_set_ups() {
+    let gps = pendulum_gps();
+    let mut problem = pendulum_problem(&gps, 3);
+    let wrong_policy = LinearPolicy::zeros(3, 1);
+    assert!(matches!(
+        problem.rollout(&wrong_policy),
+        Err(MomentError::Rollout(_))
+    ));
+    problem.dynamics.pop();
+    assert!(matches!(
+        problem.rollout(&pendulum_linear_policy()),
+        Err(MomentError::Rollout(_))
     ));
 }

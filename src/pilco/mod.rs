@@ -6,6 +6,7 @@
 pub mod cost;
 pub mod moments;
 pub mod policy;
+pub mod rollout;
 pub mod squash;
 
 pub use cost::{
@@ -20,4 +21,5 @@ pub use policy::{
     policy_action, squashed_policy_moments, ActionBox, LinearPolicy, Policy, PolicyDerivatives,
     RbfPolicy,
 };
+pub use rollout::{PilcoProblem, Rollout, StateMoments};
 pub use squash::{squash_moments, squash_moments_with_derivatives};
