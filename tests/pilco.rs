@@ -4,6 +4,7 @@
 //! and the expected saturating cost.
 
 use nalgebra::{DMatrix, DVector};
+use pvi::gp::bfgs::BfgsOptions;
 use pvi::gp::{Gp, GpHyperparameters, GpWorkspace};
 use pvi::pilco::{
     expected_saturating_cost, expected_saturating_cost_with_derivatives, predict_moments,
@@ -751,4 +752,106 @@ fn rollouts_name_bad_set_ups() {
         problem.rollout(&pendulum_linear_policy()),
         Err(MomentError::Rollout(_))
     ));
+}
+
+/// The true plant of the policy-search test: a double integrator, state `[p, v]`, force `u`,
+/// `v' = v + dt u`, `p' = p + dt v'`, `dt = 0.2`; returns the change `[p' − p, v' − v]`.
+fn integrator_change(x: &[f64], u: f64) -> [f64; 2] {
+    let dt = 0.2;
+    let v = x[1] + dt * u;
+    [dt * v, dt * u]
+}
+
+/// GPs fitted (the project's multi-start fit) to 80 random transitions of the double
+/// integrator observed with noise of standard deviation 0.005.
+fn integrator_gps() -> (Gp, Gp) {
+    let mut rng = ChaCha8Rng::seed_from_u64(61);
+    let n = 80;
+    let inputs: Vec<f64> = (0..n)
+        .flat_map(|_| {
+            [
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-1.2..1.2),
+            ]
+        })
+        .collect();
+    let identity = DMatrix::<f64>::identity(2, 2);
+    let mut ys = [Vec::new(), Vec::new()];
+    for x in inputs.chunks(3) {
+        let d = integrator_change(x, x[2]);
+        let z = gaussian_sample(&mut rng, &[0.0, 0.0], &identity);
+        ys[0].push(d[0] + 0.005 * z[0]);
+        ys[1].push(d[1] + 0.005 * z[1]);
+    }
+    let fit = |y: &[f64]| {
+        pvi::gp::fit(&inputs, 3, y, &pvi::gp::FitOptions::for_data(&inputs, 3, y)).unwrap()
+    };
+    (fit(&ys[0]), fit(&ys[1]))
+}
+
+/// The cost of the policy on the true plant: the mean over 20 start states drawn from the
+/// problem's start distribution of `Σ_{t=1..H} c(x_t)`, with the squashed policy's action.
+fn closed_loop_cost(problem: &PilcoProblem<'_>, policy: &dyn Policy) -> f64 {
+    let l = problem.start_cov.clone().cholesky().unwrap().l();
+    let mu0 = [problem.start_mean[0], problem.start_mean[1]];
+    let mut rng = ChaCha8Rng::seed_from_u64(71);
+    let runs = 20;
+    let mut total = 0.0;
+    for _ in 0..runs {
+        let mut x = gaussian_sample(&mut rng, &mu0, &l);
+        for _ in 0..problem.horizon {
+            let a = pvi::pilco::policy_action(policy, &problem.action_box, &x).unwrap();
+            let d = integrator_change(&x, a[0]);
+            x = [x[0] + d[0], x[1] + d[1]];
+            total += problem.cost.at(&x);
+        }
+    }
+    total / runs as f64
+}
+
+/// Policy search on the double integrator: from the zero policy (which leaves the system at
+/// its start, a unit away from the target), L-BFGS on `J(θ)` of the fitted GPs must find a
+/// linear policy whose predicted `J` is below half the initial one, and whose cost on the true
+/// plant (not the GPs) is below half the zero policy's too.
+#[test]
+fn policy_search_lowers_the_predicted_and_the_true_cost() {
+    let gps = integrator_gps();
+    let problem = PilcoProblem {
+        dynamics: vec![&gps.0, &gps.1],
+        cost: SaturatingCost {
+            target: DVector::from_column_slice(&[0.0, 0.0]),
+            weight: DMatrix::from_diagonal(&DVector::from_column_slice(&[4.0, 0.5])),
+        },
+        start_mean: DVector::from_column_slice(&[1.0, 0.0]),
+        start_cov: DMatrix::from_diagonal(&DVector::from_column_slice(&[0.01, 0.01])),
+        horizon: 25,
+        action_box: ActionBox {
+            centre: vec![0.0],
+            half: vec![1.0],
+        },
+    };
+    let mut policy = LinearPolicy::zeros(2, 1);
+    let initial_true = closed_loop_cost(&problem, &policy);
+    let options = BfgsOptions {
+        max_iterations: 60,
+        ..BfgsOptions::default()
+    };
+    let r = pvi::pilco::optimise_policy(&problem, &mut policy, &[-5.0; 3], &[5.0; 3], &options)
+        .unwrap();
+    let final_true = closed_loop_cost(&problem, &policy);
+    eprintln!(
+        "predicted J {} -> {}, true cost {initial_true} -> {final_true}, {:?}",
+        r.initial_cost, r.final_cost, r.report
+    );
+    assert!(
+        r.final_cost < 0.5 * r.initial_cost,
+        "predicted J {} -> {}",
+        r.initial_cost,
+        r.final_cost
+    );
+    assert!(
+        final_true < 0.5 * initial_true,
+        "true cost {initial_true} -> {final_true}"
+    );
 }

@@ -5,6 +5,7 @@
 
 pub mod cost;
 pub mod moments;
+pub mod optimise;
 pub mod policy;
 pub mod rollout;
 pub mod squash;
@@ -17,6 +18,7 @@ pub use moments::{
     predict_moments, predict_moments_with_derivatives, MomentDerivatives, MomentError,
     MomentPrediction,
 };
+pub use optimise::{optimise_policy, PolicyObjective, PolicyOptimisation};
 pub use policy::{
     policy_action, squashed_policy_moments, ActionBox, LinearPolicy, Policy, PolicyDerivatives,
     RbfPolicy,
