@@ -52,84 +52,9 @@ pub fn predict_moments(
     mu: &[f64],
     sigma: &DMatrix<f64>,
 ) -> Result<MomentPrediction, MomentError> {
-    let (d, n) = validate(gps, mu, sigma)?;
-    let first = gps[0];
-    let e = gps.len();
-    let x = DMatrix::from_row_slice(n, d, first.inputs());
-    let mu_v = DVector::from_column_slice(mu);
-    // ν_i as rows.
-    let nu = DMatrix::from_fn(n, d, |i, j| x[(i, j)] - mu_v[j]);
-    let identity = DMatrix::<f64>::identity(d, d);
-    let inverse_lengths2 = |gp: &Gp| -> DVector<f64> {
-        DVector::from_iterator(
-            d,
-            gp.hyperparameters()
-                .lengthscales
-                .iter()
-                .map(|l| 1.0 / (l * l)),
-        )
-    };
-    let signal_var = |gp: &Gp| gp.hyperparameters().signal_std.powi(2);
-    let inverse = |m: DMatrix<f64>, what: &str| -> Result<DMatrix<f64>, MomentError> {
-        m.try_inverse()
-            .ok_or_else(|| MomentError::Input(format!("{what} is singular")))
-    };
-
-    let mut mean = DVector::zeros(e);
-    let mut input_cov = DMatrix::zeros(d, e);
-    // k_a(x_i, μ) per GP, for the covariance.
-    let mut k_at_mu = DMatrix::zeros(n, e);
-    for (a, gp) in gps.iter().enumerate() {
-        let il = inverse_lengths2(gp);
-        let lambda = DMatrix::from_diagonal(&il.map(|v| 1.0 / v));
-        let s_plus_l_inv = inverse(sigma + &lambda, "Σ + Λ")?;
-        let det = (sigma * DMatrix::from_diagonal(&il) + &identity).determinant();
-        let scale = signal_var(gp) / det.sqrt();
-        let beta = gp.alpha();
-        let mut acc = DVector::<f64>::zeros(d);
-        for i in 0..n {
-            let nu_i = nu.row(i).transpose();
-            let t = &s_plus_l_inv * &nu_i;
-            let q = scale * (-0.5 * nu_i.dot(&t)).exp();
-            mean[a] += beta[i] * q;
-            acc += (beta[i] * q) * &t;
-            let m = nu_i.component_mul(&il).dot(&nu_i);
-            k_at_mu[(i, a)] = signal_var(gp) * (-0.5 * m).exp();
-        }
-        input_cov.set_column(a, &(sigma * acc));
-    }
-
-    let mut cov = DMatrix::zeros(e, e);
-    for a in 0..e {
-        let il_a = inverse_lengths2(gps[a]);
-        for b in a..e {
-            let il_b = inverse_lengths2(gps[b]);
-            let r = sigma * DMatrix::from_diagonal(&(&il_a + &il_b)) + &identity;
-            let r_det = r.determinant();
-            let r_inv_s = inverse(r, "R")? * sigma;
-            let mut q = DMatrix::zeros(n, n);
-            for i in 0..n {
-                let za = nu.row(i).transpose().component_mul(&il_a);
-                for j in 0..n {
-                    let z = &za + nu.row(j).transpose().component_mul(&il_b);
-                    q[(i, j)] = k_at_mu[(i, a)] * k_at_mu[(j, b)] / r_det.sqrt()
-                        * (0.5 * z.dot(&(&r_inv_s * &z))).exp();
-                }
-            }
-            let (beta_a, beta_b) = (gps[a].alpha(), gps[b].alpha());
-            let mut c = beta_a.dot(&(&q * beta_b)) - mean[a] * mean[b];
-            if a == b {
-                c += signal_var(gps[a]) - (k_inverse(gps[a]) * &q).trace();
-            }
-            cov[(a, b)] = c;
-            cov[(b, a)] = c;
-        }
-    }
-    Ok(MomentPrediction {
-        mean,
-        cov,
-        input_cov,
-    })
+    validate(gps, mu, sigma)?;
+    let (x, outputs) = gp_terms(gps);
+    Ok(moments(&x, &outputs, mu, sigma, false)?.0)
 }
 
 /// Checks the GPs (at least one, all on the same inputs) and the input distribution; returns
@@ -282,9 +207,21 @@ pub fn predict_moments_with_derivatives(
     mu: &[f64],
     sigma: &DMatrix<f64>,
 ) -> Result<(MomentPrediction, MomentDerivatives), MomentError> {
-    let (d, n) = validate(gps, mu, sigma)?;
+    validate(gps, mu, sigma)?;
+    let (x, outputs) = gp_terms(gps);
+    let (p, g) = moments(&x, &outputs, mu, sigma, true)?;
+    Ok((
+        p,
+        g.unwrap_or_else(|| MomentDerivatives::zeros(mu.len(), gps.len())),
+    ))
+}
+
+/// The training inputs (`n × D`, one per row) and the [`OutputTerms`] of GPs already checked to
+/// share them: computed once, they serve every prediction of a rollout.
+pub(crate) fn gp_terms(gps: &[&Gp]) -> (DMatrix<f64>, Vec<OutputTerms>) {
+    let (d, n) = (gps[0].input_dim(), gps[0].len());
     let x = DMatrix::from_row_slice(n, d, gps[0].inputs());
-    let outputs: Vec<OutputTerms> = gps
+    let outputs = gps
         .iter()
         .map(|gp| OutputTerms {
             beta: gp.alpha().clone(),
@@ -299,11 +236,16 @@ pub fn predict_moments_with_derivatives(
             k_inv: Some(k_inverse(gp)),
         })
         .collect();
-    moments_with_derivatives(&x, &outputs, mu, sigma)
+    (x, outputs)
 }
 
-/// The moments and their derivatives for training inputs `x` (`n × D`, one per row) and the
-/// given outputs; `mu` and `sigma` already checked.
+/// Checks that `gps` share their training inputs, on `dim` dimensions.
+pub(crate) fn check_gps(gps: &[&Gp], dim: usize) -> Result<(), MomentError> {
+    validate(gps, &vec![0.0; dim], &DMatrix::zeros(dim, dim)).map(|_| ())
+}
+
+/// The moments, and with `derivatives` their derivatives, for training inputs `x` (`n × D`,
+/// one per row) and the given outputs; `mu` and `sigma` already checked.
 ///
 /// With `t_i = (Σ + Λ)⁻¹ν_i`, `T = (Σ + Λ)⁻¹`, `A = ΣT`, `v = Σ_i β_i q_i ν_i`:
 /// `∂M/∂μ = Σ_i β_i q_i t_i`, `∂M/∂Σ = ½ Σ_i β_i q_i (t_i t_iᵀ − T)`,
@@ -311,12 +253,13 @@ pub fn predict_moments_with_derivatives(
 /// `dC = (I − A) dΣ T v + A Σ_i β_i q_i ν_i ½ tr((t_i t_iᵀ − T) dΣ)`. For the covariance, with
 /// `P = Λ_a⁻¹ + Λ_b⁻¹`, `R = ΣP + I` and `w_ij = R⁻ᵀ z_ij`:
 /// `∂ log Q_ij / ∂μ = w_ij`, `∂ log Q_ij / ∂Σ = ½ w_ij w_ijᵀ − ¼ (R⁻ᵀP + P R⁻¹)`.
-pub(crate) fn moments_with_derivatives(
+pub(crate) fn moments(
     x: &DMatrix<f64>,
     outputs: &[OutputTerms],
     mu: &[f64],
     sigma: &DMatrix<f64>,
-) -> Result<(MomentPrediction, MomentDerivatives), MomentError> {
+    derivatives: bool,
+) -> Result<(MomentPrediction, Option<MomentDerivatives>), MomentError> {
     let (n, d) = x.shape();
     let e = outputs.len();
     let nu = DMatrix::from_fn(n, d, |i, j| x[(i, j)] - mu[j]);
@@ -353,15 +296,17 @@ pub(crate) fn moments_with_derivatives(
             let bq = o.beta[i] * scale * (-0.5 * nu_i.dot(&t_i)).exp();
             m += bq;
             dm_mu += bq * &t_i;
-            tt += bq * &t_i * t_i.transpose();
             v += bq * &nu_i;
-            nu_t += bq * &nu_i * t_i.transpose();
-            let a_nu = &am * &nu_i;
-            for l in 0..d {
-                for k in 0..d {
-                    let w = bq * t_i[k] * t_i[l];
-                    for r in 0..d {
-                        h[(r, k + l * d)] += w * a_nu[r];
+            if derivatives {
+                tt += bq * &t_i * t_i.transpose();
+                nu_t += bq * &nu_i * t_i.transpose();
+                let a_nu = &am * &nu_i;
+                for l in 0..d {
+                    for k in 0..d {
+                        let w = bq * t_i[k] * t_i[l];
+                        for r in 0..d {
+                            h[(r, k + l * d)] += w * a_nu[r];
+                        }
                     }
                 }
             }
@@ -369,15 +314,18 @@ pub(crate) fn moments_with_derivatives(
             k_at_mu[(i, a)] = o.signal_var * (-0.5 * mm).exp();
         }
         p.mean[a] = m;
+        let c = &am * &v;
+        p.input_cov.set_column(a, &c);
+        if !derivatives {
+            continue;
+        }
         g.mean_mu.set_row(a, &dm_mu.transpose());
         g.mean_sigma
             .set_row(a, &flat(&(0.5 * (tt - m * &t))).transpose());
-        let c = &am * &v;
         let c_mu = &am * (nu_t - m * &identity);
         let tv = &t * &v;
         let i_minus_a = &identity - &am;
         for r in 0..d {
-            p.input_cov[(r, a)] = c[r];
             for k in 0..d {
                 g.input_cov_mu[(r + a * d, k)] = c_mu[(r, k)];
                 for l in 0..d {
@@ -388,7 +336,6 @@ pub(crate) fn moments_with_derivatives(
             }
         }
     }
-    symmetrise_columns(&mut g.input_cov_sigma, d);
 
     for a in 0..e {
         let il_a = &outputs[a].inv_len2;
@@ -402,13 +349,25 @@ pub(crate) fn moments_with_derivatives(
             }
             let r_inv = inverse(r, "R")?;
             let r_inv_s = &r_inv * sigma;
+            let za = &nu * DMatrix::from_diagonal(il_a);
+            let zb = &nu * DMatrix::from_diagonal(il_b);
+            let mut z = vec![0.0; d];
             let mut q = DMatrix::zeros(n, n);
-            for i in 0..n {
-                let za = nu.row(i).transpose().component_mul(il_a);
-                for j in 0..n {
-                    let z = &za + nu.row(j).transpose().component_mul(il_b);
-                    q[(i, j)] = k_at_mu[(i, a)] * k_at_mu[(j, b)] / r_det.sqrt()
-                        * (0.5 * z.dot(&(&r_inv_s * &z))).exp();
+            for j in 0..n {
+                for i in 0..n {
+                    for (k, zk) in z.iter_mut().enumerate() {
+                        *zk = za[(i, k)] + zb[(j, k)];
+                    }
+                    let mut quad = 0.0;
+                    for l in 0..d {
+                        let mut row = 0.0;
+                        for (k, zk) in z.iter().enumerate() {
+                            row += r_inv_s[(k, l)] * zk;
+                        }
+                        quad += row * z[l];
+                    }
+                    q[(i, j)] =
+                        k_at_mu[(i, a)] * k_at_mu[(j, b)] / r_det.sqrt() * (0.5 * quad).exp();
                 }
             }
             let (beta_a, beta_b) = (&outputs[a].beta, &outputs[b].beta);
@@ -425,6 +384,9 @@ pub(crate) fn moments_with_derivatives(
             }
             p.cov[(a, b)] = value;
             p.cov[(b, a)] = value;
+            if !derivatives {
+                continue;
+            }
             // w_ij = R⁻ᵀ(Λ_a⁻¹ν_i + Λ_b⁻¹ν_j) = u_i + v_j, as rows.
             let up = &nu * DMatrix::from_diagonal(il_a) * &r_inv;
             let vp = &nu * DMatrix::from_diagonal(il_b) * &r_inv;
@@ -449,8 +411,11 @@ pub(crate) fn moments_with_derivatives(
             }
         }
     }
-    for j in [&mut g.mean_sigma, &mut g.cov_sigma] {
+    if !derivatives {
+        return Ok((p, None));
+    }
+    for j in [&mut g.mean_sigma, &mut g.cov_sigma, &mut g.input_cov_sigma] {
         symmetrise_columns(j, d);
     }
-    Ok((p, g))
+    Ok((p, Some(g)))
 }

@@ -4,8 +4,8 @@
 //! followed by the squashing into the action box ([`squashed_policy_moments`]).
 
 use super::moments::{
-    check_distribution, flat, moments_with_derivatives, symmetrise_columns, MomentDerivatives,
-    MomentError, MomentPrediction, OutputTerms,
+    check_distribution, flat, moments, symmetrise_columns, MomentDerivatives, MomentError,
+    MomentPrediction, OutputTerms,
 };
 use super::squash::{squash_gain, squash_moments_with_derivatives};
 use nalgebra::{DMatrix, DVector};
@@ -309,7 +309,8 @@ impl Policy for RbfPolicy {
                 k_inv: None,
             })
             .collect();
-        let (p, state) = moments_with_derivatives(&self.centres, &outputs, mu, sigma)?;
+        let (p, state) = moments(&self.centres, &outputs, mu, sigma, true)?;
+        let state = state.unwrap_or_else(|| MomentDerivatives::zeros(d, u));
 
         let lam = il.map(|v| 1.0 / v);
         let identity = DMatrix::<f64>::identity(d, d);

@@ -6,14 +6,12 @@
 //! One step: the action's moments ([`squashed_policy_moments`]) give the joint Gaussian of
 //! `x̃ = [x; a]` with mean `[μ; E[a]]` and covariance `[[Σ, C], [Cᵀ, Cov[a]]]`,
 //! `C = Cov[x, a]`; the dynamics GPs on `x̃` predict the state change `Δ`
-//! ([`predict_moments`]), and `μ_{t+1} = μ + E[Δ]`,
+//! ([`super::predict_moments`]), and `μ_{t+1} = μ + E[Δ]`,
 //! `Σ_{t+1} = Σ + Cov[Δ] + Cov[x, Δ] + Cov[Δ, x]`, `Cov[x, Δ]` being the state's rows of
 //! `Cov[x̃, Δ]`.
 
 use super::cost::{expected_saturating_cost_with_derivatives, SaturatingCost};
-use super::moments::{
-    check_distribution, flat, predict_moments, predict_moments_with_derivatives, MomentError,
-};
+use super::moments::{check_distribution, check_gps, flat, gp_terms, moments, MomentError};
 use super::policy::{squashed_policy_moments, ActionBox, Policy};
 use crate::gp::Gp;
 use nalgebra::{DMatrix, DVector};
@@ -88,6 +86,7 @@ impl PilcoProblem<'_> {
         if self.action_box.centre.len() != u || self.action_box.half.len() != u {
             return err(format!("an action box of the wrong size for {u} actions"));
         }
+        check_gps(&self.dynamics, d + u).map_err(|e| MomentError::Rollout(e.to_string()))?;
         check_distribution(d, self.start_mean.as_slice(), &self.start_cov)?;
         Ok((d, u))
     }
@@ -105,6 +104,8 @@ impl PilcoProblem<'_> {
 
     fn propagate(&self, policy: &dyn Policy, gradient: bool) -> Result<Rollout, MomentError> {
         let (d, u) = self.check(policy)?;
+        // The GPs' weights and (K + σn² I)⁻¹, once for all steps.
+        let (inputs, terms) = gp_terms(&self.dynamics);
         let nj = d + u;
         let np = if gradient { policy.params().len() } else { 0 };
         let mut mu = self.start_mean.clone();
@@ -134,12 +135,8 @@ impl PilcoProblem<'_> {
                 .copy_from(&act.input_cov.transpose());
             js.view_mut((d, d), (u, u)).copy_from(&act.cov);
             let js = 0.5 * (&js + js.transpose());
-            let (delta, dd) = if gradient {
-                let (p, g) = predict_moments_with_derivatives(&self.dynamics, jm.as_slice(), &js)?;
-                (p, Some(g))
-            } else {
-                (predict_moments(&self.dynamics, jm.as_slice(), &js)?, None)
-            };
+            check_distribution(nj, jm.as_slice(), &js)?;
+            let (delta, dd) = moments(&inputs, &terms, jm.as_slice(), &js, gradient)?;
             let c_x = delta.input_cov.rows(0, d);
             let next_mu = &mu + &delta.mean;
             let next_sigma = &sigma + &delta.cov + c_x + c_x.transpose();
