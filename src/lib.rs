@@ -29,7 +29,7 @@
 //!   folder.
 //! - [`exit`]: how the binaries end: the error a command fails with and its exit status.
 //! - [`nfq`]: neural fitted Q iteration (a perceptron Q over discrete actions, Rprop), for issue 16.
-//! - [`pilco`]: PILCO's building blocks (moment matching through GPs, the expected saturating cost), for issue 16.
+//! - [`pilco`]: PILCO's computations (moment matching through GPs, the expected saturating cost, policies, rollout, `dJ/dθ`, policy search), for issue 16.
 //! - [`synthetic`]: synthetic models of a chosen size for benchmarks and tests.
 
 // Numerical kernels index several arrays in step; iterator chains would hide the algebra.

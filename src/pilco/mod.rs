@@ -1,7 +1,17 @@
-//! Building blocks of the PILCO learner (Deisenroth & Rasmussen, 2011; issue 16), checked
-//! against Monte Carlo: moment matching through the dynamics GPs ([`moments`]), the expected
-//! saturating cost of a Gaussian state ([`cost`]) and the moments of the policy's squashing into
-//! the action box ([`squash`]). Not yet a learner of the stack.
+//! The PILCO learner's computations (Deisenroth & Rasmussen, 2011; issue 16), each checked
+//! against Monte Carlo and its derivatives against central differences:
+//!
+//! - [`moments`]: moment matching through the dynamics GPs at a Gaussian input, with its
+//!   derivatives with respect to the input's mean and covariance (their layout and symmetric
+//!   convention: [`MomentDerivatives`]).
+//! - [`cost`]: the expected saturating cost of a Gaussian state, with its derivatives.
+//! - [`squash`]: the moments of the squashing `c + h sin(u)` into the action box, with theirs.
+//! - [`policy`]: the linear and RBF-network policies (moments and derivatives, also with
+//!   respect to their parameters) and their squashed actions.
+//! - [`rollout`]: the propagated state distributions over a horizon, `J(θ)` and `dJ/dθ`.
+//! - [`optimise`]: `J(θ)` as an objective of the project's L-BFGS.
+//!
+//! Not yet wired into the stack as a learner.
 
 pub mod cost;
 pub mod moments;
