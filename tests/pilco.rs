@@ -551,12 +551,22 @@ fn policies_name_bad_inputs() {
         lin.raw_moments(&[0.0, 0.0], &not_psd),
         Err(MomentError::Input(_))
     ));
+    let mut bad = lin.clone();
+    bad.bias = DVector::zeros(3);
+    assert!(matches!(
+        bad.raw_action(&[0.0, 0.0]),
+        Err(MomentError::Parameters(_))
+    ));
     let bad_box = ActionBox {
         centre: vec![0.0],
         half: vec![1.0],
     };
     assert!(matches!(
         squashed_policy_moments(&lin, &bad_box, &[0.0, 0.0], &DMatrix::zeros(2, 2)),
+        Err(MomentError::Parameters(_))
+    ));
+    assert!(matches!(
+        pvi::pilco::policy_action(&lin, &bad_box, &[0.0, 0.0]),
         Err(MomentError::Parameters(_))
     ));
 }

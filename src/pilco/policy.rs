@@ -83,6 +83,26 @@ pub struct LinearPolicy {
 }
 
 impl LinearPolicy {
+    /// Checks that `b` has one entry per row of `W` and that both are finite.
+    fn check(&self) -> Result<(), MomentError> {
+        if self.bias.len() != self.weight.nrows() {
+            return Err(MomentError::Parameters(format!(
+                "a bias of {} entries for {} actions",
+                self.bias.len(),
+                self.weight.nrows()
+            )));
+        }
+        if self
+            .weight
+            .iter()
+            .chain(self.bias.iter())
+            .any(|v| !v.is_finite())
+        {
+            return Err(MomentError::Parameters("a non-finite parameter".into()));
+        }
+        Ok(())
+    }
+
     /// The zero policy (`W = 0`, `b = 0`) for `d` states and `u` actions.
     pub fn zeros(d: usize, u: usize) -> Self {
         Self {
@@ -116,6 +136,7 @@ impl Policy for LinearPolicy {
     }
 
     fn raw_action(&self, x: &[f64]) -> Result<DVector<f64>, MomentError> {
+        self.check()?;
         check_state(x, self.state_dim())?;
         Ok(&self.weight * DVector::from_column_slice(x) + &self.bias)
     }
@@ -127,6 +148,7 @@ impl Policy for LinearPolicy {
         sigma: &DMatrix<f64>,
     ) -> Result<(MomentPrediction, PolicyDerivatives), MomentError> {
         let (u, d) = self.weight.shape();
+        self.check()?;
         check_distribution(d, mu, sigma)?;
         let w = &self.weight;
         let mu_v = DVector::from_column_slice(mu);
@@ -454,9 +476,20 @@ pub struct ActionBox {
 }
 
 impl ActionBox {
-    /// The action `centre + half ∘ sin(u)` of an unsquashed output `u`.
-    pub fn squash(&self, u: &DVector<f64>) -> DVector<f64> {
-        DVector::from_fn(u.len(), |i, _| self.centre[i] + self.half[i] * u[i].sin())
+    /// The action `centre + half ∘ sin(u)` of an unsquashed output `u`; a named error for a
+    /// `u` of another length than the box.
+    pub fn squash(&self, u: &DVector<f64>) -> Result<DVector<f64>, MomentError> {
+        if self.centre.len() != u.len() || self.half.len() != u.len() {
+            return Err(MomentError::Parameters(format!(
+                "an action box of {} centres and {} half-widths for {} actions",
+                self.centre.len(),
+                self.half.len(),
+                u.len()
+            )));
+        }
+        Ok(DVector::from_fn(u.len(), |i, _| {
+            self.centre[i] + self.half[i] * u[i].sin()
+        }))
     }
 }
 
@@ -466,15 +499,7 @@ pub fn policy_action(
     bounds: &ActionBox,
     x: &[f64],
 ) -> Result<DVector<f64>, MomentError> {
-    let u = policy.raw_action(x)?;
-    if bounds.centre.len() != u.len() || bounds.half.len() != u.len() {
-        return Err(MomentError::Parameters(format!(
-            "an action box of {} entries for {} actions",
-            bounds.centre.len(),
-            u.len()
-        )));
-    }
-    Ok(bounds.squash(&u))
+    bounds.squash(&policy.raw_action(x)?)
 }
 
 /// The moments of the squashed action `a = centre + half ∘ sin(u)` at `x ~ N(mu, sigma)`
