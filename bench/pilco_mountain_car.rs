@@ -292,14 +292,7 @@ fn run_seed(
     if let Some(r) = args.gp_restarts {
         dynamics.restarts = r;
     }
-    let bounds = ActionBox {
-        centre: (0..task.action_dim())
-            .map(|i| 0.5 * (task.action_box.lo[i] + task.action_box.hi[i]))
-            .collect(),
-        half: (0..task.action_dim())
-            .map(|i| 0.5 * (task.action_box.hi[i] - task.action_box.lo[i]))
-            .collect(),
-    };
+    let bounds = ActionBox::from(&task.action_box);
     let width = args.cost_width;
     let goal_x = task.reward.goal[0];
     let mut weight = DMatrix::zeros(2, 2);

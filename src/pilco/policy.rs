@@ -475,6 +475,17 @@ pub struct ActionBox {
     pub half: Vec<f64>,
 }
 
+impl From<&crate::policy::ActionBox> for ActionBox {
+    /// The stack's action box (bounds `lo`, `hi`) by its centre and half-widths.
+    fn from(b: &crate::policy::ActionBox) -> Self {
+        let pairs = b.lo.iter().zip(&b.hi);
+        Self {
+            centre: pairs.clone().map(|(l, h)| 0.5 * (l + h)).collect(),
+            half: pairs.map(|(l, h)| 0.5 * (h - l)).collect(),
+        }
+    }
+}
+
 impl ActionBox {
     /// The action `centre + half ∘ sin(u)` of an unsquashed output `u`; a named error for a
     /// `u` of another length than the box.
