@@ -167,15 +167,21 @@ fn bad_inputs_are_named() {
     ));
 }
 
-/// The expected saturating cost against Monte Carlo (and, at Σ = 0, the cost itself).
-#[test]
-fn the_expected_saturating_cost_matches_monte_carlo() {
+/// A saturating cost with correlated weights and a correlated Gaussian state to take its
+/// expectation under (the cost tests' example).
+fn cost_example() -> (SaturatingCost, [f64; 2], DMatrix<f64>) {
     let cost = SaturatingCost {
         target: DVector::from_column_slice(&[0.5, -0.2]),
         weight: DMatrix::from_row_slice(2, 2, &[4.0, 0.5, 0.5, 2.0]),
     };
-    let mu = [0.1, 0.3];
     let sigma = DMatrix::from_row_slice(2, 2, &[0.2, -0.05, -0.05, 0.1]);
+    (cost, [0.1, 0.3], sigma)
+}
+
+/// The expected saturating cost against Monte Carlo (and, at Σ = 0, the cost itself).
+#[test]
+fn the_expected_saturating_cost_matches_monte_carlo() {
+    let (cost, mu, sigma) = cost_example();
     let got = expected_saturating_cost(&cost, &mu, &sigma).unwrap();
     let l = sigma.clone().cholesky().unwrap().l();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
@@ -384,12 +390,7 @@ fn squash_derivatives_match_finite_differences() {
 /// The expected saturating cost's derivatives against central differences.
 #[test]
 fn expected_cost_derivatives_match_finite_differences() {
-    let cost = SaturatingCost {
-        target: DVector::from_column_slice(&[0.5, -0.2]),
-        weight: DMatrix::from_row_slice(2, 2, &[4.0, 0.5, 0.5, 2.0]),
-    };
-    let mu = [0.1, 0.3];
-    let sigma = DMatrix::from_row_slice(2, 2, &[0.2, -0.05, -0.05, 0.1]);
+    let (cost, mu, sigma) = cost_example();
     let c = expected_saturating_cost_with_derivatives(&cost, &mu, &sigma).unwrap();
     let j_mu = DMatrix::from_row_slice(1, 2, c.d_mean.as_slice());
     let j_sigma = DMatrix::from_row_slice(1, 4, c.d_cov.as_slice());
